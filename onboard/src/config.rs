@@ -1,0 +1,504 @@
+//! Estimator configuration (TOML). Every field carries its unit; every default is a physical
+//! statement about a calibrated low-cost MEMS IMU and a single-antenna GPS, not a fit to a file.
+
+use crate::coning::{ConingCoefficients, Subsampling};
+use crate::ukf::UkfParams;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("cannot read configuration file {path}: {source}")]
+    Read {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("configuration file {path}: {message}")]
+    Parse { path: String, message: String },
+    #[error("configuration [{section}] {field}: {message}")]
+    Invalid {
+        section: &'static str,
+        field: &'static str,
+        message: String,
+    },
+}
+
+/// Process model (12)–(22).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ProcessConfig {
+    /// Gyro white-noise density (angle random walk), °/s/√Hz.
+    pub gyro_noise_density_deg_s_sqrt_hz: f64,
+    /// Steady-state σ of the first-order Gauss–Markov gyro bias (12)–(13), °/s.
+    pub gyro_bias_sigma_deg_s: f64,
+    /// Correlation time τ of the gyro bias (13), s.
+    pub gyro_bias_tau_s: f64,
+    /// Residual gyro scale-factor uncertainty (fraction). A change of rate Δω changes the
+    /// apparent bias by up to this fraction of Δω, so it drives the bias process noise.
+    pub gyro_scale_uncertainty: f64,
+    /// Initial attitude σ (per axis), °.
+    pub initial_attitude_sigma_deg: f64,
+    /// Initial gyro bias σ (per axis), °/s.
+    pub initial_bias_sigma_deg_s: f64,
+    /// Remove Earth rate and transport rate (14) once GPS gives position and velocity.
+    pub earth_and_transport_rate: bool,
+    /// Coefficients of the coning term of (22).
+    pub coning: ConingCoefficients,
+    /// How the three subsamples of (22) are formed.
+    pub subsampling: Subsampling,
+}
+
+impl Default for ProcessConfig {
+    fn default() -> Self {
+        Self {
+            gyro_noise_density_deg_s_sqrt_hz: 0.02,
+            gyro_bias_sigma_deg_s: 0.5,
+            gyro_bias_tau_s: 300.0,
+            gyro_scale_uncertainty: 1e-3,
+            initial_attitude_sigma_deg: 5.0,
+            initial_bias_sigma_deg_s: 0.5,
+            earth_and_transport_rate: true,
+            coning: ConingCoefficients::Paper,
+            subsampling: Subsampling::PolynomialFit,
+        }
+    }
+}
+
+/// Low-dynamic measurement (23): roll and pitch from the accelerometer (5), yaw from the
+/// magnetometer (8)–(9).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LowDynamicConfig {
+    /// σ of accelerometer roll/pitch at rest, °.
+    pub tilt_sigma_deg: f64,
+    /// σ of magnetometer yaw in a clean field, °.
+    pub yaw_sigma_deg: f64,
+    /// Added tilt σ per m/s² of linear acceleration evidence (|‖f‖ − g| and the
+    /// accelerometer's deviation from the predicted gravity), °/(m/s²).
+    pub tilt_sigma_per_accel_deg: f64,
+    /// Added yaw σ per µT of deviation of the field norm from its learned value, °/µT.
+    pub yaw_sigma_per_field_ut_deg: f64,
+    /// Added yaw σ per degree of dip-angle deviation from its learned value, °/°.
+    pub yaw_sigma_per_dip_deg: f64,
+    /// Time constant of the learned field norm and dip, s.
+    pub field_learning_tau_s: f64,
+    /// Updates with a normalised innovation squared above this are treated as outliers.
+    pub nis_gate: f64,
+    /// Outliers are rejected for at most this long before updates are forced through, s.
+    pub max_reject_s: f64,
+}
+
+impl Default for LowDynamicConfig {
+    fn default() -> Self {
+        Self {
+            tilt_sigma_deg: 1.5,
+            yaw_sigma_deg: 3.0,
+            tilt_sigma_per_accel_deg: 6.0,
+            yaw_sigma_per_field_ut_deg: 2.0,
+            yaw_sigma_per_dip_deg: 2.0,
+            field_learning_tau_s: 30.0,
+            nis_gate: 25.0,
+            max_reject_s: 2.0,
+        }
+    }
+}
+
+/// High-dynamic measurement (24)–(26): specific force in NED from the GPS velocity derivative.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct HighDynamicConfig {
+    /// The velocity derivative is taken over this window (smoothing), s.
+    pub velocity_window_s: f64,
+    /// GPS velocity noise σ per axis, m/s.
+    pub gps_velocity_sigma_m_s: f64,
+    /// Specific-force noise σ that is not GPS noise (vibration, lever arm, timing), m/s².
+    pub specific_force_sigma_m_s2: f64,
+    /// GPS latency: the fix that arrives at t describes t − latency, s.
+    pub gps_latency_s: f64,
+    /// No fix for this long counts as a GPS outage, s.
+    pub gps_timeout_s: f64,
+    /// Updates with a normalised innovation squared above this are treated as outliers.
+    pub nis_gate: f64,
+    /// Also take yaw from the magnetometer in the high-dynamic mode (the paper does not).
+    pub use_magnetometer: bool,
+}
+
+impl Default for HighDynamicConfig {
+    fn default() -> Self {
+        Self {
+            velocity_window_s: 1.0,
+            gps_velocity_sigma_m_s: 0.1,
+            specific_force_sigma_m_s2: 0.3,
+            gps_latency_s: 0.0,
+            gps_timeout_s: 0.5,
+            nis_gate: 30.0,
+            use_magnetometer: false,
+        }
+    }
+}
+
+/// Low/high-dynamic switching by the roll rate (Section 3.3).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SwitchingConfig {
+    /// Enter the high-dynamic mode above this filtered roll rate, °/s.
+    pub enter_high_deg_s: f64,
+    /// Leave it below this filtered roll rate (hysteresis), °/s.
+    pub exit_high_deg_s: f64,
+    /// Time constant of the roll-rate low-pass, s.
+    pub rate_filter_tau_s: f64,
+    /// Body axis that spins (0 = x, the roll axis).
+    pub roll_axis: usize,
+}
+
+impl Default for SwitchingConfig {
+    fn default() -> Self {
+        Self {
+            enter_high_deg_s: 180.0,
+            exit_high_deg_s: 90.0,
+            rate_filter_tau_s: 0.25,
+            roll_axis: 0,
+        }
+    }
+}
+
+/// Adaptive scale factor μ (39)–(55).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AdaptiveConfig {
+    /// Lower bound of μ (μ ≤ 1 always).
+    pub mu_min: f64,
+    /// Forgetting factor ρ of the residual covariance estimate M_k (42): a single residual is
+    /// a one-sample estimate, so M_k = ρ M_{k−1} + (1 − ρ) ε εᵀ.
+    pub residual_forgetting: f64,
+}
+
+impl Default for AdaptiveConfig {
+    fn default() -> Self {
+        Self {
+            mu_min: 0.2,
+            residual_forgetting: 0.8,
+        }
+    }
+}
+
+/// RBF network (56)–(62).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RbfConfig {
+    /// Capacity of the training window (GPS epochs).
+    pub window: usize,
+    /// Candidate numbers of centres m; the one with the least held-out squared error is kept.
+    pub centre_candidates: Vec<usize>,
+    /// K-means iterations at most.
+    pub kmeans_iterations: usize,
+    /// Retrain this often while GPS works, s.
+    pub train_interval_s: f64,
+    /// Train only with at least this many samples in the window.
+    pub min_samples: usize,
+    /// Learning rate η of the online update (62) (normalised).
+    pub learning_rate: f64,
+}
+
+impl Default for RbfConfig {
+    fn default() -> Self {
+        Self {
+            window: 1000,
+            centre_candidates: vec![2, 3, 4, 6, 8, 12, 16],
+            kmeans_iterations: 15,
+            train_interval_s: 5.0,
+            min_samples: 60,
+            learning_rate: 0.05,
+        }
+    }
+}
+
+/// The attitude-only fallback of `aukf-fallback` during a GPS outage.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FallbackConfig {
+    /// σ of the accelerometer tilt in the high-dynamic mode (inflated), °.
+    pub tilt_sigma_deg: f64,
+}
+
+impl Default for FallbackConfig {
+    fn default() -> Self {
+        Self {
+            tilt_sigma_deg: 10.0,
+        }
+    }
+}
+
+/// Input checks and environment.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct InputConfig {
+    /// A gap between samples larger than this is not integrated over, s.
+    pub max_gap_s: f64,
+    /// Magnetic declination, °; `None`: from the World Magnetic Model at the first GPS fix,
+    /// else 0.
+    pub declination_deg: Option<f64>,
+    /// Date at which the World Magnetic Model is evaluated (YYYY-MM-DD).
+    pub wmm_date: String,
+}
+
+impl Default for InputConfig {
+    fn default() -> Self {
+        Self {
+            max_gap_s: 0.5,
+            declination_deg: None,
+            wmm_date: "2026-07-01".into(),
+        }
+    }
+}
+
+/// Complementary filter gains (the `cf` baseline).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ComplementaryConfig {
+    /// Proportional gain on the accelerometer/magnetometer error, 1/s.
+    pub kp_per_s: f64,
+    /// Integral gain (gyro bias), 1/s².
+    pub ki_per_s2: f64,
+}
+
+impl Default for ComplementaryConfig {
+    fn default() -> Self {
+        Self {
+            kp_per_s: 1.0,
+            ki_per_s2: 0.01,
+        }
+    }
+}
+
+/// The whole estimator configuration.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EstimatorConfig {
+    pub ukf: UkfParams,
+    pub process: ProcessConfig,
+    pub low_dynamic: LowDynamicConfig,
+    pub high_dynamic: HighDynamicConfig,
+    pub switching: SwitchingConfig,
+    pub adaptive: AdaptiveConfig,
+    pub rbf: RbfConfig,
+    pub fallback: FallbackConfig,
+    pub input: InputConfig,
+    pub complementary: ComplementaryConfig,
+}
+
+fn positive(section: &'static str, field: &'static str, v: f64) -> Result<(), ConfigError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(ConfigError::Invalid {
+            section,
+            field,
+            message: format!("expected a positive number, got {v}"),
+        })
+    }
+}
+
+impl EstimatorConfig {
+    pub fn from_file(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.display().to_string(),
+            source,
+        })?;
+        let cfg: Self = toml::from_str(&text).map_err(|e| ConfigError::Parse {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).unwrap_or_default()
+    }
+
+    /// Checks ranges that the types cannot express.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let p = &self.process;
+        positive(
+            "process",
+            "gyro_noise_density_deg_s_sqrt_hz",
+            p.gyro_noise_density_deg_s_sqrt_hz,
+        )?;
+        positive("process", "gyro_bias_sigma_deg_s", p.gyro_bias_sigma_deg_s)?;
+        positive("process", "gyro_bias_tau_s", p.gyro_bias_tau_s)?;
+        positive(
+            "process",
+            "initial_attitude_sigma_deg",
+            p.initial_attitude_sigma_deg,
+        )?;
+        positive(
+            "process",
+            "initial_bias_sigma_deg_s",
+            p.initial_bias_sigma_deg_s,
+        )?;
+        positive(
+            "low_dynamic",
+            "tilt_sigma_deg",
+            self.low_dynamic.tilt_sigma_deg,
+        )?;
+        positive(
+            "low_dynamic",
+            "yaw_sigma_deg",
+            self.low_dynamic.yaw_sigma_deg,
+        )?;
+        positive(
+            "low_dynamic",
+            "field_learning_tau_s",
+            self.low_dynamic.field_learning_tau_s,
+        )?;
+        positive(
+            "high_dynamic",
+            "velocity_window_s",
+            self.high_dynamic.velocity_window_s,
+        )?;
+        positive(
+            "high_dynamic",
+            "gps_velocity_sigma_m_s",
+            self.high_dynamic.gps_velocity_sigma_m_s,
+        )?;
+        positive(
+            "high_dynamic",
+            "specific_force_sigma_m_s2",
+            self.high_dynamic.specific_force_sigma_m_s2,
+        )?;
+        positive(
+            "high_dynamic",
+            "gps_timeout_s",
+            self.high_dynamic.gps_timeout_s,
+        )?;
+        positive(
+            "switching",
+            "enter_high_deg_s",
+            self.switching.enter_high_deg_s,
+        )?;
+        positive(
+            "switching",
+            "rate_filter_tau_s",
+            self.switching.rate_filter_tau_s,
+        )?;
+        positive("input", "max_gap_s", self.input.max_gap_s)?;
+        positive("fallback", "tilt_sigma_deg", self.fallback.tilt_sigma_deg)?;
+        if self.high_dynamic.gps_latency_s < 0.0
+            || self.high_dynamic.velocity_window_s + self.high_dynamic.gps_latency_s > 2.0
+        {
+            return Err(ConfigError::Invalid {
+                section: "high_dynamic",
+                field: "gps_latency_s",
+                message: "expected latency ≥ 0 and window + latency ≤ 2 s".into(),
+            });
+        }
+        if self.switching.exit_high_deg_s > self.switching.enter_high_deg_s {
+            return Err(ConfigError::Invalid {
+                section: "switching",
+                field: "exit_high_deg_s",
+                message: "expected exit_high_deg_s ≤ enter_high_deg_s (hysteresis)".into(),
+            });
+        }
+        if self.switching.roll_axis > 2 {
+            return Err(ConfigError::Invalid {
+                section: "switching",
+                field: "roll_axis",
+                message: "expected 0, 1 or 2".into(),
+            });
+        }
+        let mu_ok = self.adaptive.mu_min > 0.0 && self.adaptive.mu_min <= 1.0;
+        if !((0.0..1.0).contains(&self.adaptive.residual_forgetting) && mu_ok) {
+            return Err(ConfigError::Invalid {
+                section: "adaptive",
+                field: "mu_min/residual_forgetting",
+                message: "expected 0 < mu_min ≤ 1 and 0 ≤ residual_forgetting < 1".into(),
+            });
+        }
+        let r = &self.rbf;
+        if r.window < 10
+            || r.window > 20_000
+            || r.centre_candidates.is_empty()
+            || r.centre_candidates
+                .iter()
+                .any(|&m| m == 0 || m > crate::rbf::MAX_CENTRES)
+        {
+            return Err(ConfigError::Invalid {
+                section: "rbf",
+                field: "window/centre_candidates",
+                message: format!(
+                    "expected 10 ≤ window ≤ 20000 and 1 ≤ m ≤ {} for every candidate",
+                    crate::rbf::MAX_CENTRES
+                ),
+            });
+        }
+        parse_date(&self.input.wmm_date).map(|_| ())
+    }
+}
+
+/// Parses `YYYY-MM-DD` into (year, day of year).
+pub fn parse_date(text: &str) -> Result<(i32, u16), ConfigError> {
+    let bad = || ConfigError::Invalid {
+        section: "input",
+        field: "wmm_date",
+        message: format!("expected a date YYYY-MM-DD, got {text:?}"),
+    };
+    let mut parts = text.split('-');
+    let (Some(y), Some(m), Some(d), None) =
+        (parts.next(), parts.next(), parts.next(), parts.next())
+    else {
+        return Err(bad());
+    };
+    let (y, m, d): (i32, u32, u32) = (
+        y.parse().map_err(|_| bad())?,
+        m.parse().map_err(|_| bad())?,
+        d.parse().map_err(|_| bad())?,
+    );
+    let leap = (y % 4 == 0 && y % 100 != 0) || y % 400 == 0;
+    let days = [
+        31,
+        if leap { 29 } else { 28 },
+        31,
+        30,
+        31,
+        30,
+        31,
+        31,
+        30,
+        31,
+        30,
+        31,
+    ];
+    if !(1..=12).contains(&m) || d == 0 || d > days[(m - 1) as usize] {
+        return Err(bad());
+    }
+    let ordinal: u32 = days[..(m - 1) as usize].iter().sum::<u32>() + d;
+    Ok((y, ordinal as u16))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_config_round_trips_and_validates() {
+        let cfg = EstimatorConfig::default();
+        cfg.validate().expect("defaults are valid");
+        let back: EstimatorConfig = toml::from_str(&cfg.to_toml()).expect("parse");
+        assert_eq!(back, cfg);
+    }
+
+    #[test]
+    fn unknown_field_is_an_error_naming_it() {
+        let err = toml::from_str::<EstimatorConfig>("[process]\ngyro_nosie = 1.0\n")
+            .expect_err("unknown");
+        assert!(err.to_string().contains("gyro_nosie"), "{err}");
+    }
+
+    #[test]
+    fn dates_parse_to_ordinals() {
+        assert_eq!(parse_date("2026-07-01").expect("date"), (2026, 182));
+        assert_eq!(parse_date("2024-12-31").expect("date"), (2024, 366));
+        assert!(parse_date("2026-02-30").is_err());
+    }
+}

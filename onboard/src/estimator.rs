@@ -1,0 +1,301 @@
+//! The one `Estimator` trait, what every estimator reports, and the input front end that all of
+//! them share (sample checks and calibration).
+
+use crate::accmag::attitude_from_acc_mag;
+use crate::calibration::Calibrator;
+use crate::config::EstimatorConfig;
+use crate::math::{Quat, Vec3, all_finite, euler_zyx, quat_from_euler_zyx};
+use crate::rbf::RbfStatus;
+use serde::Serialize;
+use shared::{GpsEpoch, GpsFix, SensorSample};
+
+/// Why a sample was not used.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, thiserror::Error)]
+#[serde(rename_all = "kebab-case")]
+pub enum RejectReason {
+    #[error("non-finite value in {0}")]
+    NonFinite(&'static str),
+    #[error("time did not increase")]
+    TimeNotIncreasing,
+    #[error("gap larger than the configured limit; not integrated over")]
+    Gap,
+}
+
+/// Low- or high-dynamic mode (Section 3.3).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DynamicMode {
+    #[default]
+    Low,
+    High,
+}
+
+/// GPS aiding status.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum GpsAiding {
+    /// No fix seen yet.
+    #[default]
+    None,
+    /// Fixes arrive.
+    Normal,
+    /// Fixes stopped (no-fix epochs or a timeout).
+    Outage,
+}
+
+/// Which measurement (or substitute) the last update used.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum MeasurementKind {
+    #[default]
+    None,
+    /// (23): accelerometer roll/pitch and magnetometer yaw.
+    AccMag,
+    /// (24)–(26): specific force in NED from GPS velocity.
+    SpecificForce,
+    /// (56): RBF output in place of K(z − ẑ) during a GPS outage.
+    RbfCorrection,
+    /// Accelerometer tilt with inflated noise during a GPS outage (`aukf-fallback`).
+    TiltFallback,
+    /// Outlier rejected by the innovation gate.
+    Rejected,
+}
+
+/// What an estimator reports after every sample.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Estimate {
+    pub stamp_ns: u64,
+    pub q_ned_from_body: Quat,
+    /// ZYX Euler angles [roll, pitch, yaw], rad.
+    pub euler_rad: Vec3,
+    pub gyro_bias_rad_s: Vec3,
+    /// Diagonal of P: attitude error (rad²) then bias (rad²/s²).
+    pub p_diag: [f64; 6],
+    pub mode: DynamicMode,
+    /// Adaptive scale factor of the last update (1 when not adaptive).
+    pub mu: f64,
+    pub measurement: MeasurementKind,
+    /// Residual ε of the last update (39) and its predicted variance (diagonal of S).
+    pub residual: [f64; 3],
+    pub residual_var: [f64; 3],
+    /// Normalised innovation squared of the last update.
+    pub nis: f64,
+    pub gps: GpsAiding,
+    pub rbf: RbfStatus,
+}
+
+impl Default for Estimate {
+    fn default() -> Self {
+        Self {
+            stamp_ns: 0,
+            q_ned_from_body: Quat::identity(),
+            euler_rad: Vec3::zeros(),
+            gyro_bias_rad_s: Vec3::zeros(),
+            p_diag: [0.0; 6],
+            mode: DynamicMode::Low,
+            mu: 1.0,
+            measurement: MeasurementKind::None,
+            residual: [0.0; 3],
+            residual_var: [0.0; 3],
+            nis: 0.0,
+            gps: GpsAiding::None,
+            rbf: RbfStatus::default(),
+        }
+    }
+}
+
+impl Estimate {
+    /// Sets the attitude and its Euler angles together.
+    pub fn set_attitude(&mut self, q: Quat) {
+        self.q_ned_from_body = q;
+        self.euler_rad = euler_zyx(&q);
+    }
+}
+
+/// Counters an estimator keeps (reported, never a panic).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct EstimatorStats {
+    pub accepted: u64,
+    pub rejected_non_finite: u64,
+    pub rejected_time: u64,
+    pub rejected_gap: u64,
+    pub cholesky_repairs: u64,
+    pub covariance_resets: u64,
+    pub skipped_updates: u64,
+    pub outliers_rejected: u64,
+    pub mode_switches: u64,
+    pub gps_outages: u64,
+    pub rbf_trainings: u64,
+    pub rbf_corrections: u64,
+}
+
+impl EstimatorStats {
+    pub fn rejected(&self) -> u64 {
+        self.rejected_non_finite + self.rejected_time + self.rejected_gap
+    }
+}
+
+/// Every estimator: one sample in, the estimate out. `step` allocates nothing, does no I/O and
+/// takes no locks.
+pub trait Estimator: Send {
+    /// The name used on the command line and in reports.
+    fn name(&self) -> &'static str;
+    /// Feeds one raw sample. A bad sample is counted and its reason returned; the state is kept.
+    fn step(&mut self, sample: &SensorSample) -> Result<&Estimate, RejectReason>;
+    /// The latest estimate.
+    fn estimate(&self) -> &Estimate;
+    /// Counters.
+    fn stats(&self) -> EstimatorStats;
+}
+
+/// A checked, calibrated sample.
+#[derive(Debug, Clone, Copy)]
+pub struct Accepted {
+    pub stamp_ns: u64,
+    /// Time since the previous accepted sample, s (0 for the first).
+    pub dt_s: f64,
+    pub gyr_body_rad_s: Vec3,
+    pub acc_body_m_s2: Vec3,
+    pub mag_body_ut: Option<Vec3>,
+    pub gps: Option<GpsEpoch>,
+}
+
+impl Accepted {
+    pub fn gps_fix(&self) -> Option<&GpsFix> {
+        match &self.gps {
+            Some(GpsEpoch::Fix(f)) => Some(f),
+            _ => None,
+        }
+    }
+}
+
+/// Checks samples (finite, time increasing, no large gap) and applies the calibration (1)–(6).
+#[derive(Debug, Clone)]
+pub struct Frontend {
+    calibrator: Calibrator,
+    max_gap_ns: u64,
+    last_stamp_ns: Option<u64>,
+    pub stats: EstimatorStats,
+}
+
+impl Frontend {
+    pub fn new(calibrator: Calibrator, cfg: &EstimatorConfig) -> Self {
+        Self {
+            calibrator,
+            max_gap_ns: (cfg.input.max_gap_s * 1e9) as u64,
+            last_stamp_ns: None,
+            stats: EstimatorStats::default(),
+        }
+    }
+
+    fn check(sample: &SensorSample) -> Result<(), RejectReason> {
+        let imu = &sample.imu;
+        if !all_finite(&imu.gyr_body_rad_s) {
+            return Err(RejectReason::NonFinite("gyr_body_rad_s"));
+        }
+        if !all_finite(&imu.acc_body_m_s2) {
+            return Err(RejectReason::NonFinite("acc_body_m_s2"));
+        }
+        if let Some(m) = &imu.mag_body_ut
+            && !all_finite(m)
+        {
+            return Err(RejectReason::NonFinite("mag_body_ut"));
+        }
+        if let Some(GpsEpoch::Fix(f)) = &sample.gps
+            && !(all_finite(&[f.lat_deg, f.lon_deg, f.alt_m]) && all_finite(&f.vel_ned_m_s))
+        {
+            return Err(RejectReason::NonFinite("gps"));
+        }
+        Ok(())
+    }
+
+    /// Checks and calibrates one sample.
+    pub fn accept(&mut self, sample: &SensorSample) -> Result<Accepted, RejectReason> {
+        if let Err(e) = Self::check(sample) {
+            self.stats.rejected_non_finite += 1;
+            return Err(e);
+        }
+        let stamp_ns = sample.imu.stamp_ns;
+        let dt_s = match self.last_stamp_ns {
+            None => 0.0,
+            Some(last) if stamp_ns <= last => {
+                self.stats.rejected_time += 1;
+                return Err(RejectReason::TimeNotIncreasing);
+            }
+            Some(last) if stamp_ns - last > self.max_gap_ns => {
+                // Re-anchor time here; the state is not propagated across the gap.
+                self.last_stamp_ns = Some(stamp_ns);
+                self.stats.rejected_gap += 1;
+                return Err(RejectReason::Gap);
+            }
+            Some(last) => (stamp_ns - last) as f64 * 1e-9,
+        };
+        self.last_stamp_ns = Some(stamp_ns);
+        self.stats.accepted += 1;
+        let imu = &sample.imu;
+        Ok(Accepted {
+            stamp_ns,
+            dt_s,
+            gyr_body_rad_s: self.calibrator.gyro(&Vec3::from(imu.gyr_body_rad_s)),
+            acc_body_m_s2: self.calibrator.accel(&Vec3::from(imu.acc_body_m_s2)),
+            mag_body_ut: imu.mag_body_ut.map(|m| self.calibrator.mag(&Vec3::from(m))),
+            gps: sample.gps,
+        })
+    }
+}
+
+/// Initial attitude from one sample: roll/pitch from the accelerometer, yaw from the
+/// magnetometer (0 without one).
+pub fn initial_attitude(s: &Accepted, declination_rad: f64) -> Quat {
+    let (roll, pitch, yaw) =
+        attitude_from_acc_mag(&s.acc_body_m_s2, s.mag_body_ut.as_ref(), declination_rad);
+    quat_from_euler_zyx(roll, pitch, yaw.unwrap_or(0.0))
+}
+
+/// Declination handling shared by all estimators: a configured value, or the World Magnetic
+/// Model at the first GPS fix, else 0.
+#[derive(Debug, Clone, Copy)]
+pub struct Declination {
+    pub rad: f64,
+    from_wmm: bool,
+    resolved: bool,
+    date: (i32, u16),
+}
+
+impl Declination {
+    pub fn new(cfg: &EstimatorConfig) -> Self {
+        let date = crate::config::parse_date(&cfg.input.wmm_date).unwrap_or((2026, 182));
+        match cfg.input.declination_deg {
+            Some(d) => Self {
+                rad: d.to_radians(),
+                from_wmm: false,
+                resolved: true,
+                date,
+            },
+            None => Self {
+                rad: 0.0,
+                from_wmm: true,
+                resolved: false,
+                date,
+            },
+        }
+    }
+
+    /// On the first fix, when the declination comes from the WMM: returns the change (rad) that
+    /// the caller rotates its yaw by.
+    pub fn on_fix(&mut self, fix: &GpsFix) -> Option<f64> {
+        if self.resolved || !self.from_wmm {
+            return None;
+        }
+        self.resolved = true;
+        let d = crate::wmm::declination_rad(fix.lat_deg, fix.lon_deg, fix.alt_m, self.date)?;
+        let change = d - self.rad;
+        self.rad = d;
+        Some(change)
+    }
+}
+
+/// Rotates an attitude about the NED down axis by `yaw_change_rad`.
+pub fn rotate_yaw(q: &Quat, yaw_change_rad: f64) -> Quat {
+    Quat::from_axis_angle(&Vec3::z_axis(), yaw_change_rad) * q
+}

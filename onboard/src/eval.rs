@@ -1,0 +1,263 @@
+//! Running estimators over a recording and scoring them against its reference: the paper's
+//! roll/pitch/yaw RMS and max (Tables 2 and 3) and the BROAD total/heading/inclination errors.
+
+use crate::csvio::{Recording, RefFrame};
+use crate::estimator::Estimator;
+use crate::math::{Quat, euler_zyx, q_ned_from_enu, wrap_pi};
+use serde::Serialize;
+use std::time::Instant;
+
+/// Error statistics over one window, degrees.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct WindowStats {
+    pub roll_rms_deg: f64,
+    pub pitch_rms_deg: f64,
+    pub yaw_rms_deg: f64,
+    pub roll_max_deg: f64,
+    pub pitch_max_deg: f64,
+    pub yaw_max_deg: f64,
+    pub total_rms_deg: f64,
+    pub heading_rms_deg: f64,
+    pub inclination_rms_deg: f64,
+    pub samples: usize,
+}
+
+#[derive(Debug, Clone, Copy, Default)]
+struct Accumulator {
+    sq: [f64; 6],
+    max: [f64; 3],
+    n: usize,
+}
+
+impl Accumulator {
+    fn add(&mut self, e: &[f64; 6]) {
+        for i in 0..6 {
+            self.sq[i] += e[i] * e[i];
+        }
+        for i in 0..3 {
+            self.max[i] = self.max[i].max(e[i].abs());
+        }
+        self.n += 1;
+    }
+    fn finish(&self) -> Option<WindowStats> {
+        if self.n == 0 {
+            return None;
+        }
+        let rms = |i: usize| (self.sq[i] / self.n as f64).sqrt().to_degrees();
+        Some(WindowStats {
+            roll_rms_deg: rms(0),
+            pitch_rms_deg: rms(1),
+            yaw_rms_deg: rms(2),
+            roll_max_deg: self.max[0].to_degrees(),
+            pitch_max_deg: self.max[1].to_degrees(),
+            yaw_max_deg: self.max[2].to_degrees(),
+            total_rms_deg: rms(3),
+            heading_rms_deg: rms(4),
+            inclination_rms_deg: rms(5),
+            samples: self.n,
+        })
+    }
+}
+
+/// Windows of one estimator (absent when the data cannot define them).
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct Windows {
+    pub whole: Option<WindowStats>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub gps_normal: Option<WindowStats>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub gps_outage: Option<WindowStats>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub movement: Option<WindowStats>,
+}
+
+/// One estimator's result.
+#[derive(Debug, Clone, Serialize)]
+pub struct EstimatorResult {
+    pub name: String,
+    pub us_per_step: f64,
+    pub rejected_samples: u64,
+    pub windows: Windows,
+    #[serde(skip)]
+    pub stats: crate::estimator::EstimatorStats,
+}
+
+/// The errors of `q_est` against `q_ref` (both `q_ned_from_body`), evaluated in the reference's
+/// own navigation frame: [roll, pitch, yaw] Euler differences (wrapped), then BROAD's
+/// total = 2 acos|w|, heading = 2 atan|z/w|, inclination = 2 acos √(w² + z²) of
+/// q_err = q_est ⊗ q_ref⁻¹.
+pub fn attitude_errors(q_est_ned: &Quat, q_ref_ned: &Quat, frame: RefFrame) -> [f64; 6] {
+    let (qe, qr) = match frame {
+        RefFrame::Ned => (*q_est_ned, *q_ref_ned),
+        RefFrame::Enu => {
+            let enu_from_ned = q_ned_from_enu().inverse();
+            (enu_from_ned * q_est_ned, enu_from_ned * q_ref_ned)
+        }
+    };
+    let ee = euler_zyx(&qe);
+    let er = euler_zyx(&qr);
+    let q_err = (qe * qr.inverse()).into_inner();
+    let (w, z) = (q_err.w.abs(), q_err.k.abs());
+    let total = 2.0 * w.clamp(0.0, 1.0).acos();
+    let heading = 2.0 * (z / w.max(1e-12)).atan();
+    let inclination = 2.0 * (w * w + z * z).sqrt().clamp(0.0, 1.0).acos();
+    [
+        wrap_pi(ee.x - er.x),
+        wrap_pi(ee.y - er.y),
+        wrap_pi(ee.z - er.z),
+        total,
+        heading,
+        inclination,
+    ]
+}
+
+/// Runs one estimator over a recording; `per_sample` sees every estimate (for plots/CSV).
+pub fn evaluate(
+    rec: &Recording,
+    estimator: &mut dyn Estimator,
+    mut per_sample: impl FnMut(usize, &crate::estimator::Estimate),
+) -> EstimatorResult {
+    let frame = rec.ref_frame.unwrap_or(RefFrame::Ned);
+    let (mut whole, mut normal, mut outage, mut moving) = (
+        Accumulator::default(),
+        Accumulator::default(),
+        Accumulator::default(),
+        Accumulator::default(),
+    );
+    let mut step_ns: u128 = 0;
+    for (i, row) in rec.rows.iter().enumerate() {
+        let t0 = Instant::now();
+        let result = estimator.step(&row.sample).copied();
+        step_ns += t0.elapsed().as_nanos();
+        let Ok(est) = result else { continue };
+        per_sample(i, &est);
+        let Some(q_ref) = row.ref_q_ned_from_body else {
+            continue;
+        };
+        let e = attitude_errors(&est.q_ned_from_body, &q_ref, frame);
+        whole.add(&e);
+        match row.gps_valid_state {
+            Some(true) => normal.add(&e),
+            Some(false) => outage.add(&e),
+            None => {}
+        }
+        if row.movement == Some(true) {
+            moving.add(&e);
+        }
+    }
+    let stats = estimator.stats();
+    EstimatorResult {
+        name: estimator.name().to_string(),
+        us_per_step: step_ns as f64 / 1e3 / rec.rows.len().max(1) as f64,
+        rejected_samples: stats.rejected(),
+        windows: Windows {
+            whole: whole.finish(),
+            gps_normal: if rec.has_gps_valid {
+                normal.finish()
+            } else {
+                None
+            },
+            gps_outage: if rec.has_gps_valid {
+                outage.finish()
+            } else {
+                None
+            },
+            movement: if rec.has_movement {
+                moving.finish()
+            } else {
+                None
+            },
+        },
+        stats,
+    }
+}
+
+/// The report as one JSON object.
+#[derive(Debug, Clone, Serialize)]
+pub struct Report {
+    pub input: String,
+    pub samples: usize,
+    pub estimators: Vec<EstimatorResult>,
+}
+
+/// A text table shaped like the paper's Tables 2 and 3.
+pub fn format_table(report: &Report) -> String {
+    use std::fmt::Write as _;
+    let mut out = String::new();
+    let _ = writeln!(out, "{}  ({} samples)", report.input, report.samples);
+    let _ = writeln!(
+        out,
+        "{:<14} {:<11} {:>7} {:>7} {:>7} | {:>7} {:>7} {:>7} | {:>7} {:>7} {:>7} | {:>7} {:>6}",
+        "estimator",
+        "window",
+        "roll",
+        "pitch",
+        "yaw",
+        "roll",
+        "pitch",
+        "yaw",
+        "total",
+        "head",
+        "incl",
+        "µs/step",
+        "rej"
+    );
+    let _ = writeln!(
+        out,
+        "{:<26} {:^23} | {:^23} | {:^23} |",
+        "", "RMS error (°)", "max error (°)", "BROAD RMS (°)"
+    );
+    for r in &report.estimators {
+        let windows = [
+            ("whole", &r.windows.whole),
+            ("gps normal", &r.windows.gps_normal),
+            ("gps outage", &r.windows.gps_outage),
+            ("movement", &r.windows.movement),
+        ];
+        for (name, w) in windows {
+            if let Some(w) = w {
+                let _ = writeln!(
+                    out,
+                    "{:<14} {:<11} {:>7.3} {:>7.3} {:>7.3} | {:>7.2} {:>7.2} {:>7.2} | {:>7.3} {:>7.3} {:>7.3} | {:>7.2} {:>6}",
+                    r.name,
+                    name,
+                    w.roll_rms_deg,
+                    w.pitch_rms_deg,
+                    w.yaw_rms_deg,
+                    w.roll_max_deg,
+                    w.pitch_max_deg,
+                    w.yaw_max_deg,
+                    w.total_rms_deg,
+                    w.heading_rms_deg,
+                    w.inclination_rms_deg,
+                    r.us_per_step,
+                    r.rejected_samples
+                );
+            }
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::math::quat_from_euler_zyx;
+
+    #[test]
+    fn broad_metric_separates_heading_and_inclination() {
+        let q_ref = quat_from_euler_zyx(0.2, -0.1, 1.0);
+        // Pure heading error of 3°: a rotation about the navigation vertical.
+        let q_est = Quat::from_axis_angle(&nalgebra::Vector3::z_axis(), 3f64.to_radians()) * q_ref;
+        let e = attitude_errors(&q_est, &q_ref, RefFrame::Ned);
+        assert!(
+            (e[3].to_degrees() - 3.0).abs() < 1e-9
+                && (e[4].to_degrees() - 3.0).abs() < 1e-9
+                && e[5].abs() < 1e-6
+        );
+        // Pure tilt error of 2° about north.
+        let q_est = Quat::from_axis_angle(&nalgebra::Vector3::x_axis(), 2f64.to_radians()) * q_ref;
+        let e = attitude_errors(&q_est, &q_ref, RefFrame::Enu);
+        assert!((e[5].to_degrees() - 2.0).abs() < 1e-9 && e[4].abs() < 1e-6);
+    }
+}

@@ -1,0 +1,245 @@
+//! `onboard`: simulate the paper's experiments, replay CSV recordings through the estimators and
+//! score them.
+
+use anyhow::{Context, Result};
+use clap::{Args, Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use onboard::calibration::{Calibration, Calibrator};
+use onboard::config::EstimatorConfig;
+use onboard::csvio::{Recording, parse_csv, read_csv, write_csv};
+use onboard::eval::{Report, evaluate, format_table};
+use onboard::sim::{Scenario, SensorErrors, simulate};
+use onboard::{ESTIMATOR_NAMES, build_estimator};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+/// Onboard attitude estimator for spinning vehicles (AUKF-RBF and baselines).
+#[derive(Debug, Parser)]
+#[command(version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Simulate a scenario into the sensor CSV format.
+    Simulate(SimulateArgs),
+    /// Run estimators over a CSV file (or `sim:SCENARIO[:SEED]`) and print the error table.
+    Eval(EvalArgs),
+    /// Print the default estimator configuration (TOML).
+    DefaultConfig,
+}
+
+#[derive(Debug, Args)]
+struct SimulateArgs {
+    /// `high-dynamic`, `low-dynamic`, or a scenario TOML file.
+    #[arg(long, default_value = "high-dynamic")]
+    scenario: String,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// IMU rate, Hz (10 to 2000).
+    #[arg(long)]
+    imu_rate_hz: Option<f64>,
+    /// Apply the raw errors of Table 1 instead of post-calibration residuals.
+    #[arg(long)]
+    uncalibrated: bool,
+    /// Output CSV file.
+    #[arg(long)]
+    out: PathBuf,
+    /// Also write the calibration that undoes the simulated errors (TOML).
+    #[arg(long)]
+    truth_calibration: Option<PathBuf>,
+}
+
+#[derive(Debug, Args)]
+struct EvalArgs {
+    /// CSV file, or `sim:high-dynamic[:SEED]` / `sim:low-dynamic[:SEED]` to simulate in memory.
+    input: String,
+    /// Estimators to run (repeatable); all of them by default.
+    #[arg(long = "estimator", value_parser = clap::builder::PossibleValuesParser::new(ESTIMATOR_NAMES))]
+    estimators: Vec<String>,
+    /// Estimator configuration (TOML); defaults otherwise.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Calibration file (TOML); identity otherwise.
+    #[arg(long)]
+    calibration: Option<PathBuf>,
+    /// Magnetic declination, °; default: World Magnetic Model at the first GPS fix, else 0.
+    #[arg(long, allow_hyphen_values = true)]
+    declination_deg: Option<f64>,
+    /// Print exactly one JSON object on stdout.
+    #[arg(long)]
+    json: bool,
+    /// Write every estimate of every estimator to this CSV (for plots).
+    #[arg(long)]
+    trace: Option<PathBuf>,
+}
+
+fn progress(len: u64, msg: &str) -> ProgressBar {
+    let pb = ProgressBar::new(len);
+    pb.set_style(
+        ProgressStyle::with_template("{msg:>14} [{bar:30}] {percent:>3}% {elapsed}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    pb.set_message(msg.to_string());
+    pb
+}
+
+fn run_simulation(
+    scenario: &str,
+    seed: u64,
+    imu_rate_hz: Option<f64>,
+    uncalibrated: bool,
+) -> Result<onboard::sim::SimRun> {
+    let mut sc = Scenario::by_name(scenario)?;
+    if let Some(rate) = imu_rate_hz {
+        sc.imu_rate_hz = rate;
+    }
+    if uncalibrated {
+        sc.sensor = SensorErrors {
+            gyro_output: sc.sensor.gyro_output,
+            ..SensorErrors::uncalibrated()
+        };
+    }
+    let pb = progress(1000, "simulating");
+    let run = simulate(&sc, seed, |f| pb.set_position((f * 1000.0) as u64))?;
+    pb.finish_and_clear();
+    Ok(run)
+}
+
+fn simulate_cmd(a: &SimulateArgs) -> Result<()> {
+    let run = run_simulation(&a.scenario, a.seed, a.imu_rate_hz, a.uncalibrated)?;
+    let text = write_csv(&run.rows, true);
+    std::fs::write(&a.out, text).with_context(|| format!("writing {}", a.out.display()))?;
+    if let Some(path) = &a.truth_calibration {
+        std::fs::write(path, run.true_calibration.to_toml())
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    eprintln!(
+        "wrote {} ({} samples, scenario {}, seed {})",
+        a.out.display(),
+        run.rows.len(),
+        a.scenario,
+        a.seed
+    );
+    Ok(())
+}
+
+fn load_input(input: &str) -> Result<Recording> {
+    if let Some(spec) = input.strip_prefix("sim:") {
+        let (name, seed) = match spec.split_once(':') {
+            Some((n, s)) => (
+                n,
+                s.parse::<u64>()
+                    .with_context(|| format!("seed {s:?} in {input:?} is not a number"))?,
+            ),
+            None => (spec, 1),
+        };
+        let run = run_simulation(name, seed, None, false)?;
+        let text = write_csv(&run.rows, false);
+        return Ok(parse_csv(input, &text)?);
+    }
+    Ok(read_csv(std::path::Path::new(input))?)
+}
+
+fn eval_cmd(a: &EvalArgs) -> Result<()> {
+    let mut cfg = match &a.config {
+        Some(p) => EstimatorConfig::from_file(p)?,
+        None => EstimatorConfig::default(),
+    };
+    if let Some(d) = a.declination_deg {
+        cfg.input.declination_deg = Some(d);
+    }
+    let calibration = match &a.calibration {
+        Some(p) => Calibration::from_file(p)?,
+        None => Calibration::default(),
+    };
+    let calibrator = Calibrator::new(&calibration)?;
+    let rec = load_input(&a.input)?;
+    if rec.ref_frame.is_none() {
+        eprintln!(
+            "note: {} has no reference attitude; no errors can be scored",
+            a.input
+        );
+    }
+    let names: Vec<String> = if a.estimators.is_empty() {
+        ESTIMATOR_NAMES.iter().map(|s| s.to_string()).collect()
+    } else {
+        a.estimators.clone()
+    };
+    let mut results = Vec::new();
+    let mut trace = a.trace.as_ref().map(|_| String::from("estimator,t_s,roll_deg,pitch_deg,yaw_deg,mode,mu,nis,measurement,gps,bias_x_deg_s,bias_y_deg_s,bias_z_deg_s,res_0,res_1,res_2\n"));
+    for name in &names {
+        let mut est = build_estimator(name, &cfg, calibrator)?;
+        let pb = progress(rec.rows.len() as u64, name);
+        let result = evaluate(&rec, est.as_mut(), |i, e| {
+            if i % 4096 == 0 {
+                pb.set_position(i as u64);
+            }
+            if let Some(t) = trace.as_mut() {
+                use std::fmt::Write as _;
+                let d = e.euler_rad.map(f64::to_degrees);
+                let b = e.gyro_bias_rad_s.map(f64::to_degrees);
+                let r = e.residual;
+                let _ = writeln!(
+                    t,
+                    "{name},{:.4},{:.4},{:.4},{:.4},{:?},{:.4},{:.3},{:?},{:?},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5}",
+                    e.stamp_ns as f64 * 1e-9,
+                    d.x,
+                    d.y,
+                    d.z,
+                    e.mode,
+                    e.mu,
+                    e.nis,
+                    e.measurement,
+                    e.gps,
+                    b.x,
+                    b.y,
+                    b.z,
+                    r[0],
+                    r[1],
+                    r[2]
+                );
+            }
+        });
+        pb.finish_and_clear();
+        results.push(result);
+    }
+    if let (Some(path), Some(text)) = (&a.trace, trace) {
+        std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
+    }
+    let report = Report {
+        input: a.input.clone(),
+        samples: rec.rows.len(),
+        estimators: results,
+    };
+    if a.json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        print!("{}", format_table(&report));
+    }
+    Ok(())
+}
+
+fn run() -> Result<()> {
+    let cli = Cli::parse();
+    match &cli.command {
+        Command::Simulate(a) => simulate_cmd(a),
+        Command::Eval(a) => eval_cmd(a),
+        Command::DefaultConfig => {
+            print!("{}", EstimatorConfig::default().to_toml());
+            Ok(())
+        }
+    }
+}
+
+fn main() -> ExitCode {
+    match run() {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("Error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,737 @@
+//! A deterministic simulator of the paper's experiments, writing the sensor CSV format.
+//!
+//! - `high-dynamic` (Section 4.2): a single-axis rotating table on a car. The table spins the
+//!   sensor about its x (roll) axis in steps up to 1080 °/s; the car drives over an overpass
+//!   (pitch changes) and turns with sideslip (yaw changes); GPS at 10 Hz with an outage from
+//!   40 s to 50 s.
+//! - `low-dynamic` (Section 4.1): a hand-held sensor, slow rotations, small hand accelerations.
+//!
+//! Truth is analytic (smooth steps), the body rate comes from the truth attitude by central
+//! differences at ±10 µs, specific force from the velocity derivative with the Coriolis and
+//! transport terms of (26), and the sensor errors follow the models (1)–(6) forward.
+
+use crate::calibration::Calibration;
+use crate::csvio::TruthRow;
+use crate::earth::{earth_rate_ned, gravity_m_s2, lat_lon_rates, transport_rate_ned};
+use crate::math::{Quat, Vec3, quat_from_euler_zyx, rotvec_between};
+use nalgebra::Matrix3;
+use serde::{Deserialize, Serialize};
+use shared::{GpsEpoch, GpsFix, ImuSample, SensorSample, s_to_stamp};
+use std::f64::consts::PI;
+
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    #[error(
+        "unknown scenario {0:?}; expected high-dynamic or low-dynamic (or a scenario TOML file)"
+    )]
+    UnknownScenario(String),
+    #[error("scenario file {path}: {message}")]
+    File { path: String, message: String },
+    #[error("scenario {field}: {message}")]
+    Invalid {
+        field: &'static str,
+        message: String,
+    },
+}
+
+/// What moves.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum MotionKind {
+    /// A rotating table on a car (Section 4.2).
+    TableOnCar,
+    /// A hand-held sensor (Section 4.1).
+    HandHeld,
+}
+
+/// How the gyro reports rate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum GyroOutput {
+    /// The rate at the sample instant.
+    #[default]
+    Instantaneous,
+    /// The mean rate over the sample period (an integrating gyro: exact increments / dt).
+    IntervalAverage,
+}
+
+/// Sensor errors, the forward models of (1)–(6) and the GPS.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SensorErrors {
+    /// σ of the residual constant gyro bias drawn per seed, °/s (ignored when `gyro_bias_deg_s` is set).
+    pub gyro_bias_sigma_deg_s: f64,
+    /// Fixed gyro bias b_g, °/s.
+    pub gyro_bias_deg_s: Option<[f64; 3]>,
+    /// σ of the residual scale-factor error drawn per seed (fraction).
+    pub gyro_scale_sigma: f64,
+    /// Fixed gyro scale factors k_g (diagonal of S_g).
+    pub gyro_scale: Option<[f64; 3]>,
+    /// σ of the misalignments σ_ij drawn per seed, °.
+    pub gyro_misalignment_sigma_deg: f64,
+    /// Gyro white noise density, °/s/√Hz.
+    pub gyro_noise_density_deg_s_sqrt_hz: f64,
+    /// Gauss–Markov bias drift: σ (°/s) and correlation time (s).
+    pub gyro_drift_sigma_deg_s: f64,
+    pub gyro_drift_tau_s: f64,
+    /// σ of the accelerometer offset drawn per seed, m/s².
+    pub accel_bias_sigma_m_s2: f64,
+    /// σ of the accelerometer scale error drawn per seed (fraction).
+    pub accel_scale_sigma: f64,
+    /// σ of the accelerometer non-orthogonality drawn per seed, °.
+    pub accel_nonorthogonality_sigma_deg: f64,
+    /// Accelerometer white noise density, m/s²/√Hz.
+    pub accel_noise_density_m_s2_sqrt_hz: f64,
+    /// σ of the residual magnetometer hard iron drawn per seed, µT.
+    pub mag_hard_iron_sigma_ut: f64,
+    /// σ of the residual soft-iron matrix entries drawn per seed (fraction).
+    pub mag_soft_iron_sigma: f64,
+    /// Magnetometer noise σ per sample, µT.
+    pub mag_noise_ut: f64,
+    /// GPS position noise σ (horizontal), m.
+    pub gps_position_sigma_m: f64,
+    /// GPS velocity noise σ per axis, m/s.
+    pub gps_velocity_sigma_m_s: f64,
+    /// GPS latency: the fix that arrives at t describes t − latency, s.
+    pub gps_latency_s: f64,
+    /// GPS antenna position from the IMU in vehicle axes (x forward, y right, z down), m.
+    pub lever_arm_m: [f64; 3],
+    /// Vibration: σ of random specific force (m/s²) and of random rate (°/s), per sample.
+    pub vibration_accel_m_s2: f64,
+    pub vibration_rate_deg_s: f64,
+    /// A sinusoidal vibration (engine, table imbalance): amplitude m/s² at `vibration_freq_hz`.
+    pub vibration_sine_m_s2: f64,
+    pub vibration_freq_hz: f64,
+    pub gyro_output: GyroOutput,
+}
+
+impl Default for SensorErrors {
+    /// A low-cost MEMS IMU after the paper's calibration: small residual errors.
+    fn default() -> Self {
+        Self {
+            gyro_bias_sigma_deg_s: 0.05,
+            gyro_bias_deg_s: None,
+            gyro_scale_sigma: 3e-4,
+            gyro_scale: None,
+            gyro_misalignment_sigma_deg: 0.02,
+            gyro_noise_density_deg_s_sqrt_hz: 0.01,
+            gyro_drift_sigma_deg_s: 0.02,
+            gyro_drift_tau_s: 200.0,
+            accel_bias_sigma_m_s2: 0.02,
+            accel_scale_sigma: 5e-4,
+            accel_nonorthogonality_sigma_deg: 0.02,
+            accel_noise_density_m_s2_sqrt_hz: 0.0015,
+            mag_hard_iron_sigma_ut: 0.3,
+            mag_soft_iron_sigma: 0.005,
+            mag_noise_ut: 0.2,
+            gps_position_sigma_m: 1.5,
+            gps_velocity_sigma_m_s: 0.05,
+            gps_latency_s: 0.05,
+            lever_arm_m: [0.0; 3],
+            vibration_accel_m_s2: 0.1,
+            vibration_rate_deg_s: 0.05,
+            vibration_sine_m_s2: 0.1,
+            vibration_freq_hz: 31.0,
+            gyro_output: GyroOutput::Instantaneous,
+        }
+    }
+}
+
+impl SensorErrors {
+    /// The raw errors of Table 1 (biases, scale factors) with typical misalignments.
+    pub fn uncalibrated() -> Self {
+        Self {
+            gyro_bias_deg_s: Some([-2.0511, -2.5848, -0.0043]),
+            gyro_scale: Some([0.9976, 1.0033, 1.0021]),
+            gyro_misalignment_sigma_deg: 0.3,
+            accel_bias_sigma_m_s2: 0.2,
+            accel_scale_sigma: 5e-3,
+            accel_nonorthogonality_sigma_deg: 0.3,
+            mag_hard_iron_sigma_ut: 10.0,
+            mag_soft_iron_sigma: 0.05,
+            ..Self::default()
+        }
+    }
+}
+
+/// A scenario: trajectory, rates, GPS outages and sensor errors.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Scenario {
+    pub motion: MotionKind,
+    pub duration_s: f64,
+    pub imu_rate_hz: f64,
+    pub gps_rate_hz: f64,
+    /// GPS outage windows [start, end], s.
+    pub gps_outages_s: Vec<[f64; 2]>,
+    pub start_lat_deg: f64,
+    pub start_lon_deg: f64,
+    pub start_alt_m: f64,
+    /// Magnetic field date (YYYY-MM-DD) for the World Magnetic Model.
+    pub date: String,
+    /// Table spin-rate steps: [time s, rate °/s] — the rate ramps to each value over
+    /// `spin_ramp_s` starting at that time.
+    pub spin_steps: Vec<[f64; 2]>,
+    pub spin_ramp_s: f64,
+    pub sensor: SensorErrors,
+}
+
+impl Default for Scenario {
+    fn default() -> Self {
+        Self::high_dynamic()
+    }
+}
+
+impl Scenario {
+    /// Section 4.2.
+    pub fn high_dynamic() -> Self {
+        Self {
+            motion: MotionKind::TableOnCar,
+            duration_s: 100.0,
+            imu_rate_hz: 100.0,
+            gps_rate_hz: 10.0,
+            gps_outages_s: vec![[40.0, 50.0]],
+            start_lat_deg: 41.76,
+            start_lon_deg: 123.41,
+            start_alt_m: 50.0,
+            date: "2026-07-01".into(),
+            spin_steps: vec![
+                [5.0, 360.0],
+                [20.0, 720.0],
+                [32.0, 1080.0],
+                [85.0, 575.0],
+                [95.0, 1080.0],
+            ],
+            spin_ramp_s: 2.0,
+            sensor: SensorErrors::default(),
+        }
+    }
+
+    /// Section 4.1.
+    pub fn low_dynamic() -> Self {
+        Self {
+            motion: MotionKind::HandHeld,
+            duration_s: 120.0,
+            gps_outages_s: vec![],
+            spin_steps: vec![],
+            ..Self::high_dynamic()
+        }
+    }
+
+    /// A built-in scenario by name, or a TOML file.
+    pub fn by_name(name: &str) -> Result<Self, SimError> {
+        match name {
+            "high-dynamic" => Ok(Self::high_dynamic()),
+            "low-dynamic" => Ok(Self::low_dynamic()),
+            path if path.ends_with(".toml") => {
+                let text = std::fs::read_to_string(path).map_err(|e| SimError::File {
+                    path: path.into(),
+                    message: e.to_string(),
+                })?;
+                toml::from_str(&text).map_err(|e| SimError::File {
+                    path: path.into(),
+                    message: e.to_string(),
+                })
+            }
+            other => Err(SimError::UnknownScenario(other.into())),
+        }
+    }
+
+    pub fn validate(&self) -> Result<(), SimError> {
+        let bad = |field, message: &str| {
+            Err(SimError::Invalid {
+                field,
+                message: message.into(),
+            })
+        };
+        if !(self.imu_rate_hz >= 10.0 && self.imu_rate_hz <= 2000.0) {
+            return bad("imu_rate_hz", "expected 10 to 2000 Hz");
+        }
+        if !(self.gps_rate_hz > 0.0 && self.gps_rate_hz <= self.imu_rate_hz) {
+            return bad("gps_rate_hz", "expected 0 < GPS rate ≤ IMU rate");
+        }
+        if !(self.duration_s > 0.0 && self.duration_s <= 36_000.0) {
+            return bad("duration_s", "expected 0 to 36000 s");
+        }
+        crate::config::parse_date(&self.date).map_err(|_| SimError::Invalid {
+            field: "date",
+            message: "expected YYYY-MM-DD".into(),
+        })?;
+        Ok(())
+    }
+}
+
+/// xoshiro256** seeded by splitmix64: deterministic across platforms and versions.
+#[derive(Debug, Clone)]
+pub struct Rng {
+    s: [u64; 4],
+    spare: Option<f64>,
+}
+
+impl Rng {
+    pub fn new(seed: u64) -> Self {
+        let mut z = seed;
+        let mut next = || {
+            z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+            let mut x = z;
+            x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            x ^ (x >> 31)
+        };
+        Self {
+            s: [next(), next(), next(), next()],
+            spare: None,
+        }
+    }
+    pub fn next_u64(&mut self) -> u64 {
+        let result = self.s[1].wrapping_mul(5).rotate_left(7).wrapping_mul(9);
+        let t = self.s[1] << 17;
+        self.s[2] ^= self.s[0];
+        self.s[3] ^= self.s[1];
+        self.s[1] ^= self.s[2];
+        self.s[0] ^= self.s[3];
+        self.s[2] ^= t;
+        self.s[3] = self.s[3].rotate_left(45);
+        result
+    }
+    /// Uniform in (0, 1).
+    pub fn uniform(&mut self) -> f64 {
+        ((self.next_u64() >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+    }
+    /// Standard normal (Box–Muller).
+    pub fn normal(&mut self) -> f64 {
+        if let Some(v) = self.spare.take() {
+            return v;
+        }
+        let (u1, u2) = (self.uniform(), self.uniform());
+        let r = (-2.0 * u1.ln()).sqrt();
+        let (s, c) = (2.0 * PI * u2).sin_cos();
+        self.spare = Some(r * s);
+        r * c
+    }
+    pub fn normal3(&mut self, sigma: f64) -> Vec3 {
+        Vec3::new(
+            self.normal() * sigma,
+            self.normal() * sigma,
+            self.normal() * sigma,
+        )
+    }
+}
+
+/// Quintic smooth step: 0 before 0, 1 after 1, C² in between.
+fn smooth(x: f64) -> f64 {
+    let x = x.clamp(0.0, 1.0);
+    x * x * x * (10.0 + x * (-15.0 + 6.0 * x))
+}
+
+/// ∫₀ˣ smooth(u) du.
+fn smooth_integral(x: f64) -> f64 {
+    if x <= 0.0 {
+        0.0
+    } else if x >= 1.0 {
+        0.5 + (x - 1.0)
+    } else {
+        x.powi(4) * (2.5 + x * (-3.0 + x))
+    }
+}
+
+/// A sum of smooth steps: value(t) = v0 + Σ Δᵢ·smooth((t − tᵢ)/dᵢ).
+#[derive(Debug, Clone)]
+struct Steps {
+    v0: f64,
+    steps: Vec<(f64, f64, f64)>,
+}
+
+impl Steps {
+    fn value(&self, t: f64) -> f64 {
+        self.v0
+            + self
+                .steps
+                .iter()
+                .map(|&(t0, d, dv)| dv * smooth((t - t0) / d))
+                .sum::<f64>()
+    }
+    fn integral(&self, t: f64) -> f64 {
+        self.v0 * t
+            + self
+                .steps
+                .iter()
+                .map(|&(t0, d, dv)| dv * d * smooth_integral((t - t0) / d))
+                .sum::<f64>()
+    }
+}
+
+/// The truth trajectory.
+struct Truth {
+    kind: MotionKind,
+    speed: Steps,
+    course: Steps,
+    grade: Steps,
+    spin_rate: Steps,
+}
+
+impl Truth {
+    fn new(sc: &Scenario) -> Self {
+        let mut prev = 0.0;
+        let spin = sc
+            .spin_steps
+            .iter()
+            .map(|&[t, r]| {
+                let d = r.to_radians() - prev;
+                prev = r.to_radians();
+                (t, sc.spin_ramp_s.max(0.01), d)
+            })
+            .collect();
+        Self {
+            kind: sc.motion,
+            // Drive off at 2 s, 14 m/s; slow for the turns; speed up again.
+            speed: Steps {
+                v0: 0.0,
+                steps: vec![
+                    (2.0, 6.0, 14.0),
+                    (18.0, 3.0, -5.0),
+                    (30.0, 4.0, 6.0),
+                    (58.0, 3.0, -6.0),
+                    (70.0, 5.0, 4.0),
+                ],
+            },
+            // Turns (course changes, deg → rad).
+            course: Steps {
+                v0: 30f64.to_radians(),
+                steps: vec![
+                    (8.3, 2.5, 20f64.to_radians()),
+                    (20.0, 6.0, 90f64.to_radians()),
+                    (25.0, 3.0, -25f64.to_radians()),
+                    (30.0, 3.0, 35f64.to_radians()),
+                    (52.0, 6.0, -90f64.to_radians()),
+                    (75.0, 8.0, 120f64.to_radians()),
+                ],
+            },
+            // Overpass: up a 6 % ramp, over, and down.
+            grade: Steps {
+                v0: 0.0,
+                steps: vec![
+                    (36.0, 3.0, 4f64.to_radians()),
+                    (41.0, 3.0, -8f64.to_radians()),
+                    (46.0, 3.0, 4f64.to_radians()),
+                ],
+            },
+            spin_rate: Steps {
+                v0: 0.0,
+                steps: spin,
+            },
+        }
+    }
+
+    /// NED velocity of the vehicle, m/s.
+    fn velocity(&self, t: f64) -> Vec3 {
+        match self.kind {
+            MotionKind::TableOnCar => {
+                let v = self.speed.value(t);
+                let (chi, gam) = (self.course.value(t), self.grade.value(t));
+                Vec3::new(
+                    v * chi.cos() * gam.cos(),
+                    v * chi.sin() * gam.cos(),
+                    -v * gam.sin(),
+                )
+            }
+            MotionKind::HandHeld => {
+                // Hand motion: a few centimetres at about 1 Hz.
+                let w1 = 2.0 * PI * 0.9;
+                let w2 = 2.0 * PI * 1.3;
+                Vec3::new(
+                    0.05 * w1 * (w1 * t).cos(),
+                    0.04 * w2 * (w2 * t + 1.0).cos(),
+                    0.03 * w1 * (w1 * t + 2.0).cos(),
+                )
+            }
+        }
+    }
+
+    /// q_ned_from_body.
+    fn attitude(&self, t: f64) -> Quat {
+        match self.kind {
+            MotionKind::TableOnCar => {
+                let v = self.speed.value(t);
+                let dt = 1e-3;
+                let yaw_rate = (self.course.value(t + dt) - self.course.value(t - dt)) / (2.0 * dt);
+                let accel = (self.speed.value(t + dt) - self.speed.value(t - dt)) / (2.0 * dt);
+                // Sideslip grows with lateral acceleration; body roll and pitch from suspension.
+                let lat_acc = v * yaw_rate;
+                let sideslip = (-0.006 * lat_acc).clamp(-0.08, 0.08);
+                let car_roll = 0.008 * lat_acc;
+                let car_pitch = self.grade.value(t) - 0.006 * accel;
+                let car = quat_from_euler_zyx(car_roll, car_pitch, self.course.value(t) + sideslip);
+                let spin = Quat::from_axis_angle(&Vec3::x_axis(), self.spin_rate.integral(t));
+                car * spin
+            }
+            MotionKind::HandHeld => {
+                let roll = 30f64.to_radians() * (2.0 * PI * 0.07 * t).sin()
+                    + 10f64.to_radians() * (2.0 * PI * 0.23 * t).sin();
+                let pitch = 20f64.to_radians() * (2.0 * PI * 0.05 * t + 0.5).sin()
+                    + 5f64.to_radians() * (2.0 * PI * 0.31 * t).sin();
+                let yaw = 40f64.to_radians() + 90f64.to_radians() * (2.0 * PI * 0.02 * t).sin();
+                quat_from_euler_zyx(roll, pitch, yaw)
+            }
+        }
+    }
+
+    /// Body rate with respect to NED, body axes (central difference).
+    fn rate_nb(&self, t: f64) -> Vec3 {
+        let h = 1e-5;
+        rotvec_between(&self.attitude(t - h), &self.attitude(t + h)) / (2.0 * h)
+    }
+}
+
+/// Sensor error values drawn for one run.
+struct DrawnErrors {
+    gyro_bias: Vec3,
+    gyro_s: Matrix3<f64>,
+    acc_bias: Vec3,
+    acc_ma_sa_inv: Matrix3<f64>,
+    mag_hard: Vec3,
+    mag_soft: Matrix3<f64>,
+}
+
+fn draw_errors(e: &SensorErrors, rng: &mut Rng) -> DrawnErrors {
+    let d2r = PI / 180.0;
+    let gyro_bias = e
+        .gyro_bias_deg_s
+        .map(|b| Vec3::from(b) * d2r)
+        .unwrap_or_else(|| rng.normal3(e.gyro_bias_sigma_deg_s * d2r));
+    let scale = e
+        .gyro_scale
+        .map(Vec3::from)
+        .unwrap_or_else(|| Vec3::repeat(1.0) + rng.normal3(e.gyro_scale_sigma));
+    let mut gyro_s = Matrix3::from_diagonal(&scale);
+    for r in 0..3 {
+        for c in 0..3 {
+            if r != c {
+                gyro_s[(r, c)] = rng.normal() * e.gyro_misalignment_sigma_deg * d2r;
+            }
+        }
+    }
+    let acc_bias = rng.normal3(e.accel_bias_sigma_m_s2);
+    let acc_scale = Vec3::repeat(1.0) + rng.normal3(e.accel_scale_sigma);
+    let z = rng.normal3(e.accel_nonorthogonality_sigma_deg * d2r);
+    let m_a = Matrix3::new(1.0, 0.0, 0.0, z.x, 1.0, 0.0, z.y, z.z, 1.0);
+    let acc_ma_sa_inv = (m_a * Matrix3::from_diagonal(&acc_scale))
+        .try_inverse()
+        .unwrap_or_else(Matrix3::identity);
+    let mag_hard = rng.normal3(e.mag_hard_iron_sigma_ut);
+    let mut mag_soft = Matrix3::identity();
+    for r in 0..3 {
+        for c in r..3 {
+            let v = rng.normal() * e.mag_soft_iron_sigma;
+            mag_soft[(r, c)] += v;
+            if r != c {
+                mag_soft[(c, r)] += v;
+            }
+        }
+    }
+    DrawnErrors {
+        gyro_bias,
+        gyro_s,
+        acc_bias,
+        acc_ma_sa_inv,
+        mag_hard,
+        mag_soft,
+    }
+}
+
+/// The simulated run: rows for the CSV and the calibration that would undo the drawn errors.
+pub struct SimRun {
+    pub rows: Vec<TruthRow>,
+    /// The exact inverse of the drawn deterministic errors (for calibration tests).
+    pub true_calibration: Calibration,
+}
+
+/// Runs a scenario with a seed. `progress` is called with the fraction done.
+pub fn simulate(
+    sc: &Scenario,
+    seed: u64,
+    mut progress: impl FnMut(f64),
+) -> Result<SimRun, SimError> {
+    sc.validate()?;
+    let mut rng = Rng::new(seed);
+    let e = &sc.sensor;
+    let drawn = draw_errors(e, &mut rng);
+    let truth = Truth::new(sc);
+    let date = crate::config::parse_date(&sc.date).unwrap_or((2026, 182));
+    let m_ned = crate::wmm::field_ned_ut(sc.start_lat_deg, sc.start_lon_deg, sc.start_alt_m, date)
+        .map(Vec3::from)
+        .unwrap_or_else(|| Vec3::new(25.0, -4.0, 45.0));
+    let dt = 1.0 / sc.imu_rate_hz;
+    let n = (sc.duration_s * sc.imu_rate_hz).round() as usize + 1;
+    let gps_every = (sc.imu_rate_hz / sc.gps_rate_hz).round().max(1.0) as usize;
+    let d2r = PI / 180.0;
+    let gyro_sigma = e.gyro_noise_density_deg_s_sqrt_hz * d2r * sc.imu_rate_hz.sqrt();
+    let acc_sigma = e.accel_noise_density_m_s2_sqrt_hz * sc.imu_rate_hz.sqrt();
+    let drift_phi = (-dt / e.gyro_drift_tau_s.max(1e-3)).exp();
+    let drift_drive = e.gyro_drift_sigma_deg_s * d2r * (1.0 - drift_phi * drift_phi).sqrt();
+    let mut drift = rng.normal3(e.gyro_drift_sigma_deg_s * d2r);
+    let vib_phase = rng.uniform() * 2.0 * PI;
+    let lever = Vec3::from(e.lever_arm_m);
+    // Position by integration of the truth velocity (midpoint, 10 substeps per sample).
+    let (mut lat, mut lon, mut alt) = (
+        sc.start_lat_deg.to_radians(),
+        sc.start_lon_deg.to_radians(),
+        sc.start_alt_m,
+    );
+    let mut history: Vec<(f64, f64, f64, f64)> = Vec::with_capacity(n); // t, lat, lon, alt
+    let mut rows = Vec::with_capacity(n);
+    let mut prev_q = truth.attitude(-dt);
+    let mut t_prev = 0.0;
+    for k in 0..n {
+        let t = k as f64 * dt;
+        let sub = 10;
+        for j in 0..sub {
+            let tm = t_prev + (t - t_prev) * (j as f64 + 0.5) / sub as f64;
+            let v = truth.velocity(tm);
+            let (dlat, dlon) = lat_lon_rates(lat, alt, &v);
+            let h = (t - t_prev) / sub as f64;
+            lat += dlat * h;
+            lon += dlon * h;
+            alt -= v.z * h;
+        }
+        t_prev = t;
+        history.push((t, lat, lon, alt));
+        let q = truth.attitude(t);
+        let v = truth.velocity(t);
+        let hv = 1e-4;
+        let a_ned = (truth.velocity(t + hv) - truth.velocity(t - hv)) / (2.0 * hv);
+        let w_ie = earth_rate_ned(lat);
+        let w_en = transport_rate_ned(lat, alt, &v);
+        let g_ned = Vec3::new(0.0, 0.0, gravity_m_s2(lat, alt));
+        // (26): f^n = V̇ + (2ω_ie + ω_en) × V − g.
+        let f_ned = a_ned + (2.0 * w_ie + w_en).cross(&v) - g_ned;
+        let w_nb = match e.gyro_output {
+            GyroOutput::Instantaneous => truth.rate_nb(t),
+            GyroOutput::IntervalAverage => rotvec_between(&prev_q, &q) / dt,
+        };
+        prev_q = q;
+        // (14): the gyro measures ω_ib = ω_nb + C_n^b ω_in.
+        let w_ib = w_nb + q.inverse() * (w_ie + w_en);
+        let f_body = q.inverse() * f_ned
+            + rng.normal3(e.vibration_accel_m_s2)
+            + Vec3::new(0.0, 1.0, 1.0)
+                * e.vibration_sine_m_s2
+                * (2.0 * PI * e.vibration_freq_hz * t + vib_phase).sin();
+        let m_body = q.inverse() * m_ned;
+        drift = drift * drift_phi + rng.normal3(drift_drive);
+        // Forward models: ω̃ = S_g ω + b_g (1)–(2), f̃ = (M_a S_a)⁻¹ f + b_a (3)–(4), m̃ = C_e m + ε (6).
+        let gyr = drawn.gyro_s * (w_ib + rng.normal3(e.vibration_rate_deg_s * d2r))
+            + drawn.gyro_bias
+            + drift
+            + rng.normal3(gyro_sigma);
+        let acc = drawn.acc_ma_sa_inv * f_body + drawn.acc_bias + rng.normal3(acc_sigma);
+        let mag = drawn.mag_soft * m_body + drawn.mag_hard + rng.normal3(e.mag_noise_ut);
+        let gps = if k % gps_every == 0 {
+            let in_outage = sc.gps_outages_s.iter().any(|w| t >= w[0] && t < w[1]);
+            if in_outage {
+                Some(GpsEpoch::NoFix)
+            } else {
+                let td = (t - e.gps_latency_s).max(0.0);
+                let idx = ((td / dt).round() as usize).min(history.len() - 1);
+                let (_, la, lo, al) = history[idx];
+                let q_d = truth.attitude(td);
+                let w_d = truth.rate_nb(td);
+                // Antenna velocity: vehicle velocity plus ω × lever arm (vehicle axes ≈ body without spin).
+                let car_q =
+                    q_d * Quat::from_axis_angle(&Vec3::x_axis(), -truth.spin_rate.integral(td));
+                let v_ant = truth.velocity(td) + car_q * w_d.cross(&lever);
+                let p_ant = car_q * lever;
+                let (r_m, r_n) = crate::earth::radii_m(la);
+                let noise_p = rng.normal3(e.gps_position_sigma_m);
+                let noise_v = rng.normal3(e.gps_velocity_sigma_m_s);
+                Some(GpsEpoch::Fix(GpsFix {
+                    lat_deg: (la + (p_ant.x + noise_p.x) / (r_m + al)).to_degrees(),
+                    lon_deg: (lo + (p_ant.y + noise_p.y) / ((r_n + al) * la.cos())).to_degrees(),
+                    alt_m: al - p_ant.z + 2.0 * noise_p.z,
+                    vel_ned_m_s: [
+                        v_ant.x + noise_v.x,
+                        v_ant.y + noise_v.y,
+                        v_ant.z + 1.5 * noise_v.z,
+                    ],
+                }))
+            }
+        } else {
+            None
+        };
+        rows.push(TruthRow {
+            sample: SensorSample {
+                imu: ImuSample {
+                    stamp_ns: s_to_stamp(t),
+                    gyr_body_rad_s: gyr.into(),
+                    acc_body_m_s2: acc.into(),
+                    mag_body_ut: Some(mag.into()),
+                },
+                gps,
+            },
+            q_ned_from_body: q,
+            gyr_true_body_rad_s: Some(w_ib.into()),
+        });
+        if k % 1000 == 0 {
+            progress(k as f64 / n as f64);
+        }
+    }
+    progress(1.0);
+    // The calibration that undoes the drawn errors exactly (drift and noise aside).
+    let mut cal = Calibration::default();
+    cal.gyro.bias_deg_s = (drawn.gyro_bias / d2r).into();
+    cal.gyro.scale_misalignment =
+        std::array::from_fn(|r| std::array::from_fn(|c| drawn.gyro_s[(r, c)]));
+    cal.accel.offset_m_s2 = drawn.acc_bias.into();
+    let ma_sa = drawn
+        .acc_ma_sa_inv
+        .try_inverse()
+        .unwrap_or_else(Matrix3::identity);
+    cal.accel.scale = [ma_sa[(0, 0)], ma_sa[(1, 1)], ma_sa[(2, 2)]];
+    cal.accel.nonorthogonality = [
+        ma_sa[(1, 0)] / ma_sa[(0, 0)],
+        ma_sa[(2, 0)] / ma_sa[(0, 0)],
+        ma_sa[(2, 1)] / ma_sa[(1, 1)],
+    ];
+    cal.mag.hard_iron_ut = drawn.mag_hard.into();
+    cal.mag.soft_iron = std::array::from_fn(|r| std::array::from_fn(|c| drawn.mag_soft[(r, c)]));
+    Ok(SimRun {
+        rows,
+        true_calibration: cal,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn same_seed_same_data_other_seed_other_data() {
+        let mut sc = Scenario::high_dynamic();
+        sc.duration_s = 2.0;
+        let a = simulate(&sc, 1, |_| {}).expect("sim");
+        let b = simulate(&sc, 1, |_| {}).expect("sim");
+        let c = simulate(&sc, 2, |_| {}).expect("sim");
+        assert_eq!(a.rows[150].sample, b.rows[150].sample);
+        assert_ne!(a.rows[150].sample, c.rows[150].sample);
+    }
+
+    #[test]
+    fn smooth_integral_matches_numeric() {
+        let n = 10_000;
+        let x = 1.7;
+        let numeric: f64 = (0..n)
+            .map(|i| smooth((i as f64 + 0.5) * x / n as f64) * x / n as f64)
+            .sum();
+        assert!((numeric - smooth_integral(x)).abs() < 1e-8);
+    }
+
+    #[test]
+    fn spin_reaches_1080_deg_s_and_gps_drops_out() {
+        let run = simulate(&Scenario::high_dynamic(), 3, |_| {}).expect("sim");
+        let at = |t: f64| &run.rows[(t * 100.0) as usize];
+        let roll_rate = at(60.0).gyr_true_body_rad_s.expect("truth")[0].to_degrees();
+        assert!((roll_rate - 1080.0).abs() < 5.0, "{roll_rate}");
+        assert_eq!(at(45.0).sample.gps, Some(GpsEpoch::NoFix));
+        assert!(matches!(at(30.0).sample.gps, Some(GpsEpoch::Fix(_))));
+    }
+}

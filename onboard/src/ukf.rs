@@ -1,0 +1,482 @@
+//! The unscented Kalman filter core, (27)–(38), with the adaptive scale factor hooks of
+//! (48)–(52).
+//!
+//! Generic over a state that lives on a manifold (`S: Manifold<D>`, D its tangent dimension), an
+//! additive-free process noise of dimension NQ that enters the process model (the augmented
+//! state of (37)–(38), NA = D + NQ), and NS = 2·NA + 1 sigma points. Everything is fixed-size:
+//! no step allocates. The innovation, its predicted covariance and the gain are returned from
+//! [`UkfCore::update`] so that the caller can monitor filter health (NIS) and adapt.
+
+use nalgebra::{Cholesky, SMatrix, SVector};
+use serde::{Deserialize, Serialize};
+
+/// A state with a box-plus / box-minus pair (Euclidean vectors, or quaternion + vector).
+pub trait Manifold<const D: usize>: Copy {
+    /// `self ⊞ delta`.
+    fn boxplus(&self, delta: &SVector<f64, D>) -> Self;
+    /// `self ⊟ origin`: the tangent vector at `origin` that reaches `self`.
+    fn boxminus(&self, origin: &Self) -> SVector<f64, D>;
+}
+
+impl<const D: usize> Manifold<D> for SVector<f64, D> {
+    fn boxplus(&self, delta: &SVector<f64, D>) -> Self {
+        self + delta
+    }
+    fn boxminus(&self, origin: &Self) -> SVector<f64, D> {
+        self - origin
+    }
+}
+
+/// Sigma-point parameters of (28)–(29).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct UkfParams {
+    /// Spread of the sigma points (the paper: 0.001 for strongly nonlinear systems).
+    pub alpha: f64,
+    /// Prior-distribution parameter (2 for Gaussians).
+    pub beta: f64,
+    /// Secondary scaling; `None` is the paper's κ = 3 − n.
+    pub kappa: Option<f64>,
+}
+
+impl Default for UkfParams {
+    fn default() -> Self {
+        Self {
+            alpha: 1e-3,
+            beta: 2.0,
+            kappa: None,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum UkfError {
+    #[error("UKF parameters give n + λ = {0} ≤ 0; choose a larger alpha or kappa")]
+    BadParams(f64),
+    #[error("innovation covariance is not positive definite; update skipped")]
+    InnovationNotPd,
+    #[error("non-finite value in the update; update skipped")]
+    NonFinite,
+    #[error("normalised innovation squared {0:.1} above the gate; update skipped")]
+    Outlier(f64),
+}
+
+/// Counters of the numerical safety net (reported, never a panic).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct UkfHealth {
+    /// Cholesky factorisations that needed jitter on the diagonal to succeed.
+    pub cholesky_repairs: u64,
+    /// Covariances that could not be repaired and were reset to the initial covariance.
+    pub covariance_resets: u64,
+    /// Updates skipped because of a non-PD innovation covariance or non-finite numbers.
+    pub skipped_updates: u64,
+}
+
+/// What one measurement update did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Innovation<const M: usize, const D: usize> {
+    /// ε_k = z_k − ẑ_k|k−1 (39).
+    pub residual: SVector<f64, M>,
+    /// Innovation covariance used in the gain (48).
+    pub covariance: SMatrix<f64, M, M>,
+    /// Normalised innovation squared εᵀ S⁻¹ ε.
+    pub nis: f64,
+    /// Adaptive scale factor μ_k used (1 = plain UKF).
+    pub mu: f64,
+    /// State correction δx = K ε (56).
+    pub correction: SVector<f64, D>,
+}
+
+/// Lower Cholesky factor with a repair path: symmetrise, then add growing jitter.
+pub fn robust_cholesky<const N: usize>(
+    m: &SMatrix<f64, N, N>,
+    health: &mut UkfHealth,
+) -> Option<SMatrix<f64, N, N>> {
+    if !m.iter().all(|v| v.is_finite()) {
+        return None;
+    }
+    let sym = (m + m.transpose()) * 0.5;
+    if let Some(c) = Cholesky::new(sym) {
+        return Some(c.l());
+    }
+    let scale = (sym.trace().abs() / N as f64).max(1e-30);
+    let mut jitter = 1e-12 * scale;
+    for _ in 0..8 {
+        let mut trial = sym;
+        for i in 0..N {
+            trial[(i, i)] += jitter;
+        }
+        if let Some(c) = Cholesky::new(trial) {
+            health.cholesky_repairs += 1;
+            return Some(c.l());
+        }
+        jitter *= 100.0;
+    }
+    None
+}
+
+/// The UKF state, covariance and the preallocated sigma points.
+#[derive(Debug, Clone)]
+pub struct UkfCore<
+    S: Manifold<D>,
+    const D: usize,
+    const NQ: usize,
+    const NA: usize,
+    const NS: usize,
+> {
+    /// State estimate x̂.
+    pub x: S,
+    /// Covariance P (tangent space at x̂).
+    pub p: SMatrix<f64, D, D>,
+    /// Covariance to fall back to when P cannot be repaired.
+    pub p_reset: SMatrix<f64, D, D>,
+    pub health: UkfHealth,
+    gamma: f64,
+    wm: [f64; NS],
+    wc: [f64; NS],
+    sigma: [S; NS],
+    dev: [SVector<f64, D>; NS],
+    sigma_valid: bool,
+}
+
+impl<S: Manifold<D>, const D: usize, const NQ: usize, const NA: usize, const NS: usize>
+    UkfCore<S, D, NQ, NA, NS>
+{
+    /// A filter at `x0` with covariance `p0`.
+    pub fn new(x0: S, p0: SMatrix<f64, D, D>, params: &UkfParams) -> Result<Self, UkfError> {
+        const {
+            assert!(
+                NA == D + NQ && NS == 2 * NA + 1,
+                "NA must be D + NQ and NS = 2 NA + 1"
+            )
+        };
+        let n = NA as f64;
+        let kappa = params.kappa.unwrap_or(3.0 - n);
+        // (29): λ = α²(n + κ) − n.
+        let lambda = params.alpha * params.alpha * (n + kappa) - n;
+        let n_lambda = n + lambda;
+        if n_lambda <= 0.0 || !n_lambda.is_finite() {
+            return Err(UkfError::BadParams(n_lambda));
+        }
+        let mut wm = [1.0 / (2.0 * n_lambda); NS];
+        let mut wc = wm;
+        // (29) prints λ/(2(n+λ)) for i ≠ 0; the unscented transform of [25] uses 1/(2(n+λ)),
+        // which is what makes the weights sum to one.
+        wm[0] = lambda / n_lambda;
+        wc[0] = lambda / n_lambda + 1.0 - params.alpha * params.alpha + params.beta;
+        Ok(Self {
+            x: x0,
+            p: p0,
+            p_reset: p0,
+            health: UkfHealth::default(),
+            gamma: n_lambda.sqrt(),
+            wm,
+            wc,
+            sigma: [x0; NS],
+            dev: [SVector::zeros(); NS],
+            sigma_valid: false,
+        })
+    }
+
+    fn factor_p(&mut self) -> SMatrix<f64, D, D> {
+        match robust_cholesky(&self.p, &mut self.health) {
+            Some(l) => l,
+            None => {
+                self.health.covariance_resets += 1;
+                self.p = self.p_reset;
+                robust_cholesky(&self.p_reset, &mut self.health).unwrap_or_else(SMatrix::identity)
+            }
+        }
+    }
+
+    /// Time update (30) with the augmented noise of (37)–(38): `f(x, w)` is the process model,
+    /// `q_sqrt` a square root of the process-noise covariance Q_k (lower triangular, L Lᵀ = Q).
+    pub fn predict(
+        &mut self,
+        q_sqrt: &SMatrix<f64, NQ, NQ>,
+        mut f: impl FnMut(&S, &SVector<f64, NQ>) -> S,
+    ) {
+        let l = self.factor_p();
+        let g = self.gamma;
+        let zero_w = SVector::<f64, NQ>::zeros();
+        self.sigma[0] = f(&self.x, &zero_w);
+        // (28): x ± (√((n+λ)P))_i, over the augmented columns.
+        for j in 0..NA {
+            let (plus, minus) = if j < D {
+                let col: SVector<f64, D> = l.column(j) * g;
+                (
+                    f(&self.x.boxplus(&col), &zero_w),
+                    f(&self.x.boxplus(&(-col)), &zero_w),
+                )
+            } else {
+                let col: SVector<f64, NQ> = q_sqrt.column(j - D) * g;
+                (f(&self.x, &col), f(&self.x, &(-col)))
+            };
+            self.sigma[1 + j] = plus;
+            self.sigma[1 + NA + j] = minus;
+        }
+        self.recompute_mean_and_covariance();
+    }
+
+    fn recompute_mean_and_covariance(&mut self) {
+        let origin = self.sigma[0];
+        let mut mean_delta = SVector::<f64, D>::zeros();
+        for i in 1..NS {
+            mean_delta += self.sigma[i].boxminus(&origin) * self.wm[i];
+        }
+        let mean = origin.boxplus(&mean_delta);
+        let mut p = SMatrix::<f64, D, D>::zeros();
+        for i in 0..NS {
+            let d = self.sigma[i].boxminus(&mean);
+            p += d * d.transpose() * self.wc[i];
+            self.dev[i] = d;
+        }
+        if mean_delta.iter().all(|v| v.is_finite()) && p.iter().all(|v| v.is_finite()) {
+            self.x = mean;
+            self.p = (p + p.transpose()) * 0.5;
+            self.sigma_valid = true;
+        } else {
+            self.health.covariance_resets += 1;
+            self.p = self.p_reset;
+            self.sigma_valid = false;
+        }
+    }
+
+    /// Sigma points about the current estimate (after an update, or before the first predict).
+    fn redraw_sigma(&mut self) {
+        let l = self.factor_p();
+        let g = self.gamma;
+        self.sigma[0] = self.x;
+        for j in 0..NA {
+            let (plus, minus) = if j < D {
+                let col: SVector<f64, D> = l.column(j) * g;
+                (self.x.boxplus(&col), self.x.boxplus(&(-col)))
+            } else {
+                (self.x, self.x)
+            };
+            self.sigma[1 + j] = plus;
+            self.sigma[1 + NA + j] = minus;
+        }
+        for i in 0..NS {
+            self.dev[i] = self.sigma[i].boxminus(&self.x);
+        }
+        self.sigma_valid = true;
+    }
+
+    /// Measurement update (31)–(36), with the adaptive scale factor of (48)–(52).
+    ///
+    /// - `h`: measurement model on a sigma point;
+    /// - `residual(a, b)`: a − b in measurement space (wraps angles);
+    /// - `mu_of(P_zz without R, R, ε)`: returns μ_k ∈ (0, 1]; 1 gives the plain UKF (34)–(36);
+    /// - `gain_mask`: each row of K is multiplied by its entry (1 keeps, 0 freezes that state);
+    /// - `nis_gate`: an innovation whose NIS (with μ = 1) exceeds it is not applied
+    ///   (`f64::INFINITY`: no gate).
+    #[allow(clippy::too_many_arguments)]
+    pub fn update<const M: usize>(
+        &mut self,
+        z: &SVector<f64, M>,
+        r: &SMatrix<f64, M, M>,
+        nis_gate: f64,
+        mut h: impl FnMut(&S) -> SVector<f64, M>,
+        residual: impl Fn(&SVector<f64, M>, &SVector<f64, M>) -> SVector<f64, M>,
+        mu_of: impl FnOnce(&SMatrix<f64, M, M>, &SMatrix<f64, M, M>, &SVector<f64, M>) -> f64,
+        gain_mask: Option<&SVector<f64, D>>,
+    ) -> Result<Innovation<M, D>, UkfError> {
+        if !self.sigma_valid {
+            self.redraw_sigma();
+        }
+        // (31)–(32): predicted measurements and their mean (taken about the centre point so
+        // that wrapped angles average correctly).
+        let mut zs = [SVector::<f64, M>::zeros(); NS];
+        for (zi, si) in zs.iter_mut().zip(self.sigma.iter()) {
+            *zi = h(si);
+        }
+        let z0 = zs[0];
+        let mut z_hat = z0;
+        for i in 1..NS {
+            z_hat += residual(&zs[i], &z0) * self.wm[i];
+        }
+        // (33) without R, and the cross covariance.
+        let mut pzz = SMatrix::<f64, M, M>::zeros();
+        let mut pxz = SMatrix::<f64, D, M>::zeros();
+        for i in 0..NS {
+            let dz = residual(&zs[i], &z_hat);
+            pzz += dz * dz.transpose() * self.wc[i];
+            pxz += self.dev[i] * dz.transpose() * self.wc[i];
+        }
+        // (39)
+        let eps = residual(z, &z_hat);
+        if !eps.iter().all(|v| v.is_finite()) || !pzz.iter().all(|v| v.is_finite()) {
+            self.health.skipped_updates += 1;
+            return Err(UkfError::NonFinite);
+        }
+        if nis_gate.is_finite() {
+            let s1 = pzz + r;
+            if let Some(c1) = Cholesky::new((s1 + s1.transpose()) * 0.5) {
+                let nis1 = eps.dot(&c1.solve(&eps));
+                if nis1 > nis_gate {
+                    return Err(UkfError::Outlier(nis1));
+                }
+            }
+        }
+        let mu = mu_of(&pzz, r, &eps).clamp(1e-6, 1.0);
+        // (48)–(49)
+        let s = pzz / mu + r;
+        let pxz = pxz / mu;
+        let Some(chol) = Cholesky::new((s + s.transpose()) * 0.5) else {
+            self.health.skipped_updates += 1;
+            return Err(UkfError::InnovationNotPd);
+        };
+        // (50): K = P_xz S⁻¹  ⇔  S Kᵀ = P_xzᵀ.
+        let mut k: SMatrix<f64, D, M> = chol.solve(&pxz.transpose()).transpose();
+        if let Some(mask) = gain_mask {
+            for row in 0..D {
+                for col in 0..M {
+                    k[(row, col)] *= mask[row];
+                }
+            }
+        }
+        let dx = k * eps;
+        let nis = eps.dot(&chol.solve(&eps));
+        // (51)–(52)
+        let p_new = self.p / mu - k * s * k.transpose();
+        if !dx.iter().all(|v| v.is_finite()) || !p_new.iter().all(|v| v.is_finite()) {
+            self.health.skipped_updates += 1;
+            return Err(UkfError::NonFinite);
+        }
+        self.x = self.x.boxplus(&dx);
+        self.p = (p_new + p_new.transpose()) * 0.5;
+        self.sigma_valid = false;
+        Ok(Innovation {
+            residual: eps,
+            covariance: s,
+            nis,
+            mu,
+            correction: dx,
+        })
+    }
+
+    /// Applies an external state correction δx (the RBF output during a GPS outage).
+    pub fn apply_correction(&mut self, dx: &SVector<f64, D>) {
+        if dx.iter().all(|v| v.is_finite()) {
+            self.x = self.x.boxplus(dx);
+            self.sigma_valid = false;
+        }
+    }
+
+    /// Adds `q` to the covariance (used to grow P over a gap in the data).
+    pub fn inflate(&mut self, q: &SMatrix<f64, D, D>) {
+        self.p += q;
+        self.sigma_valid = false;
+    }
+
+    /// Replaces the state (and invalidates the sigma points).
+    pub fn set_state(&mut self, x: S) {
+        self.x = x;
+        self.sigma_valid = false;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Matrix2, Matrix4, Vector2, Vector4};
+
+    /// A plain linear Kalman filter, the oracle.
+    fn kf_step(
+        x: &mut Vector4<f64>,
+        p: &mut Matrix4<f64>,
+        a: &Matrix4<f64>,
+        q: &Matrix4<f64>,
+        h: &SMatrix<f64, 2, 4>,
+        r: &Matrix2<f64>,
+        z: &Vector2<f64>,
+    ) {
+        *x = a * *x;
+        *p = a * *p * a.transpose() + q;
+        let s = h * *p * h.transpose() + r;
+        let k = *p * h.transpose() * s.try_inverse().expect("S invertible");
+        *x += k * (z - h * *x);
+        *p -= k * s * k.transpose();
+    }
+
+    fn check_linear_equivalence(params: UkfParams) {
+        // A constant-velocity model in 2D: state [px, py, vx, vy].
+        let dt = 0.1;
+        let a = Matrix4::new(
+            1.0, 0.0, dt, 0.0, 0.0, 1.0, 0.0, dt, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0,
+        );
+        let q = Matrix4::from_diagonal(&Vector4::new(0.01, 0.02, 0.1, 0.05));
+        let q_sqrt = Cholesky::new(q).expect("Q PD").l();
+        let h = SMatrix::<f64, 2, 4>::new(1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0);
+        let r = Matrix2::new(0.5, 0.1, 0.1, 0.3);
+        let x0 = Vector4::new(1.0, -2.0, 0.5, 0.3);
+        let p0 = Matrix4::from_diagonal(&Vector4::new(1.0, 2.0, 0.5, 0.5));
+        let mut ukf = UkfCore::<Vector4<f64>, 4, 4, 8, 17>::new(x0, p0, &params).expect("params");
+        let (mut x, mut p) = (x0, p0);
+        let mut seed = 12345u64;
+        let mut noise = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((seed >> 11) as f64 / (1u64 << 53) as f64) - 0.5
+        };
+        for k in 0..200 {
+            // A bounded trajectory: with α = 10⁻³ the sigma points sit 10⁻³ σ from the mean, so the
+            // agreement is relative to the state's size (≈1 here).
+            let z = Vector2::new(
+                (0.1 * k as f64).sin() + noise(),
+                -(0.07 * k as f64).cos() + noise(),
+            );
+            ukf.predict(&q_sqrt, |s, w| a * s + w);
+            ukf.update(
+                &z,
+                &r,
+                f64::INFINITY,
+                |s| h * s,
+                |a, b| a - b,
+                |_, _, _| 1.0,
+                None,
+            )
+            .expect("update");
+            kf_step(&mut x, &mut p, &a, &q, &h, &r, &z);
+            let dx = (ukf.x - x).abs().max();
+            let dp = (ukf.p - p).abs().max();
+            assert!(
+                dx < 1e-9 && dp < 1e-9,
+                "step {k}: |Δx| = {dx:e}, |ΔP| = {dp:e}"
+            );
+        }
+    }
+
+    #[test]
+    fn linear_gaussian_system_matches_kalman_filter_with_paper_parameters() {
+        check_linear_equivalence(UkfParams::default());
+    }
+
+    #[test]
+    fn linear_gaussian_system_matches_kalman_filter_with_wide_sigma_points() {
+        check_linear_equivalence(UkfParams {
+            alpha: 1.0,
+            beta: 2.0,
+            kappa: Some(0.0),
+        });
+    }
+
+    #[test]
+    fn broken_covariance_is_repaired_or_reset_not_a_panic() {
+        let mut ukf = UkfCore::<Vector2<f64>, 2, 2, 4, 9>::new(
+            Vector2::zeros(),
+            Matrix2::identity(),
+            &UkfParams::default(),
+        )
+        .expect("params");
+        ukf.p = Matrix2::new(1.0, 2.0, 2.0, 1.0); // indefinite
+        ukf.predict(&Matrix2::identity(), |s, w| s + w * 0.1);
+        assert!(ukf.p.iter().all(|v| v.is_finite()));
+        assert!(ukf.health.cholesky_repairs + ukf.health.covariance_resets >= 1);
+        ukf.p[(0, 0)] = f64::NAN;
+        ukf.predict(&Matrix2::identity(), |s, w| s + w * 0.1);
+        assert!(ukf.p.iter().all(|v| v.is_finite()));
+    }
+}

@@ -1,0 +1,76 @@
+//! The `onboard` binary as a user runs it.
+#![allow(clippy::unwrap_used, clippy::expect_used)] // tests: a failed expectation is the failure
+
+use std::process::Command;
+
+fn onboard() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_onboard"))
+}
+
+fn tmp(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("onboard-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("tmp dir");
+    dir.join(name)
+}
+
+#[test]
+fn simulate_then_eval_json_prints_one_object_with_the_paper_windows() {
+    let csv = tmp("hd.csv");
+    let out = onboard()
+        .args([
+            "simulate",
+            "--scenario",
+            "high-dynamic",
+            "--seed",
+            "2",
+            "--out",
+        ])
+        .arg(&csv)
+        .output()
+        .expect("run simulate");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let out = onboard()
+        .arg("eval")
+        .arg(&csv)
+        .args(["--estimator", "aukf-rbf", "--estimator", "ukf", "--json"])
+        .output()
+        .expect("run eval");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stdout = String::from_utf8(out.stdout).expect("utf8");
+    let v: serde_json::Value =
+        serde_json::from_str(stdout.trim()).expect("exactly one JSON object");
+    assert_eq!(v["samples"], 10001);
+    let ests = v["estimators"].as_array().expect("array");
+    assert_eq!(ests.len(), 2);
+    assert_eq!(ests[0]["name"], "aukf-rbf");
+    for w in ["whole", "gps_normal", "gps_outage"] {
+        let rms = ests[0]["windows"][w]["roll_rms_deg"]
+            .as_f64()
+            .expect("number");
+        assert!(rms > 0.0 && rms < 2.0, "{w}: {rms}");
+    }
+    // The outage window of the scenario is 40–50 s at 100 Hz.
+    assert_eq!(ests[0]["windows"]["gps_outage"]["samples"], 1000);
+    assert!(ests[0]["windows"].get("movement").is_none());
+}
+
+#[test]
+fn a_bad_row_is_a_clear_error_naming_file_line_and_column() {
+    let csv = tmp("bad.csv");
+    std::fs::write(&csv, "t_s,gyr_x_rad_s,gyr_y_rad_s,gyr_z_rad_s,acc_x_m_s2,acc_y_m_s2,acc_z_m_s2\n0,0,0,0,0,0,-9.8\n0.01,0,0,0,0,x1,-9.8\n").expect("write");
+    let out = onboard().arg("eval").arg(&csv).output().expect("run eval");
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("bad.csv: line 3, column \"acc_y_m_s2\": expected a number, got \"x1\""),
+        "{err}"
+    );
+}

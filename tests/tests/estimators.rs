@@ -1,0 +1,165 @@
+//! The estimators on simulated data: the paper scenario, bad samples, allocation-free steps.
+#![allow(clippy::unwrap_used, clippy::expect_used)] // tests: a failed expectation is the failure
+
+use onboard::calibration::Calibrator;
+use onboard::config::EstimatorConfig;
+use onboard::csvio::{Recording, parse_csv, write_csv};
+use onboard::eval::evaluate;
+use onboard::sim::{Scenario, simulate};
+use onboard::{ESTIMATOR_NAMES, build_estimator};
+use shared::SensorSample;
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+/// Counts allocations made by the thread that switched counting on (tests run in parallel).
+struct CountingAlloc;
+static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
+thread_local! {
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+}
+
+fn counting() -> bool {
+    COUNTING.try_with(|c| c.get()).unwrap_or(false)
+}
+
+#[allow(unsafe_code)]
+unsafe impl GlobalAlloc for CountingAlloc {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        if counting() {
+            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        }
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        if counting() {
+            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        }
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: CountingAlloc = CountingAlloc;
+
+fn recording(scenario: &Scenario, seed: u64) -> Recording {
+    let run = simulate(scenario, seed, |_| {}).expect("simulate");
+    parse_csv("sim", &write_csv(&run.rows, false)).expect("parse")
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+#[test]
+fn step_allocates_nothing_over_10000_steps() {
+    let rec = recording(&Scenario::high_dynamic(), 1);
+    let cfg = EstimatorConfig::default();
+    for name in ESTIMATOR_NAMES {
+        let mut est = build_estimator(name, &cfg, Calibrator::default()).expect("build");
+        // Warm up outside the count (first sample initialises).
+        est.step(&rec.rows[0].sample).expect("first");
+        ALLOCATIONS.store(0, Ordering::SeqCst);
+        COUNTING.with(|c| c.set(true));
+        for row in rec.rows.iter().skip(1).take(10_000) {
+            let _ = est.step(&row.sample);
+        }
+        COUNTING.with(|c| c.set(false));
+        let n = ALLOCATIONS.load(Ordering::SeqCst);
+        assert_eq!(n, 0, "{name} allocated {n} times in 10 000 steps");
+    }
+}
+
+/// The paper's Section 4.2 on seeds 1–5: median RMS under its Table 3 (whole run) and Table 2
+/// (GPS outage) figures.
+#[test]
+fn paper_scenario_aukf_rbf_beats_the_paper_tables() {
+    let cfg = EstimatorConfig::default();
+    let (mut whole, mut outage) = (vec![vec![]; 3], vec![vec![]; 3]);
+    for seed in 1..=5 {
+        let rec = recording(&Scenario::high_dynamic(), seed);
+        let mut est = build_estimator("aukf-rbf", &cfg, Calibrator::default()).expect("build");
+        let r = evaluate(&rec, est.as_mut(), |_, e| {
+            assert!(e.euler_rad.iter().all(|v| v.is_finite()))
+        });
+        let w = r.windows.whole.expect("whole");
+        let o = r.windows.gps_outage.expect("outage window");
+        for (i, (a, b)) in [
+            (w.roll_rms_deg, o.roll_rms_deg),
+            (w.pitch_rms_deg, o.pitch_rms_deg),
+            (w.yaw_rms_deg, o.yaw_rms_deg),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            whole[i].push(a);
+            outage[i].push(b);
+        }
+    }
+    let paper_whole = [0.4212, 0.3879, 0.4254];
+    let paper_outage = [0.4185, 0.3816, 0.3658];
+    for i in 0..3 {
+        let (mw, mo) = (median(whole[i].clone()), median(outage[i].clone()));
+        assert!(
+            mw <= paper_whole[i],
+            "axis {i}: whole-run median {mw:.3}° > paper {:.3}°",
+            paper_whole[i]
+        );
+        assert!(
+            mo <= paper_outage[i],
+            "axis {i}: outage median {mo:.3}° > paper {:.3}°",
+            paper_outage[i]
+        );
+    }
+}
+
+#[test]
+fn bad_samples_are_rejected_counted_and_leave_the_state_finite() {
+    let mut sc = Scenario::high_dynamic();
+    sc.duration_s = 3.0;
+    let rec = recording(&sc, 7);
+    let cfg = EstimatorConfig::default();
+    for name in ESTIMATOR_NAMES {
+        let mut est = build_estimator(name, &cfg, Calibrator::default()).expect("build");
+        let mut rejected = 0;
+        for (i, row) in rec.rows.iter().enumerate() {
+            let mut s: SensorSample = row.sample;
+            match i {
+                50 => s.imu.gyr_body_rad_s[1] = f64::NAN,
+                60 => s.imu.acc_body_m_s2[2] = f64::INFINITY,
+                70 => s.imu.stamp_ns = rec.rows[60].sample.imu.stamp_ns, // time going backwards
+                _ => {}
+            }
+            if i == 150 {
+                // A 2 s gap: the next sample jumps ahead.
+                s.imu.stamp_ns += 2_000_000_000;
+            }
+            if i > 150 {
+                s.imu.stamp_ns += 2_000_000_000;
+            }
+            if est.step(&s).is_err() {
+                rejected += 1;
+            }
+            let e = est.estimate();
+            assert!(
+                e.q_ned_from_body.coords.iter().all(|v| v.is_finite()),
+                "{name} at {i}"
+            );
+        }
+        let stats = est.stats();
+        assert_eq!(rejected, 4, "{name}: {stats:?}");
+        assert_eq!(
+            (
+                stats.rejected_non_finite,
+                stats.rejected_time,
+                stats.rejected_gap
+            ),
+            (2, 1, 1),
+            "{name}"
+        );
+    }
+}
