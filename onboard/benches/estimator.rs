@@ -22,14 +22,30 @@ fn steps(c: &mut Criterion) {
         for row in &rec.rows[..3000] {
             let _ = est.step(&row.sample);
         }
-        let mut i = 3000;
+        // Cycle over the high-dynamic part; shift stamps on every lap so that time keeps
+        // increasing (a rejected sample would time the rejection path, not the filter).
+        let first = 3000;
+        let lap_ns = rec.rows[rec.rows.len() - 1].sample.imu.stamp_ns
+            - rec.rows[first].sample.imu.stamp_ns
+            + 10_000_000;
+        let mut i = first;
+        let mut offset_ns = 0;
+        let mut rejected = 0u64;
         group.bench_function(name, |b| {
             b.iter(|| {
-                let row = &rec.rows[i];
-                i = if i + 1 < rec.rows.len() { i + 1 } else { 3000 };
-                black_box(est.step(black_box(&row.sample)).is_ok())
+                let mut sample = rec.rows[i].sample;
+                sample.imu.stamp_ns += offset_ns;
+                i += 1;
+                if i == rec.rows.len() {
+                    i = first;
+                    offset_ns += lap_ns;
+                }
+                if est.step(black_box(&sample)).is_err() {
+                    rejected += 1;
+                }
             })
         });
+        assert_eq!(rejected, 0, "{name}: the benchmark fed rejected samples");
     }
     group.finish();
 }
