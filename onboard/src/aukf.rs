@@ -269,12 +269,129 @@ impl GpsTracker {
     }
 }
 
+const LATENCY_CANDIDATES: usize = 21;
+
+/// Online GPS latency: the norm of the specific force does not depend on attitude, so the GPS
+/// velocity derivative can be matched against the IMU over candidate delays without knowing
+/// the attitude. Costs are exponentially forgotten squared differences; the best candidate is
+/// used once enough epochs with real dynamics have been seen.
+#[derive(Debug, Clone, Copy)]
+pub struct LatencyEstimator {
+    step_ns: u64,
+    costs: [f64; LATENCY_CANDIDATES],
+    informative_epochs: u32,
+    latency_ns: u64,
+}
+
+impl LatencyEstimator {
+    pub fn new(max_latency_s: f64) -> Self {
+        Self {
+            step_ns: (max_latency_s.max(0.0) * 1e9 / (LATENCY_CANDIDATES - 1) as f64) as u64,
+            costs: [0.0; LATENCY_CANDIDATES],
+            informative_epochs: 0,
+            latency_ns: 0,
+        }
+    }
+
+    /// The current estimate, ns.
+    pub fn latency_ns(&self) -> u64 {
+        self.latency_ns
+    }
+
+    fn observe(&mut self, dv: &DeltaVBuffer, t1_ns: u64, t0_ns: u64, t_s: f64, z_norm: f64) -> u64 {
+        let mut norms = [0.0; LATENCY_CANDIDATES];
+        for (k, n) in norms.iter_mut().enumerate() {
+            let l = self.step_ns * k as u64;
+            match (
+                dv.sum_at(t1_ns.saturating_sub(l)),
+                dv.sum_at(t0_ns.saturating_sub(l)),
+            ) {
+                (Some(s1), Some(s0)) => *n = (s1 - s0).norm() / t_s,
+                _ => return self.latency_ns,
+            }
+        }
+        let (lo, hi) = norms
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &n| {
+                (a.min(n), b.max(n))
+            });
+        // Only epochs where the candidates differ (the vehicle accelerates) carry information.
+        if hi - lo < 0.02 {
+            return self.latency_ns;
+        }
+        for (c, n) in self.costs.iter_mut().zip(norms) {
+            *c = 0.98 * *c + (z_norm - n).powi(2);
+        }
+        self.informative_epochs += 1;
+        if self.informative_epochs >= 20 {
+            let best = (0..LATENCY_CANDIDATES)
+                .min_by(|&a, &b| self.costs[a].total_cmp(&self.costs[b]))
+                .unwrap_or(0);
+            self.latency_ns = self.step_ns * best as u64;
+        }
+        self.latency_ns
+    }
+}
+
 /// Learned magnetic field norm and dip, for disturbance detection.
 #[derive(Debug, Clone, Copy, Default)]
 struct FieldReference {
     norm_ut: f64,
     dip_rad: f64,
     known: bool,
+}
+
+/// Which measurement an update belongs to (each has its own gate).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Slot {
+    Low,
+    Mag,
+    High,
+    Fallback,
+}
+
+/// The outlier gate of one measurement: an update whose NIS exceeds the gate is skipped, but
+/// only for `max_reject_s`; then updates are forced through (the residual is taken to be a real
+/// change the filter must follow) until one passes the gate again.
+#[derive(Debug, Clone, Copy, Default)]
+struct Gate {
+    rejecting_since_ns: Option<u64>,
+    forcing: bool,
+}
+
+impl Gate {
+    fn threshold(&self, base: f64) -> f64 {
+        if self.forcing || base <= 0.0 {
+            f64::INFINITY
+        } else {
+            base
+        }
+    }
+    fn accepted(&mut self, nis: f64, base: f64) {
+        if !self.forcing || nis < base {
+            self.forcing = false;
+            self.rejecting_since_ns = None;
+        }
+    }
+    fn rejected(&mut self, now_ns: u64, max_reject_s: f64) {
+        let since = *self.rejecting_since_ns.get_or_insert(now_ns);
+        if (now_ns - since) as f64 * 1e-9 > max_reject_s {
+            self.forcing = true;
+        }
+    }
+}
+
+fn wrapped<const M: usize>(a: &SVector<f64, M>, b: &SVector<f64, M>) -> SVector<f64, M> {
+    (a - b).map(wrap_pi)
+}
+
+fn plain<const M: usize>(a: &SVector<f64, M>, b: &SVector<f64, M>) -> SVector<f64, M> {
+    a - b
+}
+
+fn roll_pitch(x: &AttState) -> Vector2<f64> {
+    let e = euler_zyx(&x.q_ned_from_body);
+    Vector2::new(e.x, e.y)
 }
 
 /// The AUKF family (and, with an [`AttitudeEkf`] core, the `ekf` baseline).
@@ -300,8 +417,12 @@ pub struct AttitudeFilter<C: FilterCore<AttState, 6, 6> = AttitudeUkf> {
     last_rbf_training_ns: u64,
     last_outage_aid_ns: u64,
     field: FieldReference,
-    low_rejecting_since_ns: Option<u64>,
-    high_rejecting_since_ns: Option<u64>,
+    gates: [Gate; 4],
+    latency: LatencyEstimator,
+    now_ns: u64,
+    start_ns: u64,
+    prev_gyr_rad_s: Vec3,
+    last_low_update_ns: Option<u64>,
     estimate: Estimate,
     stats: EstimatorStats,
     // Derived coefficients.
@@ -343,9 +464,9 @@ impl AttitudeFilter<AttitudeEkf> {
 fn initial_state(cfg: &EstimatorConfig) -> (AttState, SMatrix<f64, 6, 6>) {
     let p = &cfg.process;
     let p0 = SMatrix::<f64, 6, 6>::from_diagonal(&SVector::<f64, 6>::new(
-        deg(p.initial_attitude_sigma_deg).powi(2),
-        deg(p.initial_attitude_sigma_deg).powi(2),
-        deg(p.initial_attitude_sigma_deg).powi(2),
+        deg(p.initial_yaw_sigma_deg).powi(2),
+        deg(p.initial_yaw_sigma_deg).powi(2),
+        deg(p.initial_yaw_sigma_deg).powi(2),
         deg(p.initial_bias_sigma_deg_s).powi(2),
         deg(p.initial_bias_sigma_deg_s).powi(2),
         deg(p.initial_bias_sigma_deg_s).powi(2),
@@ -386,8 +507,12 @@ impl<C: FilterCore<AttState, 6, 6>> AttitudeFilter<C> {
             last_rbf_training_ns: 0,
             last_outage_aid_ns: 0,
             field: FieldReference::default(),
-            low_rejecting_since_ns: None,
-            high_rejecting_since_ns: None,
+            gates: [Gate::default(); 4],
+            latency: LatencyEstimator::new(cfg.high_dynamic.max_gps_latency_s),
+            now_ns: 0,
+            start_ns: 0,
+            prev_gyr_rad_s: Vec3::zeros(),
+            last_low_update_ns: None,
             estimate: Estimate::default(),
             stats: EstimatorStats::default(),
             gyro_noise_density_rad_s: deg(p.gyro_noise_density_deg_s_sqrt_hz),
@@ -515,39 +640,108 @@ impl<C: FilterCore<AttState, 6, 6>> AttitudeFilter<C> {
         }
     }
 
-    /// Handles an update result with the outlier gate: a gated update is skipped, but only for
-    /// `max_reject_s`, after which the residual is believed to be a real change.
-    fn gate_window(rejecting_since: &mut Option<u64>, stamp_ns: u64, max_reject_s: f64) -> f64 {
-        match rejecting_since {
-            Some(t0) if (stamp_ns - *t0) as f64 * 1e-9 > max_reject_s => f64::INFINITY,
-            _ => 0.0,
+    /// One measurement update through the core, with the slot's outlier gate and adaptive
+    /// scale factor; records the innovation. Returns the correction applied.
+    #[allow(clippy::too_many_arguments)]
+    fn update_with<const M: usize>(
+        &mut self,
+        slot: Slot,
+        kind: MeasurementKind,
+        z: &SVector<f64, M>,
+        r: &SMatrix<f64, M, M>,
+        h: impl FnMut(&AttState) -> SVector<f64, M>,
+        residual: fn(&SVector<f64, M>, &SVector<f64, M>) -> SVector<f64, M>,
+        mask: Option<&SVector<f64, 6>>,
+    ) -> Option<SVector<f64, 6>> {
+        let base_gate = match slot {
+            Slot::Low | Slot::Mag => self.cfg.low_dynamic.nis_gate,
+            Slot::High => self.cfg.high_dynamic.nis_gate,
+            Slot::Fallback => 0.0,
+        };
+        let max_reject_s = self.cfg.low_dynamic.max_reject_s;
+        // "Model disturbance usually exists in the first stage of AUKF … μ_k is approximately
+        // set to 1" (Section 3.2): no adaptation while the filter converges from its start.
+        let adaptive = self.variant.adaptive() && !self.converging();
+        let (gate, scale) = match slot {
+            Slot::Low => (&mut self.gates[0], Some(&mut self.adaptive_low)),
+            Slot::Mag => (&mut self.gates[1], None),
+            Slot::High => (&mut self.gates[2], Some(&mut self.adaptive_high)),
+            Slot::Fallback => (&mut self.gates[3], Some(&mut self.adaptive_high)),
+        };
+        let threshold = gate.threshold(base_gate);
+        let result = self.core.update(
+            z,
+            r,
+            threshold,
+            h,
+            residual,
+            |pzz, r, e| match scale {
+                Some(a) if adaptive => a.mu(pzz, r, e),
+                _ => 1.0,
+            },
+            mask,
+        );
+        match result {
+            Ok(inn) => {
+                gate.accepted(inn.nis, base_gate);
+                self.record_innovation(kind, &inn);
+                Some(inn.correction)
+            }
+            Err(UkfError::Outlier(nis)) => {
+                gate.rejected(self.now_ns, max_reject_s);
+                self.stats.outliers_rejected += 1;
+                self.estimate.measurement = MeasurementKind::Rejected;
+                self.estimate.nis = nis;
+                None
+            }
+            Err(_) => None,
         }
     }
 
-    /// (23): roll/pitch from (5), yaw from (8)–(9); R grows with the evidence of linear
-    /// acceleration and magnetic disturbance, and near ±90° pitch where roll and yaw are
-    /// ill-conditioned.
+    /// The low-dynamic (and fallback) updates run at `low_dynamic.update_rate_hz`.
+    fn low_update_due(&mut self, s: &Accepted) -> bool {
+        let period_ns = (1e9 / self.cfg.low_dynamic.update_rate_hz) as u64;
+        match self.last_low_update_ns {
+            Some(t) if s.stamp_ns.saturating_sub(t) + period_ns / 20 < period_ns => false,
+            _ => {
+                self.last_low_update_ns = Some(s.stamp_ns);
+                true
+            }
+        }
+    }
+
+    /// Mean specific force over the last `window_s`, in the current body axes (rotation
+    /// compensated by the gyro, so a spinning body averages correctly); the sample itself
+    /// before the window is filled.
+    fn mean_specific_force(&self, s: &Accepted, window_s: f64) -> Vec3 {
+        let t0 = s.stamp_ns.saturating_sub((window_s * 1e9) as u64);
+        match (self.dv.sum_at(s.stamp_ns), self.dv.sum_at(t0)) {
+            (Some(s1), Some(s0)) if s.stamp_ns > t0 => {
+                self.dv.q_int.inverse() * (s1 - s0) / ((s.stamp_ns - t0) as f64 * 1e-9)
+            }
+            _ => s.acc_body_m_s2,
+        }
+    }
+
+    /// (23): roll/pitch from (5), yaw from (8)–(9), at `update_rate_hz` with the accelerometer
+    /// averaged over `accel_window_s` (motion accelerations are strongly correlated in time;
+    /// per-sample updates would count the same error hundreds of times). R grows with the
+    /// evidence of linear acceleration and magnetic disturbance, and near ±90° pitch where roll
+    /// and yaw are ill-conditioned.
     fn accmag_update(&mut self, s: &Accepted) {
-        let lc = &self.cfg.low_dynamic;
-        let f = s.acc_body_m_s2;
+        let lc = self.cfg.low_dynamic.clone();
+        let f = self.mean_specific_force(s, lc.accel_window_s);
         let g = self.gps.gravity();
         let (roll_m, pitch_m) = tilt_from_accel(&f);
-        let accel_dev = (f.norm() - g).abs();
-        let sigma_tilt = deg(lc.tilt_sigma_deg).hypot(deg(lc.tilt_sigma_per_accel_deg) * accel_dev);
+        let accel_dev = (f.norm() - g)
+            .abs()
+            .max((s.acc_body_m_s2.norm() - g).abs() * 0.5);
+        // Errors correlated over τ count once per τ, not once per update.
+        let tilt_factor = self.correlation_factor(lc.tilt_correlation_s);
+        let sigma_tilt = deg(lc.tilt_sigma_deg).hypot(deg(lc.tilt_sigma_per_accel_deg) * accel_dev)
+            * tilt_factor;
         let cos_p = pitch_m.cos().abs().max(0.1);
-        let base_gate = if lc.nis_gate > 0.0 {
-            lc.nis_gate
-        } else {
-            f64::INFINITY
-        };
-        let gate = base_gate
-            + Self::gate_window(
-                &mut self.low_rejecting_since_ns,
-                s.stamp_ns,
-                lc.max_reject_s,
-            );
-        let adaptive = self.variant.adaptive();
-        let result = match s.mag_body_ut {
+        match s.mag_body_ut {
             Some(m) => {
                 let yaw_m = yaw_from_mag(&m, roll_m, pitch_m, self.declination.rad);
                 let norm = m.norm();
@@ -555,7 +749,7 @@ impl<C: FilterCore<AttState, 6, 6>> AttitudeFilter<C> {
                     .clamp(-1.0, 1.0)
                     .asin();
                 let sigma_yaw = self
-                    .field_yaw_sigma(norm, dip, s.dt_s)
+                    .field_yaw_sigma(norm, dip, lc.update_rate_hz)
                     .unwrap_or(std::f64::consts::PI)
                     / cos_p;
                 let z = Vector3::new(roll_m, pitch_m, yaw_m);
@@ -564,24 +758,15 @@ impl<C: FilterCore<AttState, 6, 6>> AttitudeFilter<C> {
                     sigma_tilt.powi(2),
                     sigma_yaw.powi(2),
                 ));
-                let adaptive_low = &mut self.adaptive_low;
-                self.core
-                    .update(
-                        &z,
-                        &r,
-                        gate,
-                        |x| euler_zyx(&x.q_ned_from_body),
-                        |a, b| (a - b).map(wrap_pi),
-                        |pzz, r, e| {
-                            if adaptive {
-                                adaptive_low.mu(pzz, r, e)
-                            } else {
-                                1.0
-                            }
-                        },
-                        None,
-                    )
-                    .map(|inn| self.record_innovation(MeasurementKind::AccMag, &inn))
+                self.update_with(
+                    Slot::Low,
+                    MeasurementKind::AccMag,
+                    &z,
+                    &r,
+                    |x| euler_zyx(&x.q_ned_from_body),
+                    wrapped,
+                    None,
+                );
             }
             None => {
                 let z = Vector2::new(roll_m, pitch_m);
@@ -589,49 +774,16 @@ impl<C: FilterCore<AttState, 6, 6>> AttitudeFilter<C> {
                     (sigma_tilt / cos_p).powi(2),
                     sigma_tilt.powi(2),
                 ));
-                let adaptive_low = &mut self.adaptive_low;
-                self.core
-                    .update(
-                        &z,
-                        &r,
-                        gate,
-                        |x| {
-                            let e = euler_zyx(&x.q_ned_from_body);
-                            Vector2::new(e.x, e.y)
-                        },
-                        |a, b| (a - b).map(wrap_pi),
-                        |pzz, r, e| {
-                            if adaptive {
-                                adaptive_low.mu(pzz, r, e)
-                            } else {
-                                1.0
-                            }
-                        },
-                        None,
-                    )
-                    .map(|inn| self.record_innovation(MeasurementKind::AccMag, &inn))
+                self.update_with(
+                    Slot::Low,
+                    MeasurementKind::AccMag,
+                    &z,
+                    &r,
+                    roll_pitch,
+                    wrapped,
+                    None,
+                );
             }
-        };
-        self.after_update(result, s.stamp_ns, false);
-    }
-
-    fn after_update(&mut self, result: Result<(), UkfError>, stamp_ns: u64, high: bool) {
-        let since = if high {
-            &mut self.high_rejecting_since_ns
-        } else {
-            &mut self.low_rejecting_since_ns
-        };
-        match result {
-            Ok(()) => *since = None,
-            Err(UkfError::Outlier(nis)) => {
-                self.stats.outliers_rejected += 1;
-                self.estimate.measurement = MeasurementKind::Rejected;
-                self.estimate.nis = nis;
-                if since.is_none() {
-                    *since = Some(stamp_ns);
-                }
-            }
-            Err(_) => {}
         }
     }
 
@@ -639,44 +791,71 @@ impl<C: FilterCore<AttState, 6, 6>> AttitudeFilter<C> {
     /// pitch (the accelerometer's are corrupted by vehicle acceleration when GPS is aiding).
     fn mag_yaw_update(&mut self, s: &Accepted) {
         let Some(m) = s.mag_body_ut else { return };
-        let nis_gate = self.cfg.low_dynamic.nis_gate;
         let e = euler_zyx(&self.core.state().q_ned_from_body);
         let yaw_m = yaw_from_mag(&m, e.x, e.y, self.declination.rad);
         let norm = m.norm();
         let dip = (mag_level_projection(&m, e.x, e.y).z / norm.max(1e-9))
             .clamp(-1.0, 1.0)
             .asin();
-        let Some(sigma_yaw) = self.field_yaw_sigma(norm, dip, s.dt_s) else {
+        let Some(sigma_mag) = self.field_yaw_sigma(norm, dip, self.cfg.low_dynamic.update_rate_hz)
+        else {
             return;
         };
+        // The heading is tilt-compensated with the filter's own tilt: its uncertainty enters
+        // the heading with the factor tan(dip) (a tilt error δ moves the level field by δ·B_z).
+        let c = self
+            .core
+            .state()
+            .q_ned_from_body
+            .to_rotation_matrix()
+            .into_inner();
+        let p_nav = c * self.core.covariance().fixed_view::<3, 3>(0, 0) * c.transpose();
+        let tilt_var = 0.5 * (p_nav[(0, 0)] + p_nav[(1, 1)]);
+        let k = dip.tan().abs().min(3.0);
+        let sigma_yaw = (sigma_mag * sigma_mag + k * k * tilt_var).sqrt();
         let cos_p = e.y.cos().abs().max(0.1);
         let z = SVector::<f64, 1>::new(yaw_m);
         let r = SMatrix::<f64, 1, 1>::new((sigma_yaw / cos_p).powi(2));
-        let gate = if nis_gate > 0.0 {
-            nis_gate
-        } else {
-            f64::INFINITY
-        };
-        let result = self.core.update(
+        self.update_with(
+            Slot::Mag,
+            MeasurementKind::AccMag,
             &z,
             &r,
-            gate,
             |x| SVector::<f64, 1>::new(euler_zyx(&x.q_ned_from_body).z),
-            |a, b| (a - b).map(wrap_pi),
-            |_, _, _| 1.0,
+            wrapped,
             None,
         );
-        if let Err(UkfError::Outlier(_)) = result {
-            self.stats.outliers_rejected += 1;
-        }
     }
 
     /// The yaw σ for a magnetometer sample (rad), after learning the field; grows with the
     /// deviation of the field norm and dip from their learned values.
-    fn field_yaw_sigma(&mut self, norm_ut: f64, dip_rad: f64, dt_s: f64) -> Option<f64> {
-        let lc = &self.cfg.low_dynamic;
+    /// How much a measurement error correlated over `tau_s` is inflated per update: √(rate·τ)
+    /// (it counts once per τ), except while the filter converges from its initial attitude,
+    /// where the initial error dwarfs the correlated one.
+    fn correlation_factor(&self, tau_s: f64) -> f64 {
+        if self.converging() {
+            1.0
+        } else {
+            (self.cfg.low_dynamic.update_rate_hz * tau_s)
+                .max(1.0)
+                .sqrt()
+        }
+    }
+
+    /// Within `initial_convergence_s` of the first sample.
+    fn converging(&self) -> bool {
+        (self.now_ns.saturating_sub(self.start_ns)) as f64 * 1e-9
+            < self.cfg.low_dynamic.initial_convergence_s
+    }
+
+    fn field_yaw_sigma(&mut self, norm_ut: f64, dip_rad: f64, update_rate_hz: f64) -> Option<f64> {
+        let lc = self.cfg.low_dynamic.clone();
         if !norm_ut.is_finite() || norm_ut <= 0.0 {
             return None;
+        }
+        if self.converging() {
+            // The dip needs a converged tilt: learn the field only afterwards.
+            return Some(deg(lc.yaw_sigma_deg));
         }
         if !self.field.known {
             self.field = FieldReference {
@@ -688,14 +867,18 @@ impl<C: FilterCore<AttState, 6, 6>> AttitudeFilter<C> {
         let dn = (norm_ut - self.field.norm_ut).abs();
         let dd = (dip_rad - self.field.dip_rad).abs().to_degrees();
         if dn < 0.1 * self.field.norm_ut && dd < 5.0 {
-            let a = dt_s / (lc.field_learning_tau_s + dt_s);
+            let a = 1.0 / (lc.field_learning_tau_s * update_rate_hz + 1.0);
             self.field.norm_ut += a * (norm_ut - self.field.norm_ut);
             self.field.dip_rad += a * (dip_rad - self.field.dip_rad);
         }
+        // Magnetometer heading errors (calibration residuals, nearby iron) are correlated over
+        // `yaw_correlation_s`: they count once per correlation time.
+        let factor = self.correlation_factor(self.cfg.low_dynamic.yaw_correlation_s);
         Some(
             deg(lc.yaw_sigma_deg)
                 .hypot(deg(lc.yaw_sigma_per_field_ut_deg) * dn)
-                .hypot(deg(lc.yaw_sigma_per_dip_deg) * dd),
+                .hypot(deg(lc.yaw_sigma_per_dip_deg) * dd)
+                * factor,
         )
     }
 
@@ -703,60 +886,46 @@ impl<C: FilterCore<AttState, 6, 6>> AttitudeFilter<C> {
     /// window; h(X) = C_b^n f^b with f^b the IMU specific force over the same window, carried to
     /// the current body axes by the gyro. Returns the correction applied (for RBF training).
     fn specific_force_update(&mut self, s: &Accepted) -> Option<SVector<f64, 6>> {
-        let hc = &self.cfg.high_dynamic;
-        let latency_ns = (hc.gps_latency_s * 1e9) as u64;
-        let t1 = s.stamp_ns.saturating_sub(latency_ns);
+        let hc = self.cfg.high_dynamic.clone();
         let fix = s.gps_fix()?;
         let v1 = Vec3::from(fix.vel_ned_m_s);
         let window_ns = (hc.velocity_window_s * 1e9) as u64;
+        // Fix records hold arrival stamps; both ends of the window shift by the latency.
         let prev = self
             .gps
-            .nearest_before_newest(t1.saturating_sub(window_ns))?;
-        let t_s = (t1 - prev.t_ns) as f64 * 1e-9;
+            .nearest_before_newest(s.stamp_ns.saturating_sub(window_ns))?;
+        let t_s = (s.stamp_ns - prev.t_ns) as f64 * 1e-9;
         if !(0.5 * hc.velocity_window_s..=1.5 * hc.velocity_window_s).contains(&t_s) {
             return None;
         }
-        let s1 = self.dv.sum_at(t1)?;
-        let s0 = self.dv.sum_at(prev.t_ns)?;
-        let f_body_mean = self.dv.q_int.inverse() * (s1 - s0) / t_s;
         let v_mid = (v1 + prev.vel_ned_m_s) * 0.5;
         let w_ie = earth_rate_ned(self.gps.lat_rad);
         let w_en = transport_rate_ned(self.gps.lat_rad, self.gps.alt_m, &v_mid);
         let g_ned = Vec3::new(0.0, 0.0, self.gps.gravity());
         let z = (v1 - prev.vel_ned_m_s) / t_s + (2.0 * w_ie + w_en).cross(&v_mid) - g_ned;
+        let latency_ns = match hc.gps_latency_s {
+            Some(l) => (l * 1e9) as u64,
+            None => self
+                .latency
+                .observe(&self.dv, s.stamp_ns, prev.t_ns, t_s, z.norm()),
+        };
+        let s1 = self.dv.sum_at(s.stamp_ns.saturating_sub(latency_ns))?;
+        let s0 = self.dv.sum_at(prev.t_ns.saturating_sub(latency_ns))?;
+        let f_body_mean = self.dv.q_int.inverse() * (s1 - s0) / t_s;
         // Windows overlap (one per epoch), so their errors are correlated: weight accordingly.
         let overlap = (t_s * 1e9 / self.gps.epoch_interval_ns.max(1) as f64).max(1.0);
         let var = 2.0 * hc.gps_velocity_sigma_m_s.powi(2) / (t_s * t_s) * overlap
             + hc.specific_force_sigma_m_s2.powi(2);
         let r = Matrix3::from_diagonal(&Vector3::new(var, var, var));
-        let base_gate = if hc.nis_gate > 0.0 {
-            hc.nis_gate
-        } else {
-            f64::INFINITY
-        };
-        let gate =
-            base_gate + Self::gate_window(&mut self.high_rejecting_since_ns, s.stamp_ns, 2.0);
-        let adaptive = self.variant.adaptive();
-        let adaptive_high = &mut self.adaptive_high;
-        let result = self.core.update(
+        self.update_with(
+            Slot::High,
+            MeasurementKind::SpecificForce,
             &z,
             &r,
-            gate,
             |x| x.q_ned_from_body * f_body_mean,
-            |a, b| a - b,
-            |pzz, r, e| {
-                if adaptive {
-                    adaptive_high.mu(pzz, r, e)
-                } else {
-                    1.0
-                }
-            },
+            plain,
             None,
-        );
-        let correction = result.as_ref().ok().map(|inn| inn.correction);
-        let mapped = result.map(|inn| self.record_innovation(MeasurementKind::SpecificForce, &inn));
-        self.after_update(mapped, s.stamp_ns, true);
-        correction
+        )
     }
 
     fn rbf_input_mean(&self) -> [f64; RBF_IN] {
@@ -829,29 +998,26 @@ impl<C: FilterCore<AttState, 6, 6>> AttitudeFilter<C> {
             }
             Variant::AukfFallback => {
                 // Attitude-only fallback: accelerometer tilt with inflated noise, bias frozen.
-                let (roll_m, pitch_m) = tilt_from_accel(&s.acc_body_m_s2);
+                if !self.low_update_due(s) {
+                    return;
+                }
+                let f = self.mean_specific_force(s, self.cfg.low_dynamic.accel_window_s);
+                let (roll_m, pitch_m) = tilt_from_accel(&f);
                 let sigma = deg(self.cfg.fallback.tilt_sigma_deg);
                 let cos_p = pitch_m.cos().abs().max(0.1);
                 let z = Vector2::new(roll_m, pitch_m);
                 let r =
                     Matrix2::from_diagonal(&Vector2::new((sigma / cos_p).powi(2), sigma * sigma));
                 let mask = SVector::<f64, 6>::new(1.0, 1.0, 1.0, 0.0, 0.0, 0.0);
-                let adaptive_high = &mut self.adaptive_high;
-                let result = self.core.update(
+                self.update_with(
+                    Slot::Fallback,
+                    MeasurementKind::TiltFallback,
                     &z,
                     &r,
-                    f64::INFINITY,
-                    |x| {
-                        let e = euler_zyx(&x.q_ned_from_body);
-                        Vector2::new(e.x, e.y)
-                    },
-                    |a, b| (a - b).map(wrap_pi),
-                    |pzz, r, e| adaptive_high.mu(pzz, r, e),
+                    roll_pitch,
+                    wrapped,
                     Some(&mask),
                 );
-                if let Ok(inn) = result {
-                    self.record_innovation(MeasurementKind::TiltFallback, &inn);
-                }
             }
             Variant::Ekf | Variant::Ukf | Variant::Aukf => {}
         }
@@ -866,8 +1032,22 @@ impl<C: FilterCore<AttState, 6, 6>> AttitudeFilter<C> {
             q_ned_from_body: q0,
             gyro_bias_rad_s: Vec3::zeros(),
         });
+        // Initial covariance: tilt and yaw σ in NED, carried into the body axes of q0.
+        let p = &self.cfg.process;
+        let c = q0.to_rotation_matrix().into_inner();
+        let p_nav = Matrix3::from_diagonal(&Vector3::new(
+            deg(p.initial_tilt_sigma_deg).powi(2),
+            deg(p.initial_tilt_sigma_deg).powi(2),
+            deg(p.initial_yaw_sigma_deg).powi(2),
+        ));
+        let p_att = c.transpose() * p_nav * c;
+        let mut p0 = *self.core.covariance();
+        p0.fixed_view_mut::<3, 3>(0, 0).copy_from(&p_att);
+        self.core.set_covariance(p0);
         self.initialised = true;
+        self.start_ns = s.stamp_ns;
         self.last_rate_rad_s = s.gyr_body_rad_s;
+        self.prev_gyr_rad_s = s.gyr_body_rad_s;
     }
 
     fn fill_estimate(&mut self, stamp_ns: u64, pending: Option<(Vec3, f64)>) {
@@ -918,6 +1098,7 @@ impl<C: FilterCore<AttState, 6, 6> + Send> Estimator for AttitudeFilter<C> {
             self.fill_estimate(s.stamp_ns, None);
             return Ok(&self.estimate);
         }
+        self.now_ns = s.stamp_ns;
         self.estimate.measurement = MeasurementKind::None;
         self.update_gps(&s);
         self.update_mode(&s);
@@ -926,23 +1107,36 @@ impl<C: FilterCore<AttState, 6, 6> + Send> Estimator for AttitudeFilter<C> {
         let w = s.gyr_body_rad_s;
         let increment = self.integrator.push(&w, dt);
         let bias = self.core.state().gyro_bias_rad_s;
+        // (12)–(13) low-dynamic: one rotation per sample, no coning term, the rate taken at the
+        // middle of the period (trapezoid).
+        let single = (w + self.prev_gyr_rad_s) * (0.5 * dt);
         let mut pending = None;
-        match self.mode {
-            DynamicMode::Low => {
-                // (12)–(13): single-sample update, exact for a constant rate over the period.
-                self.predict(w * dt, dt, &w);
+        // The rotation over this sample's period, for the specific-force buffer: the best the
+        // integrator has (its per-sample increment, or the single-sample rule).
+        let mut phi_sample = single;
+        match (self.mode, increment) {
+            (DynamicMode::Low, _) => self.predict(single, dt, &w),
+            (DynamicMode::High, Some(inc)) => {
+                if inc.dt_s == dt {
+                    phi_sample = inc.phi_rad;
+                }
+                self.predict(inc.phi_rad, inc.dt_s, &w)
             }
-            DynamicMode::High => match increment {
-                Some(inc) => self.predict(inc.phi_rad, inc.dt_s, &w),
-                None => pending = self.integrator.partial().map(|p| (p.phi_rad, p.dt_s)),
-            },
+            (DynamicMode::High, None) => {
+                pending = self.integrator.partial().map(|p| (p.phi_rad, p.dt_s));
+            }
+        }
+        if self.mode == DynamicMode::Low
+            && let Some(inc) = increment
+            && inc.dt_s == dt
+        {
+            phi_sample = inc.phi_rad;
         }
         self.dv
-            .push(s.stamp_ns, &((w - bias) * dt), &s.acc_body_m_s2, dt);
+            .push(s.stamp_ns, &(phi_sample - bias * dt), &s.acc_body_m_s2, dt);
         if let Some(fix) = s.gps_fix() {
-            let latency_ns = (self.cfg.high_dynamic.gps_latency_s * 1e9) as u64;
             self.gps.push(FixRecord {
-                t_ns: s.stamp_ns.saturating_sub(latency_ns),
+                t_ns: s.stamp_ns,
                 vel_ned_m_s: Vec3::from(fix.vel_ned_m_s),
             });
         }
@@ -956,12 +1150,18 @@ impl<C: FilterCore<AttState, 6, 6> + Send> Estimator for AttitudeFilter<C> {
             };
             match (self.mode, self.gps.status) {
                 (DynamicMode::Low, GpsAiding::None | GpsAiding::Outage)
-                | (DynamicMode::High, GpsAiding::None) => self.accmag_update(&s),
+                | (DynamicMode::High, GpsAiding::None) => {
+                    if self.low_update_due(&s) {
+                        self.accmag_update(&s);
+                    }
+                }
                 (_, GpsAiding::Normal) => {
                     // With GPS, tilt comes from (24)–(26) in both modes: the accelerometer alone
                     // cannot tell gravity from the vehicle's acceleration. The magnetometer still
                     // gives yaw in the low-dynamic mode (and in the high one when configured).
-                    if self.mode == DynamicMode::Low || self.cfg.high_dynamic.use_magnetometer {
+                    if (self.mode == DynamicMode::Low || self.cfg.high_dynamic.use_magnetometer)
+                        && self.low_update_due(&s)
+                    {
                         self.mag_yaw_update(&s);
                     }
                     if let Some(fs) = fix_sample {
@@ -979,6 +1179,7 @@ impl<C: FilterCore<AttState, 6, 6> + Send> Estimator for AttitudeFilter<C> {
         } else if s.gps_fix().is_some() {
             self.deferred_fix = Some(s);
         }
+        self.prev_gyr_rad_s = w;
         self.fill_estimate(s.stamp_ns, pending);
         Ok(&self.estimate)
     }

@@ -36,8 +36,10 @@ pub struct ProcessConfig {
     /// Residual gyro scale-factor uncertainty (fraction). A change of rate Δω changes the
     /// apparent bias by up to this fraction of Δω, so it drives the bias process noise.
     pub gyro_scale_uncertainty: f64,
-    /// Initial attitude σ (per axis), °.
-    pub initial_attitude_sigma_deg: f64,
+    /// Initial roll/pitch σ (accelerometer tilt of one sample, possibly moving), °.
+    pub initial_tilt_sigma_deg: f64,
+    /// Initial yaw σ (magnetometer heading of one sample, or none), °.
+    pub initial_yaw_sigma_deg: f64,
     /// Initial gyro bias σ (per axis), °/s.
     pub initial_bias_sigma_deg_s: f64,
     /// Remove Earth rate and transport rate (14) once GPS gives position and velocity.
@@ -55,11 +57,12 @@ impl Default for ProcessConfig {
             gyro_bias_sigma_deg_s: 0.5,
             gyro_bias_tau_s: 300.0,
             gyro_scale_uncertainty: 1e-3,
-            initial_attitude_sigma_deg: 5.0,
+            initial_tilt_sigma_deg: 10.0,
+            initial_yaw_sigma_deg: 30.0,
             initial_bias_sigma_deg_s: 0.5,
             earth_and_transport_rate: true,
             coning: ConingCoefficients::Paper,
-            subsampling: Subsampling::PolynomialFit,
+            subsampling: Subsampling::DespunPolynomialFit,
         }
     }
 }
@@ -86,6 +89,17 @@ pub struct LowDynamicConfig {
     pub nis_gate: f64,
     /// Outliers are rejected for at most this long before updates are forced through, s.
     pub max_reject_s: f64,
+    /// Rate of the accelerometer/magnetometer updates, Hz (independent of the IMU rate).
+    pub update_rate_hz: f64,
+    /// The accelerometer is averaged over this window (in rotation-compensated body axes), s.
+    pub accel_window_s: f64,
+    /// Correlation time of the accelerometer tilt error (motion accelerations), s.
+    pub tilt_correlation_s: f64,
+    /// Correlation time of the magnetometer yaw error (calibration residuals, nearby iron), s.
+    pub yaw_correlation_s: f64,
+    /// For this long after start the errors are not treated as correlated (the initial error
+    /// dominates), so the filter converges quickly, s.
+    pub initial_convergence_s: f64,
 }
 
 impl Default for LowDynamicConfig {
@@ -99,6 +113,11 @@ impl Default for LowDynamicConfig {
             field_learning_tau_s: 30.0,
             nis_gate: 25.0,
             max_reject_s: 2.0,
+            update_rate_hz: 20.0,
+            accel_window_s: 2.0,
+            tilt_correlation_s: 0.5,
+            yaw_correlation_s: 10.0,
+            initial_convergence_s: 2.0,
         }
     }
 }
@@ -113,8 +132,12 @@ pub struct HighDynamicConfig {
     pub gps_velocity_sigma_m_s: f64,
     /// Specific-force noise σ that is not GPS noise (vibration, lever arm, timing), m/s².
     pub specific_force_sigma_m_s2: f64,
-    /// GPS latency: the fix that arrives at t describes t − latency, s.
-    pub gps_latency_s: f64,
+    /// GPS latency: the fix that arrives at t describes t − latency, s. `None`: estimated
+    /// online (0 to `max_gps_latency_s`) by matching the norm of the GPS-derived specific force,
+    /// which does not depend on attitude, against the IMU's over candidate delays.
+    pub gps_latency_s: Option<f64>,
+    /// Largest latency the online estimate considers, s.
+    pub max_gps_latency_s: f64,
     /// No fix for this long counts as a GPS outage, s.
     pub gps_timeout_s: f64,
     /// Updates with a normalised innovation squared above this are treated as outliers.
@@ -129,7 +152,8 @@ impl Default for HighDynamicConfig {
             velocity_window_s: 1.0,
             gps_velocity_sigma_m_s: 0.1,
             specific_force_sigma_m_s2: 0.3,
-            gps_latency_s: 0.0,
+            gps_latency_s: None,
+            max_gps_latency_s: 0.2,
             gps_timeout_s: 0.5,
             nis_gate: 30.0,
             use_magnetometer: false,
@@ -329,9 +353,10 @@ impl EstimatorConfig {
         positive("process", "gyro_bias_tau_s", p.gyro_bias_tau_s)?;
         positive(
             "process",
-            "initial_attitude_sigma_deg",
-            p.initial_attitude_sigma_deg,
+            "initial_tilt_sigma_deg",
+            p.initial_tilt_sigma_deg,
         )?;
+        positive("process", "initial_yaw_sigma_deg", p.initial_yaw_sigma_deg)?;
         positive(
             "process",
             "initial_bias_sigma_deg_s",
@@ -384,13 +409,15 @@ impl EstimatorConfig {
         )?;
         positive("input", "max_gap_s", self.input.max_gap_s)?;
         positive("fallback", "tilt_sigma_deg", self.fallback.tilt_sigma_deg)?;
-        if self.high_dynamic.gps_latency_s < 0.0
-            || self.high_dynamic.velocity_window_s + self.high_dynamic.gps_latency_s > 2.0
-        {
+        let latency = self
+            .high_dynamic
+            .gps_latency_s
+            .unwrap_or(self.high_dynamic.max_gps_latency_s);
+        if !(0.0..=0.5).contains(&latency) || self.high_dynamic.velocity_window_s + latency > 2.0 {
             return Err(ConfigError::Invalid {
                 section: "high_dynamic",
-                field: "gps_latency_s",
-                message: "expected latency ≥ 0 and window + latency ≤ 2 s".into(),
+                field: "gps_latency_s/max_gps_latency_s",
+                message: "expected a latency from 0 to 0.5 s and window + latency ≤ 2 s".into(),
             });
         }
         if self.switching.exit_high_deg_s > self.switching.enter_high_deg_s {

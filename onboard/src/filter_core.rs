@@ -12,6 +12,8 @@ pub trait FilterCore<S: Manifold<D>, const D: usize, const NQ: usize> {
     fn covariance(&self) -> &SMatrix<f64, D, D>;
     fn health(&self) -> UkfHealth;
     fn set_state(&mut self, x: S);
+    /// Replaces the covariance (and the one a failed repair resets to).
+    fn set_covariance(&mut self, p: SMatrix<f64, D, D>);
     fn inflate(&mut self, q: &SMatrix<f64, D, D>);
     fn apply_correction(&mut self, dx: &SVector<f64, D>);
     fn predict(&mut self, q_sqrt: &SMatrix<f64, NQ, NQ>, f: impl FnMut(&S, &SVector<f64, NQ>) -> S);
@@ -42,6 +44,11 @@ impl<S: Manifold<D>, const D: usize, const NQ: usize, const NA: usize, const NS:
     }
     fn set_state(&mut self, x: S) {
         UkfCore::set_state(self, x)
+    }
+    fn set_covariance(&mut self, p: SMatrix<f64, D, D>) {
+        self.p = p;
+        self.p_reset = p;
+        self.set_state(self.x);
     }
     fn inflate(&mut self, q: &SMatrix<f64, D, D>) {
         UkfCore::inflate(self, q)
@@ -104,6 +111,10 @@ impl<S: Manifold<D>, const D: usize, const NQ: usize> FilterCore<S, D, NQ> for E
     }
     fn set_state(&mut self, x: S) {
         self.x = x;
+    }
+    fn set_covariance(&mut self, p: SMatrix<f64, D, D>) {
+        self.p = p;
+        self.p_reset = p;
     }
     fn inflate(&mut self, q: &SMatrix<f64, D, D>) {
         self.p += q;

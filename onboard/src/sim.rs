@@ -436,16 +436,27 @@ impl Truth {
                 )
             }
             MotionKind::HandHeld => {
-                // Hand motion: a few centimetres at about 1 Hz.
-                let w1 = 2.0 * PI * 0.9;
-                let w2 = 2.0 * PI * 1.3;
-                Vec3::new(
-                    0.05 * w1 * (w1 * t).cos(),
-                    0.04 * w2 * (w2 * t + 1.0).cos(),
-                    0.03 * w1 * (w1 * t + 2.0).cos(),
-                )
+                let h = 1e-4;
+                (Self::hand_position(t + h) - Self::hand_position(t - h)) / (2.0 * h)
             }
         }
+    }
+
+    /// The test starts as real ones do: the sensor rests for 2 s, then the hand motion fades in
+    /// over 3 s.
+    fn hand_envelope(t: f64) -> f64 {
+        smooth((t - 2.0) / 3.0)
+    }
+
+    /// Hand motion: a few centimetres at about 1 Hz (NED offsets from the start point, m).
+    fn hand_position(t: f64) -> Vec3 {
+        let w1 = 2.0 * PI * 0.9;
+        let w2 = 2.0 * PI * 1.3;
+        Vec3::new(
+            0.05 * (w1 * t).sin(),
+            0.04 * (w2 * t + 1.0).sin(),
+            0.03 * (w1 * t + 2.0).sin(),
+        ) * Self::hand_envelope(t)
     }
 
     /// q_ned_from_body.
@@ -466,11 +477,15 @@ impl Truth {
                 car * spin
             }
             MotionKind::HandHeld => {
-                let roll = 30f64.to_radians() * (2.0 * PI * 0.07 * t).sin()
-                    + 10f64.to_radians() * (2.0 * PI * 0.23 * t).sin();
-                let pitch = 20f64.to_radians() * (2.0 * PI * 0.05 * t + 0.5).sin()
-                    + 5f64.to_radians() * (2.0 * PI * 0.31 * t).sin();
-                let yaw = 40f64.to_radians() + 90f64.to_radians() * (2.0 * PI * 0.02 * t).sin();
+                let env = Self::hand_envelope(t);
+                let roll = env
+                    * (30f64.to_radians() * (2.0 * PI * 0.07 * t).sin()
+                        + 10f64.to_radians() * (2.0 * PI * 0.23 * t).sin());
+                let pitch = env
+                    * (20f64.to_radians() * (2.0 * PI * 0.05 * t + 0.5).sin()
+                        + 5f64.to_radians() * (2.0 * PI * 0.31 * t).sin());
+                let yaw =
+                    40f64.to_radians() + env * 90f64.to_radians() * (2.0 * PI * 0.02 * t).sin();
                 quat_from_euler_zyx(roll, pitch, yaw)
             }
         }

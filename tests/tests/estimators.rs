@@ -163,3 +163,73 @@ fn bad_samples_are_rejected_counted_and_leave_the_state_finite() {
         );
     }
 }
+
+/// The paper's Section 4.1 (hand-held, slow rotations): within 0.5° RMS on each axis.
+#[test]
+fn low_dynamic_scenario_within_half_a_degree_on_each_axis() {
+    let cfg = EstimatorConfig::default();
+    for seed in 1..=3 {
+        let rec = recording(&Scenario::low_dynamic(), seed);
+        let mut est = build_estimator("aukf-rbf", &cfg, Calibrator::default()).expect("build");
+        let w = evaluate(&rec, est.as_mut(), |_, _| {})
+            .windows
+            .whole
+            .expect("whole");
+        for (axis, rms) in [
+            ("roll", w.roll_rms_deg),
+            ("pitch", w.pitch_rms_deg),
+            ("yaw", w.yaw_rms_deg),
+        ] {
+            assert!(rms <= 0.5, "seed {seed}: {axis} RMS {rms:.3}° > 0.5°");
+        }
+    }
+}
+
+/// Real data: the four BROAD trials beside the repository (`../shared/data/broad`, or
+/// `SPINATT_BROAD_DIR`), one configuration for all. Mean total error below Madgwick's published
+/// 4.96° and inclination below 2.71°.
+#[test]
+fn broad_trials_beat_madgwick() {
+    let dir = std::env::var("SPINATT_BROAD_DIR")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|_| {
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/broad")
+        });
+    let mut files: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap_or_else(|e| {
+            panic!(
+                "BROAD trials not found at {} ({e}); set SPINATT_BROAD_DIR",
+                dir.display()
+            )
+        })
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "csv"))
+        .collect();
+    files.sort();
+    assert_eq!(
+        files.len(),
+        4,
+        "expected the four BROAD trials in {}",
+        dir.display()
+    );
+    let cfg = EstimatorConfig::default();
+    let (mut total, mut incl) = (0.0, 0.0);
+    for f in &files {
+        let rec = onboard::csvio::read_csv(f).expect("read trial");
+        let mut est = build_estimator("aukf-rbf", &cfg, Calibrator::default()).expect("build");
+        let m = evaluate(&rec, est.as_mut(), |_, _| {})
+            .windows
+            .movement
+            .expect("movement window");
+        total += m.total_rms_deg / files.len() as f64;
+        incl += m.inclination_rms_deg / files.len() as f64;
+    }
+    assert!(
+        total < 4.96,
+        "mean BROAD total error {total:.2}° ≥ Madgwick's 4.96°"
+    );
+    assert!(
+        incl < 2.71,
+        "mean BROAD inclination error {incl:.2}° ≥ Madgwick's 2.71°"
+    );
+}
