@@ -14,7 +14,7 @@
 use crate::accmag::{mag_level_projection, tilt_from_accel, yaw_from_mag};
 use crate::calibration::Calibrator;
 use crate::config::EstimatorConfig;
-use crate::coning::ConingIntegrator;
+use crate::coning::{ConingIntegrator, GyroSamples};
 use crate::earth::{STANDARD_GRAVITY_M_S2, earth_rate_ned, gravity_m_s2, transport_rate_ned};
 use crate::estimator::{
     Accepted, Declination, DynamicMode, Estimate, Estimator, EstimatorStats, Frontend, GpsAiding,
@@ -489,7 +489,7 @@ impl<C: FilterCore<AttState, 6, 6>> AttitudeFilter<C> {
             core,
             deferred_fix: None,
             initialised: false,
-            integrator: ConingIntegrator::new(p.coning, p.subsampling),
+            integrator: ConingIntegrator::new(p.coning, p.subsampling, p.gyro_samples),
             dv: DeltaVBuffer::new(),
             gps: GpsTracker::new(),
             declination: Declination::new(cfg),
@@ -1109,7 +1109,10 @@ impl<C: FilterCore<AttState, 6, 6> + Send> Estimator for AttitudeFilter<C> {
         let bias = self.core.state().gyro_bias_rad_s;
         // (12)–(13) low-dynamic: one rotation per sample, no coning term, the rate taken at the
         // middle of the period (trapezoid).
-        let single = (w + self.prev_gyr_rad_s) * (0.5 * dt);
+        let single = match self.cfg.process.gyro_samples {
+            GyroSamples::Instantaneous => (w + self.prev_gyr_rad_s) * (0.5 * dt),
+            GyroSamples::IntervalAverage => w * dt,
+        };
         let mut pending = None;
         // The rotation over this sample's period, for the specific-force buffer: the best the
         // integrator has (its per-sample increment, or the single-sample rule).

@@ -1,7 +1,7 @@
 //! Estimator configuration (TOML). Every field carries its unit; every default is a physical
 //! statement about a calibrated low-cost MEMS IMU and a single-antenna GPS, not a fit to a file.
 
-use crate::coning::{ConingCoefficients, Subsampling};
+use crate::coning::{ConingCoefficients, GyroSamples, Subsampling};
 use crate::ukf::UkfParams;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -48,6 +48,8 @@ pub struct ProcessConfig {
     pub coning: ConingCoefficients,
     /// How the three subsamples of (22) are formed.
     pub subsampling: Subsampling,
+    /// What a gyro sample is: the rate at its instant, or the mean over its period.
+    pub gyro_samples: GyroSamples,
 }
 
 impl Default for ProcessConfig {
@@ -56,13 +58,14 @@ impl Default for ProcessConfig {
             gyro_noise_density_deg_s_sqrt_hz: 0.02,
             gyro_bias_sigma_deg_s: 0.5,
             gyro_bias_tau_s: 300.0,
-            gyro_scale_uncertainty: 1e-3,
+            gyro_scale_uncertainty: 0.0,
             initial_tilt_sigma_deg: 10.0,
             initial_yaw_sigma_deg: 30.0,
             initial_bias_sigma_deg_s: 0.5,
             earth_and_transport_rate: true,
             coning: ConingCoefficients::Paper,
-            subsampling: Subsampling::DespunPolynomialFit,
+            subsampling: Subsampling::PolynomialFit,
+            gyro_samples: GyroSamples::Instantaneous,
         }
     }
 }

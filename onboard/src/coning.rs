@@ -7,16 +7,13 @@
 //! k₁ = 9/20, k₂ = 27/40 (drift −α²Ωλ⁶/204120), λ = Ω·T.
 //!
 //! How the three subsamples are formed ([`Subsampling`]):
-//! - `polynomial-fit`: the paper's (18)–(21). The angular rate over the last IMU period
+//! - `polynomial-fit` (default): the paper's (18)–(21). The angular rate over the last IMU period
 //!   is fitted with the quadratic ω(τ) = a + 2bτ + 3cτ² through the last three rate samples, and
 //!   Δθ₁..₃ are its integrals over the three thirds of the period. One attitude update per IMU
-//!   sample; suited to rate gyros that output instantaneous (filtered) rates.
-//! - `despun-polynomial-fit` (default): the same fit, made in a frame that does not spin with
-//!   the body about x. On a spinning vehicle the transverse rates oscillate at the spin
-//!   frequency (1080 °/s is 18.8 rad/s: a fifth of a cycle per 100 Hz sample), which a
-//!   quadratic through three samples follows poorly; in the despun frame they vary as slowly as
-//!   the vehicle (car) rotates. The increments are rotated back to the body axes exactly for a
-//!   constant spin rate over each third of the period. Without spin it equals `polynomial-fit`.
+//!   sample. The fit honours what a sample is ([`GyroSamples`]): the rate at the sample instant
+//!   (most MEMS gyros, filtered), or the mean rate over the sample period (integrating gyros,
+//!   exact increments) — then the quadratic is the one whose integrals over the last three
+//!   periods match the samples.
 //! - `consecutive-samples`: three consecutive IMU samples are taken as the three increments
 //!   Δθᵢ = ωᵢ·dtᵢ (each sample read as the mean rate over its period, as an integrating gyro
 //!   gives). One attitude update per three IMU samples; between them the attitude is propagated
@@ -50,10 +47,20 @@ impl ConingCoefficients {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Subsampling {
-    PolynomialFit,
     #[default]
-    DespunPolynomialFit,
+    PolynomialFit,
     ConsecutiveSamples,
+}
+
+/// What one gyro sample is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum GyroSamples {
+    /// The angular rate at the sample instant.
+    #[default]
+    Instantaneous,
+    /// The mean angular rate over the period that ends at the sample (increment / dt).
+    IntervalAverage,
 }
 
 /// (22): the rotation vector from three angle increments.
@@ -88,65 +95,19 @@ pub fn fit_rate_polynomial(
     (a, b, c)
 }
 
-/// Rotation of a transverse (y, z) pair by +ψ about x.
-fn rot_x(psi: f64, y: f64, z: f64) -> (f64, f64) {
-    let (s, c) = psi.sin_cos();
-    (c * y - s * z, s * y + c * z)
-}
-
-/// ∫ R(−ψ(τ)) dτ applied to a constant despun pair, for ψ linear from `psi_a` to `psi_b` over a
-/// span of `len_s`: the transverse increment in body axes.
-fn despun_to_body_increment(psi_a: f64, psi_b: f64, len_s: f64, uy: f64, uz: f64) -> (f64, f64) {
-    let dpsi = psi_b - psi_a;
-    let (int_cos, int_sin) = if dpsi.abs() < 1e-6 {
-        let mid = 0.5 * (psi_a + psi_b);
-        (mid.cos() * len_s, mid.sin() * len_s)
-    } else {
-        let rate = dpsi / len_s;
-        (
-            (psi_b.sin() - psi_a.sin()) / rate,
-            (psi_a.cos() - psi_b.cos()) / rate,
-        )
-    };
-    // R(−ψ)·u = [cos ψ·uy + sin ψ·uz, −sin ψ·uy + cos ψ·uz].
-    (int_cos * uy + int_sin * uz, -int_sin * uy + int_cos * uz)
-}
-
-/// The three increments of (21) over the last period, fitted in the despun frame: the x rate
-/// and the despun transverse rates are each fitted by (18) through the last three samples.
-pub fn despun_increments(
+/// (18) for interval-average samples: the quadratic ω(τ) = a + 2bτ + 3cτ² whose integrals over
+/// the last three periods [−2h, −h], [−h, 0], [0, h] equal the samples times h, written for the
+/// interval τ ∈ [0, h] that ends at the newest sample. Returns (a, b, c).
+pub fn fit_rate_polynomial_to_means(
     w_prev2: &Vec3,
     w_prev: &Vec3,
     w_now: &Vec3,
-    dt_prev_s: f64,
-    dt_s: f64,
-) -> [Vec3; 3] {
-    // Spin angles of the three samples relative to the middle one (trapezoid on x).
-    let psi_prev2 = -0.5 * (w_prev2.x + w_prev.x) * dt_prev_s;
-    let psi_now = 0.5 * (w_prev.x + w_now.x) * dt_s;
-    let despin = |w: &Vec3, psi: f64| {
-        let (y, z) = rot_x(psi, w.y, w.z);
-        Vec3::new(w.x, y, z)
-    };
-    let (a, b, c) = fit_rate_polynomial(
-        &despin(w_prev2, psi_prev2),
-        &despin(w_prev, 0.0),
-        &despin(w_now, psi_now),
-        dt_s,
-    );
-    // ψ(τ) = ∫ω_x = a_x τ + b_x τ² + c_x τ³; despun rate at τ: a + 2bτ + 3cτ².
-    // ∫ of the fitted despun rate: aτ + bτ² + cτ³ (its x component is the spin angle ψ).
-    let integral = |t: f64| a * t + b * (t * t) + c * (t * t * t);
-    let third = dt_s / 3.0;
-    std::array::from_fn(|i| {
-        let (ta, tb) = (third * i as f64, third * (i + 1) as f64);
-        let d = integral(tb) - integral(ta);
-        let (pa, pb) = (integral(ta).x, integral(tb).x);
-        // The mean despun rate over the third, carried to body axes by the exact rotation
-        // integral for a constant spin rate (exact without spin, and for a fixed despun rate).
-        let (y, z) = despun_to_body_increment(pa, pb, third, d.y / third, d.z / third);
-        Vec3::new(d.x, y, z)
-    })
+    h_s: f64,
+) -> (Vec3, Vec3, Vec3) {
+    let a = (2.0 * w_now + 5.0 * w_prev - w_prev2) / 6.0;
+    let b = (w_now - w_prev) / (2.0 * h_s);
+    let c = (w_now - 2.0 * w_prev + w_prev2) / (6.0 * h_s * h_s);
+    (a, b, c)
 }
 
 /// What the integrator produced for one IMU sample.
@@ -165,8 +126,7 @@ pub struct ConingIntegrator {
     subsampling: Subsampling,
     /// Last two rate samples (older first) and the count seen, for the polynomial fit.
     history: [Vec3; 2],
-    /// Periods that ended at those two samples, s.
-    history_dt_s: [f64; 2],
+    samples: GyroSamples,
     seen: u64,
     /// Increments collected for the consecutive-samples scheme.
     pending: [Vec3; 3],
@@ -175,12 +135,12 @@ pub struct ConingIntegrator {
 }
 
 impl ConingIntegrator {
-    pub fn new(coeffs: ConingCoefficients, subsampling: Subsampling) -> Self {
+    pub fn new(coeffs: ConingCoefficients, subsampling: Subsampling, samples: GyroSamples) -> Self {
         Self {
             coeffs,
             subsampling,
             history: [Vec3::zeros(); 2],
-            history_dt_s: [0.0; 2],
+            samples,
             seen: 0,
             pending: [Vec3::zeros(); 3],
             pending_dt_s: 0.0,
@@ -202,23 +162,16 @@ impl ConingIntegrator {
     /// [`Self::partial`] for the rotation accumulated so far.
     pub fn push(&mut self, w_rad_s: &Vec3, dt_s: f64) -> Option<RotationIncrement> {
         match self.subsampling {
-            Subsampling::PolynomialFit | Subsampling::DespunPolynomialFit => {
+            Subsampling::PolynomialFit => {
                 let phi = if self.seen >= 2 {
-                    let [d1, d2, d3] = if self.subsampling == Subsampling::DespunPolynomialFit {
-                        despun_increments(
-                            &self.history[0],
-                            &self.history[1],
-                            w_rad_s,
-                            self.history_dt_s[1],
-                            dt_s,
-                        )
-                    } else {
-                        let (a, b, c) =
-                            fit_rate_polynomial(&self.history[0], &self.history[1], w_rad_s, dt_s);
-                        increments_from_polynomial(&a, &b, &c, dt_s)
+                    let fit = match self.samples {
+                        GyroSamples::Instantaneous => fit_rate_polynomial,
+                        GyroSamples::IntervalAverage => fit_rate_polynomial_to_means,
                     };
+                    let (a, b, c) = fit(&self.history[0], &self.history[1], w_rad_s, dt_s);
+                    let [d1, d2, d3] = increments_from_polynomial(&a, &b, &c, dt_s);
                     rotation_vector_3(&d1, &d2, &d3, self.coeffs)
-                } else if self.seen == 1 {
+                } else if self.seen == 1 && self.samples == GyroSamples::Instantaneous {
                     // Trapezoid over the first interval (linear fit, no coning term yet).
                     (self.history[1] + w_rad_s) * (0.5 * dt_s)
                 } else {
@@ -226,8 +179,6 @@ impl ConingIntegrator {
                 };
                 self.history[0] = self.history[1];
                 self.history[1] = *w_rad_s;
-                self.history_dt_s[0] = self.history_dt_s[1];
-                self.history_dt_s[1] = dt_s;
                 self.seen += 1;
                 Some(RotationIncrement { phi_rad: phi, dt_s })
             }
@@ -296,39 +247,18 @@ mod tests {
     }
 
     #[test]
-    fn despun_fit_equals_polynomial_fit_without_spin_and_is_exact_for_spin_with_fixed_transverse_rate()
-     {
+    fn mean_rate_fit_reproduces_the_integrals_of_a_quadratic() {
+        // ω(t) = 1 + 2t + 3t²; samples are its means over [−2h,−h], [−h,0], [0,h].
         let h = 0.01;
-        let w = |t: f64| Vec3::new(0.0, 0.3 + 0.2 * t, -0.1 + t * t);
-        let (a, b, c) = fit_rate_polynomial(&w(-h), &w(0.0), &w(h), h);
-        let poly = increments_from_polynomial(&a, &b, &c, h);
-        let despun = despun_increments(&w(-h), &w(0.0), &w(h), h, h);
-        for i in 0..3 {
-            assert!((poly[i] - despun[i]).norm() < 1e-12, "{i}");
-        }
-        // Spin Ω about x and a transverse rate u fixed in the despun frame: ω_t(t) = R(−Ωt)·u,
-        // whose exact increments are ∫ R(−Ωτ) u dτ (checked here by fine quadrature).
-        let omega = 1080f64.to_radians();
-        let (uy, uz) = (0.3, -0.2);
-        let body = |t: f64| {
-            let (y, z) = rot_x(-omega * t, uy, uz);
-            Vec3::new(omega, y, z)
-        };
-        let d = despun_increments(&body(-h), &body(0.0), &body(h), h, h);
-        for i in 0..3 {
-            let (ta, tb) = (h * i as f64 / 3.0, h * (i + 1) as f64 / 3.0);
-            let n = 10_000;
-            let exact: Vec3 = (0..n)
-                .map(|k| {
-                    body(ta + (k as f64 + 0.5) * (tb - ta) / n as f64) * ((tb - ta) / n as f64)
-                })
-                .sum();
-            assert!(
-                (d[i] - exact).norm() < 1e-9,
-                "{i}: {:?} vs {:?}",
-                d[i],
-                exact
-            );
+        let integral =
+            |t0: f64, t1: f64| (t1 - t0) + (t1 * t1 - t0 * t0) + (t1.powi(3) - t0.powi(3));
+        let mean = |t0: f64, t1: f64| Vec3::new(integral(t0, t1) / (t1 - t0), 0.0, 0.0);
+        let (a, b, c) =
+            fit_rate_polynomial_to_means(&mean(-2.0 * h, -h), &mean(-h, 0.0), &mean(0.0, h), h);
+        let d = increments_from_polynomial(&a, &b, &c, h);
+        for (i, di) in d.iter().enumerate() {
+            let (t0, t1) = (h * i as f64 / 3.0, h * (i + 1) as f64 / 3.0);
+            assert!((di.x - integral(t0, t1)).abs() < 1e-15, "{i}");
         }
     }
 

@@ -78,7 +78,8 @@ pub struct EstimatorResult {
     pub us_per_step: f64,
     pub rejected_samples: u64,
     pub windows: Windows,
-    #[serde(skip)]
+    /// Counters: rejected samples by reason, covariance repairs and resets, outliers, mode
+    /// switches, GPS outages, RBF trainings and corrections.
     pub stats: crate::estimator::EstimatorStats,
 }
 

@@ -2,7 +2,9 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)] // tests: a failed expectation is the failure
 
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
-use onboard::coning::{ConingCoefficients, ConingIntegrator, Subsampling, rotation_vector_3};
+use onboard::coning::{
+    ConingCoefficients, ConingIntegrator, GyroSamples, Subsampling, rotation_vector_3,
+};
 
 type Q = UnitQuaternion<f64>;
 
@@ -92,8 +94,16 @@ fn constant_1080_deg_s_spin_at_100_hz_drifts_less_than_0_01_deg_s() {
     let w = Vector3::new(rate, 0.0, 0.0);
     let duration = 60.0;
     let n = (duration / dt) as usize;
-    for subsampling in [Subsampling::PolynomialFit, Subsampling::ConsecutiveSamples] {
-        let mut integ = ConingIntegrator::new(ConingCoefficients::Paper, subsampling);
+    let schemes = [
+        (Subsampling::PolynomialFit, GyroSamples::Instantaneous),
+        (Subsampling::PolynomialFit, GyroSamples::IntervalAverage),
+        (
+            Subsampling::ConsecutiveSamples,
+            GyroSamples::IntervalAverage,
+        ),
+    ];
+    for (subsampling, samples) in schemes {
+        let mut integ = ConingIntegrator::new(ConingCoefficients::Paper, subsampling, samples);
         let mut q = Q::identity();
         for _ in 0..n {
             if let Some(inc) = integ.push(&w, dt) {
@@ -102,7 +112,10 @@ fn constant_1080_deg_s_spin_at_100_hz_drifts_less_than_0_01_deg_s() {
         }
         let truth = Q::from_axis_angle(&Vector3::x_axis(), rate * duration);
         let drift_deg_s = (truth.inverse() * q).angle().to_degrees() / duration;
-        assert!(drift_deg_s < 0.01, "{subsampling:?}: {drift_deg_s} °/s");
+        assert!(
+            drift_deg_s < 0.01,
+            "{subsampling:?}/{samples:?}: {drift_deg_s} °/s"
+        );
     }
     // The oracle itself: a first-order quaternion integrator (q += ½ q ⊗ ω dt, normalised) loses
     // 2·(θ − 2 atan(θ/2))/2 per step, 3.18 °/s here — the test above could fail.

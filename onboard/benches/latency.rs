@@ -1,0 +1,89 @@
+//! `cargo bench -p onboard --bench latency`: per-step latency distribution (median, p99, max)
+//! of every estimator on the paper's high-dynamic scenario at 100 Hz and 1 kHz, with `gyro`
+//! (plain integration) as the baseline measured in the same run, and the RBF training time.
+#![allow(clippy::unwrap_used, clippy::expect_used)] // a bench: a failed expectation is the failure
+
+use onboard::calibration::Calibrator;
+use onboard::config::{EstimatorConfig, RbfConfig};
+use onboard::csvio::{parse_csv, write_csv};
+use onboard::rbf::{RBF_IN, RBF_OUT, RbfNetwork};
+use onboard::sim::{Scenario, simulate};
+use onboard::{ESTIMATOR_NAMES, build_estimator};
+use std::hint::black_box;
+use std::time::Instant;
+
+fn percentile(sorted: &[f64], p: f64) -> f64 {
+    sorted[((sorted.len() - 1) as f64 * p).round() as usize]
+}
+
+fn main() {
+    let cfg = EstimatorConfig::default();
+    for rate in [100.0, 1000.0] {
+        let mut sc = Scenario::high_dynamic();
+        sc.imu_rate_hz = rate;
+        let run = simulate(&sc, 1, |_| {}).expect("simulate");
+        let rec = parse_csv("bench", &write_csv(&run.rows, false)).expect("parse");
+        println!(
+            "high-dynamic scenario at {rate} Hz, {} samples",
+            rec.rows.len()
+        );
+        println!(
+            "{:<14} {:>10} {:>10} {:>10} {:>12}",
+            "estimator", "median µs", "p99 µs", "max µs", "median/gyro"
+        );
+        let mut gyro_median = f64::NAN;
+        for name in ESTIMATOR_NAMES {
+            let mut est = build_estimator(name, &cfg, Calibrator::default()).expect("build");
+            let mut times = Vec::with_capacity(rec.rows.len());
+            for row in &rec.rows {
+                let t0 = Instant::now();
+                let ok = est.step(black_box(&row.sample)).is_ok();
+                times.push(t0.elapsed().as_secs_f64() * 1e6);
+                assert!(ok, "{name}: a sample was rejected");
+            }
+            times.sort_by(f64::total_cmp);
+            let median = percentile(&times, 0.5);
+            if name == "gyro" {
+                gyro_median = median;
+            }
+            println!(
+                "{:<14} {:>10.3} {:>10.3} {:>10.1} {:>12.1}",
+                name,
+                median,
+                percentile(&times, 0.99),
+                times[times.len() - 1],
+                median / gyro_median
+            );
+        }
+        println!();
+    }
+    // RBF training on a full 1000-sample window.
+    let mut net = RbfNetwork::new(&RbfConfig {
+        window: 1000,
+        ..RbfConfig::default()
+    });
+    for i in 0..1000 {
+        let t = i as f64 * 0.1;
+        let mut x = [0.0; RBF_IN];
+        for (d, v) in x.iter_mut().enumerate() {
+            *v = (t * (0.3 + d as f64 * 0.17)).sin() * (1.0 + d as f64);
+        }
+        let mut y = [0.0; RBF_OUT];
+        y[0] = 1e-4 * x[0] + 1e-5 * x[3] * x[3];
+        net.window.push(&x, &y);
+    }
+    let mut times: Vec<f64> = (0..20)
+        .map(|_| {
+            let mut n = net.clone();
+            let t0 = Instant::now();
+            black_box(n.train(1));
+            t0.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    times.sort_by(f64::total_cmp);
+    println!(
+        "RBF training, 1000-sample window, 7 centre candidates: median {:.2} ms, max {:.2} ms",
+        percentile(&times, 0.5),
+        times[times.len() - 1]
+    );
+}
