@@ -411,6 +411,7 @@ pub struct AttitudeFilter<C: FilterCore<AttState, 6, 6> = AttitudeUkf> {
     last_rate_rad_s: Vec3,
     adaptive_low: AdaptiveScale,
     adaptive_high: AdaptiveScale,
+    adaptive_fallback: AdaptiveScale,
     rbf: RbfNetwork,
     rbf_input_sum: [f64; RBF_IN],
     rbf_input_count: u32,
@@ -498,6 +499,10 @@ impl<C: FilterCore<AttState, 6, 6>> AttitudeFilter<C> {
             last_rate_rad_s: Vec3::zeros(),
             adaptive_low: AdaptiveScale::new(cfg.adaptive.residual_forgetting, cfg.adaptive.mu_min),
             adaptive_high: AdaptiveScale::new(
+                cfg.adaptive.residual_forgetting,
+                cfg.adaptive.mu_min,
+            ),
+            adaptive_fallback: AdaptiveScale::new(
                 cfg.adaptive.residual_forgetting,
                 cfg.adaptive.mu_min,
             ),
@@ -654,9 +659,8 @@ impl<C: FilterCore<AttState, 6, 6>> AttitudeFilter<C> {
         mask: Option<&SVector<f64, 6>>,
     ) -> Option<SVector<f64, 6>> {
         let base_gate = match slot {
-            Slot::Low | Slot::Mag => self.cfg.low_dynamic.nis_gate,
+            Slot::Low | Slot::Mag | Slot::Fallback => self.cfg.low_dynamic.nis_gate,
             Slot::High => self.cfg.high_dynamic.nis_gate,
-            Slot::Fallback => 0.0,
         };
         let max_reject_s = self.cfg.low_dynamic.max_reject_s;
         // "Model disturbance usually exists in the first stage of AUKF … μ_k is approximately
@@ -666,7 +670,7 @@ impl<C: FilterCore<AttState, 6, 6>> AttitudeFilter<C> {
             Slot::Low => (&mut self.gates[0], Some(&mut self.adaptive_low)),
             Slot::Mag => (&mut self.gates[1], None),
             Slot::High => (&mut self.gates[2], Some(&mut self.adaptive_high)),
-            Slot::Fallback => (&mut self.gates[3], Some(&mut self.adaptive_high)),
+            Slot::Fallback => (&mut self.gates[3], Some(&mut self.adaptive_fallback)),
         };
         let threshold = gate.threshold(base_gate);
         let result = self.core.update(

@@ -233,3 +233,32 @@ fn broad_trials_beat_madgwick() {
         "mean BROAD inclination error {incl:.2}° ≥ Madgwick's 2.71°"
     );
 }
+
+/// With the raw Table 1 errors (no calibration), the paper's comparison appears: during the GPS
+/// outage the RBF correction keeps roll where the plain UKF drifts, and no variant diverges.
+#[test]
+fn uncalibrated_sensor_shows_what_the_rbf_buys_during_the_outage() {
+    let cfg = EstimatorConfig::default();
+    let mut sc = Scenario::high_dynamic();
+    sc.sensor = onboard::sim::SensorErrors::uncalibrated();
+    for seed in 1..=3 {
+        let rec = recording(&sc, seed);
+        let mut outage_roll = std::collections::HashMap::new();
+        for name in ["ukf", "aukf-rbf", "aukf-fallback"] {
+            let mut est = build_estimator(name, &cfg, Calibrator::default()).expect("build");
+            let r = evaluate(&rec, est.as_mut(), |_, _| {});
+            let whole = r.windows.whole.expect("whole");
+            assert!(
+                whole.roll_max_deg < 30.0 && whole.pitch_max_deg < 30.0,
+                "{name} seed {seed} diverged: {whole:?}"
+            );
+            outage_roll.insert(name, r.windows.gps_outage.expect("outage").roll_rms_deg);
+        }
+        assert!(
+            outage_roll["aukf-rbf"] < 0.6 * outage_roll["ukf"],
+            "seed {seed}: aukf-rbf outage roll {:.2}° vs ukf {:.2}°",
+            outage_roll["aukf-rbf"],
+            outage_roll["ukf"]
+        );
+    }
+}
