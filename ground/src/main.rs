@@ -1,15 +1,384 @@
-//! `ground`: the ground station. Live recording and review arrive with the telemetry issues;
-//! this binary already reads the CSV format that `onboard` writes.
-use anyhow::Result;
-use clap::Parser;
+//! `ground`: the ground station.
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Parser, Subcommand};
+use ground::record::{RecordOptions, Recorder, record};
+use ground::viz::{ViewerTarget, rerun_on_path};
+use onboard::calibration::Calibrator;
+use onboard::config::EstimatorConfig;
+use onboard::eval::{Accumulator, EstimatorResult, Report, Windows, attitude_errors, format_table};
+use onboard::math::Quat;
+use onboard::telemetry::{RunOptions, load_source, run_onboard};
+use shared::net::{ZenohArgs, free_loopback_port};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
 
 /// Ground station for the onboard attitude estimator.
 #[derive(Debug, Parser)]
 #[command(version, about)]
-struct Cli {}
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
 
-fn main() -> Result<()> {
-    let _cli = Cli::parse();
-    println!("ground: live telemetry and recording are not built yet; see `onboard --help`");
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// The whole live test in one process: the high-dynamic simulation published by an onboard
+    /// session, recorded by a ground session over loopback TCP, to MCAP and .rrd.
+    Demo(DemoArgs),
+    /// Record telemetry to MCAP (and Rerun) until Ctrl-C / SIGTERM.
+    Record(RecordArgs),
+    /// A zenoh router (to join vehicles and ground stations across networks).
+    Router(RouterArgs),
+}
+
+#[derive(Debug, Args)]
+struct RouterArgs {
+    /// Endpoints to listen on.
+    #[arg(long, default_value = "tcp/0.0.0.0:7447")]
+    listen: Vec<String>,
+    /// Stop after this many seconds (default: at Ctrl-C / SIGTERM).
+    #[arg(long)]
+    duration_s: Option<f64>,
+}
+
+#[derive(Debug, Args)]
+struct DemoArgs {
+    /// Real time × speed (1 = 100 s).
+    #[arg(long, default_value_t = 1.0)]
+    speed: f64,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    #[arg(long, default_value = onboard::DEFAULT_ESTIMATOR)]
+    estimator: String,
+    /// Where the recordings go.
+    #[arg(long, default_value = "recordings")]
+    out_dir: PathBuf,
+    /// `spawn`, `none` or a rerun+http URL; default: spawn when `rerun` is on PATH.
+    #[arg(long)]
+    viewer: Option<ViewerTarget>,
+}
+
+#[derive(Debug, Args)]
+struct RecordArgs {
+    /// A vehicle id, or `all`.
+    #[arg(long, default_value = "all")]
+    vehicle: String,
+    #[arg(long)]
+    out: Option<PathBuf>,
+    #[arg(long)]
+    rrd: Option<PathBuf>,
+    /// `spawn`, `none` or a rerun+http://HOST:PORT/proxy URL.
+    #[arg(long, default_value = "none")]
+    viewer: ViewerTarget,
+    /// Stop after this many seconds (default: at Ctrl-C / SIGTERM).
+    #[arg(long)]
+    duration_s: Option<f64>,
+    /// Print the summary as JSON on stdout at the end.
+    #[arg(long)]
+    json: bool,
+    #[command(flatten)]
+    zenoh: ZenohArgs,
+}
+
+fn time_tag() -> String {
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0);
+    // UTC date-time without a dependency: days since epoch to civil date (Hinnant).
+    let days = (secs / 86_400) as i64;
+    let (h, m, s) = ((secs / 3600) % 24, (secs / 60) % 60, secs % 60);
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let mo = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(mo <= 2);
+    format!("{y:04}{mo:02}{d:02}-{h:02}{m:02}{s:02}")
+}
+
+async fn shutdown_signal() {
+    #[cfg(unix)]
+    {
+        let mut term =
+            match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+                Ok(t) => t,
+                Err(_) => {
+                    let _ = tokio::signal::ctrl_c().await;
+                    return;
+                }
+            };
+        tokio::select! {
+            _ = tokio::signal::ctrl_c() => {}
+            _ = term.recv() => {}
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = tokio::signal::ctrl_c().await;
+    }
+}
+
+fn print_summary(
+    s: &ground::record::RecordSummary,
+    mcap: &std::path::Path,
+    rrd: Option<&std::path::Path>,
+) {
+    eprintln!("recorded {} ({:.1} s)", mcap.display(), s.duration_s);
+    if let Some(r) = rrd {
+        eprintln!("rerun recording {}", r.display());
+    }
+    for (k, n) in &s.messages {
+        eprintln!("  {k:<32} {n:>8} messages");
+    }
+    eprintln!(
+        "  latency p50 {} ms, p99 {} ms; sequence gaps {}; dropped onboard {}",
+        s.latency_p50_ms.map_or("-".into(), |v| format!("{v:.2}")),
+        s.latency_p99_ms.map_or("-".into(), |v| format!("{v:.2}")),
+        s.sequence_gaps,
+        s.onboard_dropped
+    );
+    for a in &s.annotations {
+        eprintln!(
+            "  window {:?} {:.2}–{:.2} s: {}",
+            a.kind,
+            a.start_ns as f64 * 1e-9,
+            a.end_ns as f64 * 1e-9,
+            a.label
+        );
+    }
+}
+
+async fn record_cmd(a: RecordArgs) -> Result<()> {
+    let vehicle = if a.vehicle == "all" {
+        None
+    } else {
+        Some(a.vehicle.clone())
+    };
+    if let Some(v) = &vehicle
+        && !shared::keys::valid_vehicle_id(v)
+    {
+        bail!("vehicle id {v:?} must be one key chunk (no '/', '*', '$', '?', '#')");
+    }
+    let mcap = a
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(format!("recordings/{}-{}.mcap", a.vehicle, time_tag())));
+    let opts = RecordOptions {
+        prefix: a.zenoh.prefix.clone(),
+        vehicle,
+        mcap: mcap.clone(),
+        rrd: a.rrd.clone(),
+        viewer: a.viewer.clone(),
+        status: true,
+    };
+    let session = zenoh::open(a.zenoh.to_config()?)
+        .await
+        .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+    let recorder = Recorder::new(&opts)?;
+    let duration = a.duration_s;
+    let stop = async move {
+        match duration {
+            Some(d) => {
+                tokio::select! { _ = tokio::time::sleep(std::time::Duration::from_secs_f64(d)) => {}, _ = shutdown_signal() => {} }
+            }
+            None => shutdown_signal().await,
+        }
+    };
+    let (summary, _) = record(&session, &opts, recorder, stop).await?;
+    print_summary(&summary, &mcap, a.rrd.as_deref());
+    if a.json {
+        println!("{}", serde_json::to_string(&summary)?);
+    }
+    session
+        .close()
+        .await
+        .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
     Ok(())
+}
+
+async fn router_cmd(a: RouterArgs) -> Result<()> {
+    let mut args = ZenohArgs::listening_on("tcp/127.0.0.1:7447");
+    args.mode = shared::net::ZenohMode::Router;
+    args.listen = a.listen.clone();
+    let session = zenoh::open(args.to_config()?)
+        .await
+        .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+    eprintln!("router listening on {:?}", a.listen);
+    match a.duration_s {
+        Some(d) => {
+            tokio::select! { _ = tokio::time::sleep(std::time::Duration::from_secs_f64(d)) => {}, _ = shutdown_signal() => {} }
+        }
+        None => shutdown_signal().await,
+    }
+    session
+        .close()
+        .await
+        .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+    Ok(())
+}
+
+fn q(a: [f64; 4]) -> Quat {
+    Quat::from_quaternion(nalgebra::Quaternion::new(a[0], a[1], a[2], a[3]))
+}
+
+/// The paper-style table from what the ground station received.
+fn received_table(c: &ground::record::Collected, estimator: &str, input: &str) -> Report {
+    let refs: std::collections::HashMap<u64, &shared::messages::ReferenceMsg> =
+        c.references.iter().map(|r| (r.stamp_ns, r)).collect();
+    let (mut whole, mut normal, mut outage) = (
+        Accumulator::default(),
+        Accumulator::default(),
+        Accumulator::default(),
+    );
+    for s in &c.states {
+        let Some(r) = refs.get(&s.stamp_ns) else {
+            continue;
+        };
+        let e = attitude_errors(
+            &q(s.q_ned_from_body),
+            &q(r.q_ned_from_body),
+            onboard::csvio::RefFrame::Ned,
+        );
+        whole.add(&e);
+        match s.gps {
+            shared::messages::GpsAiding::Normal => normal.add(&e),
+            shared::messages::GpsAiding::Outage => outage.add(&e),
+            shared::messages::GpsAiding::None => {}
+        }
+    }
+    Report {
+        input: format!("{input} (as received by the ground station)"),
+        samples: c.states.len(),
+        estimators: vec![EstimatorResult {
+            name: estimator.into(),
+            us_per_step: f64::NAN,
+            rejected_samples: c.states.last().map_or(0, |s| s.rejected),
+            windows: Windows {
+                whole: whole.finish(),
+                gps_normal: normal.finish(),
+                gps_outage: outage.finish(),
+                movement: None,
+            },
+            stats: Default::default(),
+        }],
+    }
+}
+
+async fn demo_cmd(a: DemoArgs) -> Result<()> {
+    if !(a.speed > 0.0 && a.speed.is_finite()) {
+        bail!("--speed must be a positive number");
+    }
+    let port = free_loopback_port().context("finding a free loopback port")?;
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let ground_args = ZenohArgs::listening_on(&endpoint);
+    let onboard_args = ZenohArgs::connecting_to(&endpoint);
+    let ground_session = zenoh::open(ground_args.to_config()?)
+        .await
+        .map_err(|e| anyhow::anyhow!("zenoh (ground): {e}"))?;
+    let onboard_session = zenoh::open(onboard_args.to_config()?)
+        .await
+        .map_err(|e| anyhow::anyhow!("zenoh (onboard): {e}"))?;
+    let tag = time_tag();
+    let mcap = a.out_dir.join(format!("demo-{tag}.mcap"));
+    let rrd = a.out_dir.join(format!("demo-{tag}.rrd"));
+    let viewer = a.viewer.clone().unwrap_or(if rerun_on_path() {
+        ViewerTarget::Spawn
+    } else {
+        ViewerTarget::None
+    });
+    let vehicle = "demo".to_string();
+    let opts = RecordOptions {
+        prefix: ground_args.prefix.clone(),
+        vehicle: Some(vehicle.clone()),
+        mcap: mcap.clone(),
+        rrd: Some(rrd.clone()),
+        viewer,
+        status: true,
+    };
+    let mut recorder = Recorder::new(&opts)?;
+    recorder.collect = Some(Default::default());
+    let source = format!("sim:high-dynamic:{}", a.seed);
+    eprintln!(
+        "demo: {source} at {}× real time over {endpoint}; recording {}",
+        a.speed,
+        mcap.display()
+    );
+    let rec = Arc::new(load_source(&source, None)?);
+    let (done_tx, done_rx) = tokio::sync::oneshot::channel::<()>();
+    let rec_opts = opts.clone();
+    let recorder_task = tokio::spawn(async move {
+        let stop = async move {
+            tokio::select! { _ = done_rx => {}, _ = shutdown_signal() => {} }
+        };
+        record(&ground_session, &rec_opts, recorder, stop).await
+    });
+    // Let the subscriber declarations reach the onboard session.
+    tokio::time::sleep(std::time::Duration::from_millis(500)).await;
+    let run = RunOptions {
+        source: source.clone(),
+        vehicle,
+        estimator: a.estimator.clone(),
+        cfg: EstimatorConfig::default(),
+        calibrator: Calibrator::default(),
+        speed: Some(a.speed),
+        imu_decimation: 1,
+        state_decimation: 1,
+        queue: 65_536,
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    let summary = run_onboard(&onboard_session, &opts.prefix, run, rec, stop).await?;
+    tokio::time::sleep(std::time::Duration::from_millis(500)).await;
+    let _ = done_tx.send(());
+    let (rsummary, collected) = recorder_task.await.context("recorder task")??;
+    onboard_session
+        .close()
+        .await
+        .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+    print_summary(&rsummary, &mcap, Some(&rrd));
+    eprintln!(
+        "published {:?}, dropped onboard {}",
+        summary.published, summary.dropped
+    );
+    if let Some(c) = collected {
+        print!(
+            "{}",
+            format_table(&received_table(&c, &a.estimator, &source))
+        );
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let runtime = match tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+    {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("Error: cannot start the async runtime: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let result = runtime.block_on(async {
+        match cli.command {
+            Command::Demo(a) => demo_cmd(a).await,
+            Command::Record(a) => record_cmd(a).await,
+            Command::Router(a) => router_cmd(a).await,
+        }
+    });
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("Error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
 }

@@ -22,15 +22,16 @@ pub struct WindowStats {
     pub samples: usize,
 }
 
+/// Accumulates squared and maximum errors of [`attitude_errors`] over one window.
 #[derive(Debug, Clone, Copy, Default)]
-struct Accumulator {
+pub struct Accumulator {
     sq: [f64; 6],
     max: [f64; 3],
     n: usize,
 }
 
 impl Accumulator {
-    fn add(&mut self, e: &[f64; 6]) {
+    pub fn add(&mut self, e: &[f64; 6]) {
         for i in 0..6 {
             self.sq[i] += e[i] * e[i];
         }
@@ -39,7 +40,7 @@ impl Accumulator {
         }
         self.n += 1;
     }
-    fn finish(&self) -> Option<WindowStats> {
+    pub fn finish(&self) -> Option<WindowStats> {
         if self.n == 0 {
             return None;
         }

@@ -68,3 +68,4 @@ pub fn build_estimator(
 pub mod csvio;
 pub mod eval;
 pub mod sim;
+pub mod telemetry;

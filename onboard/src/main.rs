@@ -27,8 +27,49 @@ enum Command {
     Simulate(SimulateArgs),
     /// Run estimators over a CSV file (or `sim:SCENARIO[:SEED]`) and print the error table.
     Eval(EvalArgs),
+    /// Run the estimator live and publish its state over zenoh.
+    Run(RunArgs),
     /// Print the default estimator configuration (TOML).
     DefaultConfig,
+}
+
+#[derive(Debug, Args)]
+struct RunArgs {
+    /// `sim:high-dynamic[:SEED]`, `sim:low-dynamic[:SEED]` or `csv:FILE`.
+    #[arg(long)]
+    source: String,
+    /// Vehicle id (one key chunk).
+    #[arg(long)]
+    vehicle: String,
+    #[arg(long, default_value = onboard::DEFAULT_ESTIMATOR, value_parser = clap::builder::PossibleValuesParser::new(ESTIMATOR_NAMES))]
+    estimator: String,
+    /// Real time × this factor.
+    #[arg(long, default_value_t = 1.0, conflicts_with = "as_fast_as_possible")]
+    speed: f64,
+    /// No pacing.
+    #[arg(long)]
+    as_fast_as_possible: bool,
+    /// IMU rate of a simulated source, Hz.
+    #[arg(long)]
+    imu_rate_hz: Option<f64>,
+    /// Stop after this much sample time, s.
+    #[arg(long)]
+    max_seconds: Option<f64>,
+    /// Publish every n-th IMU sample.
+    #[arg(long, default_value_t = 1)]
+    imu_decimation: u32,
+    /// Publish every n-th state.
+    #[arg(long, default_value_t = 1)]
+    state_decimation: u32,
+    #[arg(long)]
+    config: Option<PathBuf>,
+    #[arg(long)]
+    calibration: Option<PathBuf>,
+    /// Print the run summary as JSON on stdout at the end.
+    #[arg(long)]
+    json: bool,
+    #[command(flatten)]
+    zenoh: shared::net::ZenohArgs,
 }
 
 #[derive(Debug, Args)]
@@ -222,11 +263,90 @@ fn eval_cmd(a: &EvalArgs) -> Result<()> {
     Ok(())
 }
 
+fn run_cmd(a: &RunArgs) -> Result<()> {
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicBool, Ordering};
+    if !shared::keys::valid_vehicle_id(&a.vehicle) {
+        anyhow::bail!(
+            "vehicle id {:?} must be one key chunk (no '/', '*', '$', '?', '#')",
+            a.vehicle
+        );
+    }
+    let cfg = match &a.config {
+        Some(p) => EstimatorConfig::from_file(p)?,
+        None => EstimatorConfig::default(),
+    };
+    let calibration = match &a.calibration {
+        Some(p) => Calibration::from_file(p)?,
+        None => Calibration::default(),
+    };
+    let mut rec = onboard::telemetry::load_source(&a.source, a.imu_rate_hz)?;
+    if let Some(max) = a.max_seconds {
+        rec.rows
+            .retain(|r| r.sample.imu.stamp_ns as f64 * 1e-9 <= max);
+    }
+    let rec = Arc::new(rec);
+    let opts = onboard::telemetry::RunOptions {
+        source: a.source.clone(),
+        vehicle: a.vehicle.clone(),
+        estimator: a.estimator.clone(),
+        cfg,
+        calibrator: Calibrator::new(&calibration)?,
+        speed: if a.as_fast_as_possible {
+            None
+        } else {
+            Some(a.speed)
+        },
+        imu_decimation: a.imu_decimation,
+        state_decimation: a.state_decimation,
+        queue: 65_536,
+    };
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()?;
+    runtime.block_on(async {
+        let session = zenoh::open(a.zenoh.to_config()?)
+            .await
+            .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+        let stop = Arc::new(AtomicBool::new(false));
+        let stop_signal = stop.clone();
+        tokio::spawn(async move {
+            if tokio::signal::ctrl_c().await.is_ok() {
+                stop_signal.store(true, Ordering::Relaxed);
+            }
+        });
+        eprintln!(
+            "onboard: {} → {}/{}/* ({} samples)",
+            a.source,
+            a.zenoh.prefix,
+            a.vehicle,
+            rec.rows.len()
+        );
+        let summary =
+            onboard::telemetry::run_onboard(&session, &a.zenoh.prefix, opts, rec, stop).await?;
+        // Give subscribers a moment to receive the last messages before the session closes.
+        tokio::time::sleep(std::time::Duration::from_millis(300)).await;
+        session
+            .close()
+            .await
+            .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+        eprintln!(
+            "onboard: {} samples, published {:?}, dropped {}, rejected {}",
+            summary.samples, summary.published, summary.dropped, summary.rejected
+        );
+        if a.json {
+            println!("{}", serde_json::to_string(&summary)?);
+        }
+        anyhow::Ok(())
+    })
+}
+
 fn run() -> Result<()> {
     let cli = Cli::parse();
     match &cli.command {
         Command::Simulate(a) => simulate_cmd(a),
         Command::Eval(a) => eval_cmd(a),
+        Command::Run(a) => run_cmd(a),
         Command::DefaultConfig => {
             print!("{}", EstimatorConfig::default().to_toml());
             Ok(())

@@ -1,0 +1,166 @@
+//! The MCAP side of the recorder: one channel per key, a JSON Schema per message type, zstd
+//! chunks closed at least every second so a killed recorder loses at most the last second.
+
+use shared::messages::Topic;
+use std::collections::{BTreeMap, HashMap};
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+#[derive(Debug, thiserror::Error)]
+pub enum McapOutError {
+    #[error("cannot create {path}: {source}")]
+    Create {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("writing {path}: {source}")]
+    Write {
+        path: String,
+        source: mcap::McapError,
+    },
+}
+
+/// A recording being written.
+pub struct McapOut {
+    path: PathBuf,
+    writer: mcap::Writer<BufWriter<File>>,
+    schemas: HashMap<Topic, u16>,
+    channels: HashMap<String, u16>,
+    counts: BTreeMap<String, u64>,
+    last_flush: Instant,
+    flush_every: Duration,
+}
+
+impl McapOut {
+    pub fn create(path: &Path) -> Result<Self, McapOutError> {
+        if let Some(dir) = path.parent()
+            && !dir.as_os_str().is_empty()
+        {
+            std::fs::create_dir_all(dir).map_err(|source| McapOutError::Create {
+                path: path.display().to_string(),
+                source,
+            })?;
+        }
+        let file = File::create(path).map_err(|source| McapOutError::Create {
+            path: path.display().to_string(),
+            source,
+        })?;
+        let writer = mcap::WriteOptions::new()
+            .compression(Some(mcap::Compression::Zstd))
+            .chunk_size(Some(1 << 20))
+            // Buffer each chunk in memory and write it whole when it closes: the file never
+            // holds a chunk with a placeholder header, so a killed recorder leaves only
+            // complete chunks (at most the last second is lost).
+            .disable_seeking(true)
+            .library(format!("spinatt-ground {}", env!("CARGO_PKG_VERSION")))
+            .create(BufWriter::new(file))
+            .map_err(|source| McapOutError::Write {
+                path: path.display().to_string(),
+                source,
+            })?;
+        Ok(Self {
+            path: path.to_path_buf(),
+            writer,
+            schemas: HashMap::new(),
+            channels: HashMap::new(),
+            counts: BTreeMap::new(),
+            last_flush: Instant::now(),
+            flush_every: Duration::from_secs(1),
+        })
+    }
+
+    fn err(&self, source: mcap::McapError) -> McapOutError {
+        McapOutError::Write {
+            path: self.path.display().to_string(),
+            source,
+        }
+    }
+
+    fn channel(&mut self, key: &str, topic: Topic) -> Result<u16, McapOutError> {
+        if let Some(id) = self.channels.get(key) {
+            return Ok(*id);
+        }
+        let schema = match self.schemas.get(&topic) {
+            Some(id) => *id,
+            None => {
+                let id = self
+                    .writer
+                    .add_schema(
+                        topic.schema_name(),
+                        "jsonschema",
+                        topic.json_schema().as_bytes(),
+                    )
+                    .map_err(|e| self.err(e))?;
+                self.schemas.insert(topic, id);
+                id
+            }
+        };
+        let id = self
+            .writer
+            .add_channel(schema, key, "json", &BTreeMap::new())
+            .map_err(|e| self.err(e))?;
+        self.channels.insert(key.to_string(), id);
+        Ok(id)
+    }
+
+    /// Writes one message: `log_time` is the receive time, `publish_time` the onboard sample
+    /// time (both ns).
+    pub fn write(
+        &mut self,
+        key: &str,
+        topic: Topic,
+        seq: u64,
+        log_time_ns: u64,
+        publish_time_ns: u64,
+        data: &[u8],
+    ) -> Result<(), McapOutError> {
+        let channel_id = self.channel(key, topic)?;
+        let header = mcap::records::MessageHeader {
+            channel_id,
+            sequence: seq as u32,
+            log_time: log_time_ns,
+            publish_time: publish_time_ns,
+        };
+        self.writer
+            .write_to_known_channel(&header, data)
+            .map_err(|e| self.err(e))?;
+        *self.counts.entry(key.to_string()).or_insert(0) += 1;
+        if self.last_flush.elapsed() >= self.flush_every {
+            self.flush()?;
+        }
+        Ok(())
+    }
+
+    /// Closes the current chunk and pushes it to the file.
+    pub fn flush(&mut self) -> Result<(), McapOutError> {
+        self.last_flush = Instant::now();
+        self.writer.flush().map_err(|e| self.err(e))
+    }
+
+    pub fn metadata(
+        &mut self,
+        name: &str,
+        entries: BTreeMap<String, String>,
+    ) -> Result<(), McapOutError> {
+        let m = mcap::records::Metadata {
+            name: name.to_string(),
+            metadata: entries,
+        };
+        self.writer.write_metadata(&m).map_err(|e| self.err(e))
+    }
+
+    pub fn counts(&self) -> &BTreeMap<String, u64> {
+        &self.counts
+    }
+
+    /// Writes the summary and indexes.
+    pub fn finish(mut self) -> Result<BTreeMap<String, u64>, McapOutError> {
+        self.writer.finish().map_err(|e| McapOutError::Write {
+            path: self.path.display().to_string(),
+            source: e,
+        })?;
+        Ok(self.counts)
+    }
+}

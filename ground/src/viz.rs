@@ -1,0 +1,364 @@
+//! The Rerun side: entities per vehicle, two timelines (onboard sample time and receive time),
+//! a default blueprint.
+//!
+//! Entities under `/<vehicle>`: `world/body` (a box with axes rotated by `q_ned_from_body`, NED
+//! axes), `attitude/{roll,pitch,yaw}/{estimate,reference}`, `error/{roll,pitch,yaw}`,
+//! `filter/{residual_0..2, mu, nis}`, `bias/{x,y,z}`, `sigma/{att_x,att_y,att_z}` (√P, °),
+//! `lanes/{gps,mode,annotations}` (state lanes), `events` (text log).
+
+use shared::messages::{
+    AnnotationKind, AnnotationMsg, EventMsg, Mode, ReferenceMsg, Severity, StateMsg,
+};
+use std::collections::{HashMap, HashSet};
+use std::path::Path;
+
+#[derive(Debug, thiserror::Error)]
+pub enum VizError {
+    #[error("rerun: {0}")]
+    Rerun(String),
+}
+
+fn rr<E: std::fmt::Display>(e: E) -> VizError {
+    VizError::Rerun(e.to_string())
+}
+
+/// Where the stream goes.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum ViewerTarget {
+    None,
+    /// Start a local `rerun` viewer.
+    Spawn,
+    /// A `rerun+http://…/proxy` URL.
+    Url(String),
+}
+
+impl std::str::FromStr for ViewerTarget {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "none" => Ok(Self::None),
+            "spawn" => Ok(Self::Spawn),
+            u if u.starts_with("rerun+http://")
+                || u.starts_with("rerun+https://")
+                || u.starts_with("rerun://") =>
+            {
+                Ok(Self::Url(u.into()))
+            }
+            other => Err(format!(
+                "expected spawn, none or a rerun+http://HOST:PORT/proxy URL, got {other:?}"
+            )),
+        }
+    }
+}
+
+/// Is a `rerun` executable on PATH?
+pub fn rerun_on_path() -> bool {
+    std::env::var_os("PATH")
+        .is_some_and(|paths| std::env::split_paths(&paths).any(|p| p.join("rerun").is_file()))
+}
+
+/// The live Rerun stream.
+pub struct Viz {
+    rec: rerun::RecordingStream,
+    blueprint_sent: HashSet<String>,
+    last_ref: HashMap<String, ReferenceMsg>,
+    last_lane: HashMap<(String, &'static str), String>,
+}
+
+/// The default layout for one vehicle.
+pub fn blueprint(vehicle: &str) -> rerun::blueprint::Blueprint {
+    use rerun::blueprint::{
+        Blueprint, Horizontal, Spatial3DView, StateTimelineView, TextLogView, TimeSeriesView,
+        Vertical,
+    };
+    let v = vehicle;
+    Blueprint::new(Horizontal::new([
+        Vertical::new([
+            Spatial3DView::new(format!("{v}: body (NED)"))
+                .with_origin(format!("/{v}/world"))
+                .into(),
+            StateTimelineView::new(format!("{v}: GPS, mode, windows"))
+                .with_origin(format!("/{v}/lanes"))
+                .into(),
+            TextLogView::new(format!("{v}: events"))
+                .with_origin(format!("/{v}/events"))
+                .into(),
+        ])
+        .with_row_shares([3.0, 1.0, 1.5])
+        .into(),
+        Vertical::new([
+            TimeSeriesView::new("attitude (°)")
+                .with_origin(format!("/{v}/attitude"))
+                .into(),
+            TimeSeriesView::new("error vs reference (°)")
+                .with_origin(format!("/{v}/error"))
+                .into(),
+            TimeSeriesView::new("residuals, μ, NIS")
+                .with_origin(format!("/{v}/filter"))
+                .into(),
+            TimeSeriesView::new("gyro bias (°/s), σ (°)")
+                .with_contents([format!("/{v}/bias/**"), format!("/{v}/sigma/**")])
+                .into(),
+        ])
+        .into(),
+    ]))
+    .with_auto_views(false)
+}
+
+impl Viz {
+    /// Opens the stream to a viewer, a file, or both.
+    pub fn open(
+        application: &'static str,
+        viewer: &ViewerTarget,
+        rrd: Option<&Path>,
+    ) -> Result<Option<Self>, VizError> {
+        let mut sinks: Vec<Box<dyn rerun::sink::LogSink>> = Vec::new();
+        match viewer {
+            ViewerTarget::None => {}
+            ViewerTarget::Spawn => {
+                let opts = rerun::SpawnOptions::default();
+                let info = rerun::spawn(&opts).map_err(rr)?;
+                let url: rerun::external::re_uri::ProxyUri =
+                    format!("rerun+http://127.0.0.1:{}/proxy", info.port)
+                        .parse()
+                        .map_err(rr)?;
+                sinks.push(Box::new(rerun::sink::GrpcSink::new(url)));
+            }
+            ViewerTarget::Url(u) => {
+                let url: rerun::external::re_uri::ProxyUri = u.parse().map_err(rr)?;
+                sinks.push(Box::new(rerun::sink::GrpcSink::new(url)));
+            }
+        }
+        if let Some(path) = rrd {
+            if let Some(dir) = path.parent()
+                && !dir.as_os_str().is_empty()
+            {
+                std::fs::create_dir_all(dir).map_err(rr)?;
+            }
+            sinks.push(Box::new(rerun::sink::FileSink::new(path).map_err(rr)?));
+        }
+        if sinks.is_empty() {
+            return Ok(None);
+        }
+        let rec = rerun::RecordingStreamBuilder::new(application)
+            .set_sinks(sinks)
+            .map_err(rr)?;
+        Ok(Some(Self {
+            rec,
+            blueprint_sent: HashSet::new(),
+            last_ref: HashMap::new(),
+            last_lane: HashMap::new(),
+        }))
+    }
+
+    fn times(&self, stamp_ns: u64, receive_unix_ns: u64) {
+        self.rec
+            .set_duration_secs("onboard_time", stamp_ns as f64 * 1e-9);
+        self.rec
+            .set_timestamp_nanos_since_epoch("receive_time", receive_unix_ns as i64);
+    }
+
+    fn ensure_vehicle(&mut self, v: &str) -> Result<(), VizError> {
+        if self.blueprint_sent.insert(v.to_string()) {
+            blueprint(v)
+                .send(
+                    &self.rec,
+                    rerun::blueprint::BlueprintActivation {
+                        make_active: true,
+                        make_default: true,
+                    },
+                )
+                .map_err(rr)?;
+            self.rec
+                .log_static(format!("{v}/world"), &rerun::ViewCoordinates::FRD())
+                .map_err(rr)?;
+            let axes =
+                rerun::Arrows3D::from_vectors([[0.8, 0.0, 0.0], [0.0, 0.4, 0.0], [0.0, 0.0, 0.4]])
+                    .with_colors([
+                        rerun::Color::from_rgb(230, 60, 60),
+                        rerun::Color::from_rgb(60, 200, 60),
+                        rerun::Color::from_rgb(60, 100, 230),
+                    ]);
+            self.rec
+                .log_static(format!("{v}/world/body/axes"), &axes)
+                .map_err(rr)?;
+            self.rec
+                .log_static(
+                    format!("{v}/world/body/box"),
+                    &rerun::Boxes3D::from_half_sizes([(0.5, 0.12, 0.12)])
+                        .with_colors([rerun::Color::from_rgb(180, 180, 190)]),
+                )
+                .map_err(rr)?;
+            for (path, name) in [
+                ("attitude/roll/estimate", "roll"),
+                ("attitude/pitch/estimate", "pitch"),
+                ("attitude/yaw/estimate", "yaw"),
+            ] {
+                self.rec
+                    .log_static(
+                        format!("{v}/{path}"),
+                        &rerun::SeriesLines::new().with_names([format!("{name} estimate")]),
+                    )
+                    .map_err(rr)?;
+            }
+        }
+        Ok(())
+    }
+
+    fn scalar(&self, path: String, value: f64) -> Result<(), VizError> {
+        if value.is_finite() {
+            self.rec
+                .log(path, &rerun::Scalars::single(value))
+                .map_err(rr)?;
+        }
+        Ok(())
+    }
+
+    fn lane(&mut self, v: &str, lane: &'static str, value: &str) -> Result<(), VizError> {
+        let key = (v.to_string(), lane);
+        if self.last_lane.get(&key).map(String::as_str) != Some(value) {
+            self.rec
+                .log(
+                    format!("{v}/lanes/{lane}"),
+                    &rerun::StateChange::single(value),
+                )
+                .map_err(rr)?;
+            self.last_lane.insert(key, value.to_string());
+        }
+        Ok(())
+    }
+
+    pub fn state(&mut self, v: &str, m: &StateMsg, receive_unix_ns: u64) -> Result<(), VizError> {
+        self.ensure_vehicle(v)?;
+        self.times(m.stamp_ns, receive_unix_ns);
+        let [w, x, y, z] = m.q_ned_from_body;
+        self.rec
+            .log(
+                format!("{v}/world/body"),
+                &rerun::Transform3D::from_rotation(rerun::Quaternion::from_xyzw([
+                    x as f32, y as f32, z as f32, w as f32,
+                ])),
+            )
+            .map_err(rr)?;
+        self.scalar(format!("{v}/attitude/roll/estimate"), m.roll_deg)?;
+        self.scalar(format!("{v}/attitude/pitch/estimate"), m.pitch_deg)?;
+        self.scalar(format!("{v}/attitude/yaw/estimate"), m.yaw_deg)?;
+        if let Some(r) = self
+            .last_ref
+            .get(v)
+            .filter(|r| r.stamp_ns == m.stamp_ns)
+            .cloned()
+        {
+            let wrap = |a: f64| (a + 180.0).rem_euclid(360.0) - 180.0;
+            self.scalar(format!("{v}/error/roll"), wrap(m.roll_deg - r.roll_deg))?;
+            self.scalar(format!("{v}/error/pitch"), wrap(m.pitch_deg - r.pitch_deg))?;
+            self.scalar(format!("{v}/error/yaw"), wrap(m.yaw_deg - r.yaw_deg))?;
+        }
+        if m.measurement != "none" {
+            for i in 0..3 {
+                self.scalar(format!("{v}/filter/residual_{i}"), m.residual[i])?;
+            }
+            self.scalar(format!("{v}/filter/mu"), m.mu)?;
+            self.scalar(format!("{v}/filter/nis"), m.nis)?;
+        }
+        for (i, axis) in ["x", "y", "z"].iter().enumerate() {
+            self.scalar(format!("{v}/bias/{axis}"), m.gyro_bias_deg_s[i])?;
+            self.scalar(
+                format!("{v}/sigma/att_{axis}"),
+                m.p_diag[i].max(0.0).sqrt().to_degrees(),
+            )?;
+        }
+        let gps = match m.gps {
+            shared::messages::GpsAiding::None => "no GPS",
+            shared::messages::GpsAiding::Normal => "GPS normal",
+            shared::messages::GpsAiding::Outage => "GPS outage",
+        };
+        self.lane(v, "gps", gps)?;
+        self.lane(
+            v,
+            "mode",
+            if m.mode == Mode::High {
+                "high-dynamic"
+            } else {
+                "low-dynamic"
+            },
+        )?;
+        Ok(())
+    }
+
+    pub fn reference(
+        &mut self,
+        v: &str,
+        m: &ReferenceMsg,
+        receive_unix_ns: u64,
+    ) -> Result<(), VizError> {
+        self.ensure_vehicle(v)?;
+        self.times(m.stamp_ns, receive_unix_ns);
+        self.scalar(format!("{v}/attitude/roll/reference"), m.roll_deg)?;
+        self.scalar(format!("{v}/attitude/pitch/reference"), m.pitch_deg)?;
+        self.scalar(format!("{v}/attitude/yaw/reference"), m.yaw_deg)?;
+        self.last_ref.insert(v.to_string(), m.clone());
+        Ok(())
+    }
+
+    pub fn event(&mut self, v: &str, m: &EventMsg, receive_unix_ns: u64) -> Result<(), VizError> {
+        self.ensure_vehicle(v)?;
+        self.times(m.stamp_ns, receive_unix_ns);
+        let level = match m.severity {
+            Severity::Info => rerun::TextLogLevel::INFO,
+            Severity::Warn => rerun::TextLogLevel::WARN,
+            Severity::Error => rerun::TextLogLevel::ERROR,
+        };
+        self.rec
+            .log(
+                format!("{v}/events"),
+                &rerun::TextLog::new(m.text.clone()).with_level(level),
+            )
+            .map_err(rr)?;
+        Ok(())
+    }
+
+    /// A closed window: a lane from start to end, and a log line.
+    pub fn annotation(&mut self, v: &str, a: &AnnotationMsg) -> Result<(), VizError> {
+        self.ensure_vehicle(v)?;
+        let name = match a.kind {
+            AnnotationKind::GpsOutage => "gps-outage",
+            AnnotationKind::LinkLoss => "link-loss",
+            AnnotationKind::User => "user",
+        };
+        self.rec
+            .set_duration_secs("onboard_time", a.start_ns as f64 * 1e-9);
+        self.rec
+            .log(
+                format!("{v}/lanes/windows"),
+                &rerun::StateChange::single(format!("{name}: {}", a.label)),
+            )
+            .map_err(rr)?;
+        self.rec
+            .set_duration_secs("onboard_time", a.end_ns as f64 * 1e-9);
+        // (A null state would end the lane, but `rerun rrd verify` 0.36 rejects it.)
+        self.rec
+            .log(
+                format!("{v}/lanes/windows"),
+                &rerun::StateChange::single("—"),
+            )
+            .map_err(rr)?;
+        let text = format!(
+            "{name} window {:.2} s – {:.2} s: {}",
+            a.start_ns as f64 * 1e-9,
+            a.end_ns as f64 * 1e-9,
+            a.label
+        );
+        self.rec
+            .log(
+                format!("{v}/events"),
+                &rerun::TextLog::new(text).with_level(rerun::TextLogLevel::WARN),
+            )
+            .map_err(rr)?;
+        Ok(())
+    }
+
+    pub fn flush(&self) {
+        self.rec.flush_blocking().ok();
+    }
+}
