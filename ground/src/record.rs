@@ -77,7 +77,8 @@ pub struct Recorder {
     viz: Option<Viz>,
     tracks: HashMap<String, Track>,
     latencies_ms: Vec<f64>,
-    annotations: Vec<AnnotationMsg>,
+    /// (vehicle, window).
+    annotations: Vec<(String, AnnotationMsg)>,
     sequence_gaps: u64,
     started: Instant,
     last_status: Instant,
@@ -155,7 +156,7 @@ impl Recorder {
         if let Some(viz) = self.viz.as_mut() {
             viz.annotation(vehicle, &a)?;
         }
-        self.annotations.push(a);
+        self.annotations.push((vehicle.to_string(), a));
         Ok(())
     }
 
@@ -407,13 +408,23 @@ impl Recorder {
         let (p50, p99) = self.latency_percentiles();
         let onboard_dropped = self.tracks.values().map(|t| t.dropped).sum();
         if let Some(viz) = self.viz.as_ref() {
+            let mut selected = std::collections::HashSet::new();
+            for (v, a) in self
+                .annotations
+                .iter()
+                .filter(|(_, a)| a.kind == AnnotationKind::GpsOutage)
+            {
+                if selected.insert(v.clone()) {
+                    viz.select_window(v, a.start_ns, a.end_ns)?;
+                }
+            }
             viz.flush();
         }
         let messages = self.mcap.finish()?;
         Ok((
             RecordSummary {
                 messages,
-                annotations: self.annotations,
+                annotations: self.annotations.into_iter().map(|(_, a)| a).collect(),
                 latency_p50_ms: p50,
                 latency_p99_ms: p99,
                 sequence_gaps: self.sequence_gaps,

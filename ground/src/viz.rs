@@ -65,11 +65,13 @@ pub struct Viz {
     last_lane: HashMap<(String, &'static str), String>,
 }
 
-/// The default layout for one vehicle.
-pub fn blueprint(vehicle: &str) -> rerun::blueprint::Blueprint {
+/// The default layout for one vehicle: the body in 3D, the state lanes (GPS, mode, annotated
+/// windows) and the event log on the left; roll, pitch/yaw, the error against the reference and
+/// the filter's health (residuals, μ, NIS / bias / σ) on the right; onboard time selected.
+pub fn blueprint(vehicle: &str, selection_ns: Option<(u64, u64)>) -> rerun::blueprint::Blueprint {
     use rerun::blueprint::{
-        Blueprint, Horizontal, Spatial3DView, StateTimelineView, TextLogView, TimeSeriesView,
-        Vertical,
+        Blueprint, Horizontal, Spatial3DView, StateTimelineView, Tabs, TextLogView, TimePanel,
+        TimeSeriesView, Vertical,
     };
     let v = vehicle;
     Blueprint::new(Horizontal::new([
@@ -84,25 +86,47 @@ pub fn blueprint(vehicle: &str) -> rerun::blueprint::Blueprint {
                 .with_origin(format!("/{v}/events"))
                 .into(),
         ])
-        .with_row_shares([3.0, 1.0, 1.5])
+        .with_row_shares([3.0, 1.2, 1.5])
         .into(),
         Vertical::new([
-            TimeSeriesView::new("attitude (°)")
-                .with_origin(format!("/{v}/attitude"))
+            TimeSeriesView::new("roll (°)")
+                .with_origin(format!("/{v}/attitude/roll"))
+                .into(),
+            TimeSeriesView::new("pitch and yaw (°)")
+                .with_contents([
+                    format!("/{v}/attitude/pitch/**"),
+                    format!("/{v}/attitude/yaw/**"),
+                ])
                 .into(),
             TimeSeriesView::new("error vs reference (°)")
                 .with_origin(format!("/{v}/error"))
                 .into(),
-            TimeSeriesView::new("residuals, μ, NIS")
-                .with_origin(format!("/{v}/filter"))
-                .into(),
-            TimeSeriesView::new("gyro bias (°/s), σ (°)")
-                .with_contents([format!("/{v}/bias/**"), format!("/{v}/sigma/**")])
-                .into(),
+            Tabs::new([
+                TimeSeriesView::new("residuals, μ, NIS")
+                    .with_origin(format!("/{v}/filter"))
+                    .into(),
+                TimeSeriesView::new("gyro bias (°/s)")
+                    .with_origin(format!("/{v}/bias"))
+                    .into(),
+                TimeSeriesView::new("attitude σ (°)")
+                    .with_origin(format!("/{v}/sigma"))
+                    .into(),
+            ])
+            .into(),
         ])
         .into(),
     ]))
     .with_auto_views(false)
+    .with_time_panel({
+        let panel = TimePanel::new().with_timeline("onboard_time");
+        match selection_ns {
+            Some((a, b)) => panel.with_time_selection(
+                rerun::time::TimeInt::new_temporal(a as i64)
+                    ..=rerun::time::TimeInt::new_temporal(b as i64),
+            ),
+            None => panel,
+        }
+    })
 }
 
 impl Viz {
@@ -160,7 +184,7 @@ impl Viz {
 
     fn ensure_vehicle(&mut self, v: &str) -> Result<(), VizError> {
         if self.blueprint_sent.insert(v.to_string()) {
-            blueprint(v)
+            blueprint(v, None)
                 .send(
                     &self.rec,
                     rerun::blueprint::BlueprintActivation {
@@ -356,6 +380,20 @@ impl Viz {
             )
             .map_err(rr)?;
         Ok(())
+    }
+
+    /// At the end of a recording: the default layout again, with the first GPS-outage window
+    /// selected on the time panel, so that whoever opens the file sees it at once.
+    pub fn select_window(&self, vehicle: &str, start_ns: u64, end_ns: u64) -> Result<(), VizError> {
+        blueprint(vehicle, Some((start_ns, end_ns)))
+            .send(
+                &self.rec,
+                rerun::blueprint::BlueprintActivation {
+                    make_active: true,
+                    make_default: true,
+                },
+            )
+            .map_err(rr)
     }
 
     pub fn flush(&self) {
