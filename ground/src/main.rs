@@ -51,6 +51,9 @@ struct DemoArgs {
     speed: f64,
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// Run only the first this-many seconds of the scenario.
+    #[arg(long)]
+    max_seconds: Option<f64>,
     #[arg(long, default_value = onboard::DEFAULT_ESTIMATOR)]
     estimator: String,
     /// Where the recordings go.
@@ -310,7 +313,12 @@ async fn demo_cmd(a: DemoArgs) -> Result<()> {
         a.speed,
         mcap.display()
     );
-    let rec = Arc::new(load_source(&source, None)?);
+    let mut rec = load_source(&source, None)?;
+    if let Some(max) = a.max_seconds {
+        rec.rows
+            .retain(|r| r.sample.imu.stamp_ns as f64 * 1e-9 <= max);
+    }
+    let rec = Arc::new(rec);
     let (done_tx, done_rx) = tokio::sync::oneshot::channel::<()>();
     let rec_opts = opts.clone();
     let recorder_task = tokio::spawn(async move {

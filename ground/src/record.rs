@@ -408,16 +408,6 @@ impl Recorder {
         let (p50, p99) = self.latency_percentiles();
         let onboard_dropped = self.tracks.values().map(|t| t.dropped).sum();
         if let Some(viz) = self.viz.as_ref() {
-            let mut selected = std::collections::HashSet::new();
-            for (v, a) in self
-                .annotations
-                .iter()
-                .filter(|(_, a)| a.kind == AnnotationKind::GpsOutage)
-            {
-                if selected.insert(v.clone()) {
-                    viz.select_window(v, a.start_ns, a.end_ns)?;
-                }
-            }
             viz.flush();
         }
         let messages = self.mcap.finish()?;

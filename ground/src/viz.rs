@@ -68,7 +68,7 @@ pub struct Viz {
 /// The default layout for one vehicle: the body in 3D, the state lanes (GPS, mode, annotated
 /// windows) and the event log on the left; roll, pitch/yaw, the error against the reference and
 /// the filter's health (residuals, μ, NIS / bias / σ) on the right; onboard time selected.
-pub fn blueprint(vehicle: &str, selection_ns: Option<(u64, u64)>) -> rerun::blueprint::Blueprint {
+pub fn blueprint(vehicle: &str) -> rerun::blueprint::Blueprint {
     use rerun::blueprint::{
         Blueprint, Horizontal, Spatial3DView, StateTimelineView, Tabs, TextLogView, TimePanel,
         TimeSeriesView, Vertical,
@@ -117,16 +117,7 @@ pub fn blueprint(vehicle: &str, selection_ns: Option<(u64, u64)>) -> rerun::blue
         .into(),
     ]))
     .with_auto_views(false)
-    .with_time_panel({
-        let panel = TimePanel::new().with_timeline("onboard_time");
-        match selection_ns {
-            Some((a, b)) => panel.with_time_selection(
-                rerun::time::TimeInt::new_temporal(a as i64)
-                    ..=rerun::time::TimeInt::new_temporal(b as i64),
-            ),
-            None => panel,
-        }
-    })
+    .with_time_panel(TimePanel::new().with_timeline("onboard_time"))
 }
 
 impl Viz {
@@ -184,7 +175,7 @@ impl Viz {
 
     fn ensure_vehicle(&mut self, v: &str) -> Result<(), VizError> {
         if self.blueprint_sent.insert(v.to_string()) {
-            blueprint(v, None)
+            blueprint(v)
                 .send(
                     &self.rec,
                     rerun::blueprint::BlueprintActivation {
@@ -380,20 +371,6 @@ impl Viz {
             )
             .map_err(rr)?;
         Ok(())
-    }
-
-    /// At the end of a recording: the default layout again, with the first GPS-outage window
-    /// selected on the time panel, so that whoever opens the file sees it at once.
-    pub fn select_window(&self, vehicle: &str, start_ns: u64, end_ns: u64) -> Result<(), VizError> {
-        blueprint(vehicle, Some((start_ns, end_ns)))
-            .send(
-                &self.rec,
-                rerun::blueprint::BlueprintActivation {
-                    make_active: true,
-                    make_default: true,
-                },
-            )
-            .map_err(rr)
     }
 
     pub fn flush(&self) {
