@@ -203,9 +203,14 @@ impl Recorder {
         self.status_count += 1;
         // The end of a run also ends the vehicle's liveliness: that is no link loss, whichever
         // of the two arrives first.
-        let finished = topic == Topic::Event
-            && serde_json::from_slice::<EventMsg>(payload)
-                .is_ok_and(|m| m.kind == shared::messages::EventKind::Finished);
+        let event = if topic == Topic::Event {
+            serde_json::from_slice::<EventMsg>(payload).ok()
+        } else {
+            None
+        };
+        let finished = event
+            .as_ref()
+            .is_some_and(|m| m.kind == shared::messages::EventKind::Finished);
         // Sequence gaps are link loss (never a GPS outage).
         let mut gap = None;
         {
@@ -282,13 +287,8 @@ impl Recorder {
                 }
             }
             Topic::Event => {
-                if let Ok(m) = serde_json::from_slice::<EventMsg>(payload) {
-                    if m.kind == shared::messages::EventKind::Finished {
-                        self.tracks.entry(vehicle.clone()).or_default().finished = true;
-                    }
-                    if let Some(viz) = self.viz.as_mut() {
-                        viz.event(&vehicle, &m, receive_unix_ns)?;
-                    }
+                if let (Some(m), Some(viz)) = (event.as_ref(), self.viz.as_mut()) {
+                    viz.event(&vehicle, m, receive_unix_ns)?;
                 }
             }
             Topic::Config => {

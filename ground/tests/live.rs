@@ -41,6 +41,22 @@ fn onboard() -> Command {
     Command::new(exe)
 }
 
+/// `onboard run ARGS --json`: asserts it succeeded and returns its run summary.
+fn onboard_run_json(args: &[&str]) -> Value {
+    let run = onboard()
+        .arg("run")
+        .args(args)
+        .arg("--json")
+        .output()
+        .expect("onboard run");
+    assert!(
+        run.status.success(),
+        "onboard run: {}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    serde_json::from_slice(&run.stdout).expect("run summary")
+}
+
 fn tmp_dir(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("spinatt-live-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
@@ -262,31 +278,20 @@ fn records_through_a_zenoh_router() {
         .spawn()
         .expect("recorder");
     std::thread::sleep(Duration::from_millis(1500));
-    let run = onboard()
-        .args([
-            "run",
-            "--source",
-            "sim:high-dynamic:4",
-            "--vehicle",
-            "r1",
-            "--speed",
-            "20",
-            "--max-seconds",
-            "60",
-            "--mode",
-            "client",
-            "--connect",
-            &endpoint,
-            "--json",
-        ])
-        .output()
-        .expect("onboard run");
-    assert!(
-        run.status.success(),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
-    );
-    let published: Value = serde_json::from_slice(&run.stdout).expect("run summary");
+    let published = onboard_run_json(&[
+        "--source",
+        "sim:high-dynamic:4",
+        "--vehicle",
+        "r1",
+        "--speed",
+        "20",
+        "--max-seconds",
+        "60",
+        "--mode",
+        "client",
+        "--connect",
+        &endpoint,
+    ]);
     assert!(rec.wait().expect("recorder exit").success());
     let _ = router.kill();
     let _ = router.wait();
@@ -376,35 +381,24 @@ fn no_loss_at_2_khz_imu_and_200_hz_state_for_60_s() {
         .expect("recorder");
     std::thread::sleep(Duration::from_millis(1000));
     let t0 = Instant::now();
-    let run = onboard()
-        .args([
-            "run",
-            "--source",
-            "sim:high-dynamic:6",
-            "--imu-rate-hz",
-            "2000",
-            "--state-decimation",
-            "10",
-            "--max-seconds",
-            "60",
-            "--vehicle",
-            "n1",
-            "--connect",
-            &endpoint,
-            "--json",
-        ])
-        .output()
-        .expect("onboard run");
-    assert!(
-        run.status.success(),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
-    );
+    let published = onboard_run_json(&[
+        "--source",
+        "sim:high-dynamic:6",
+        "--imu-rate-hz",
+        "2000",
+        "--state-decimation",
+        "10",
+        "--max-seconds",
+        "60",
+        "--vehicle",
+        "n1",
+        "--connect",
+        &endpoint,
+    ]);
     assert!(
         t0.elapsed() >= Duration::from_secs(59),
         "the run was not paced in real time"
     );
-    let published: Value = serde_json::from_slice(&run.stdout).expect("run summary");
     let out = rec.wait_with_output().expect("recorder");
     assert!(out.status.success());
     let recorded: Value = serde_json::from_slice(&out.stdout).expect("record summary");

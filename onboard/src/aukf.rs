@@ -293,11 +293,6 @@ impl LatencyEstimator {
         }
     }
 
-    /// The current estimate, ns.
-    pub fn latency_ns(&self) -> u64 {
-        self.latency_ns
-    }
-
     fn observe(&mut self, dv: &DeltaVBuffer, t1_ns: u64, t0_ns: u64, t_s: f64, z_norm: f64) -> u64 {
         let mut norms = [0.0; LATENCY_CANDIDATES];
         for (k, n) in norms.iter_mut().enumerate() {
@@ -733,7 +728,7 @@ impl<C: FilterCore<AttState, 6, 6>> AttitudeFilter<C> {
     /// evidence of linear acceleration and magnetic disturbance, and near ±90° pitch where roll
     /// and yaw are ill-conditioned.
     fn accmag_update(&mut self, s: &Accepted) {
-        let lc = self.cfg.low_dynamic.clone();
+        let lc = self.cfg.low_dynamic;
         let f = self.mean_specific_force(s, lc.accel_window_s);
         let g = self.gps.gravity();
         let (roll_m, pitch_m) = tilt_from_accel(&f);
@@ -853,7 +848,7 @@ impl<C: FilterCore<AttState, 6, 6>> AttitudeFilter<C> {
     }
 
     fn field_yaw_sigma(&mut self, norm_ut: f64, dip_rad: f64, update_rate_hz: f64) -> Option<f64> {
-        let lc = self.cfg.low_dynamic.clone();
+        let lc = self.cfg.low_dynamic;
         if !norm_ut.is_finite() || norm_ut <= 0.0 {
             return None;
         }
@@ -890,7 +885,7 @@ impl<C: FilterCore<AttState, 6, 6>> AttitudeFilter<C> {
     /// window; h(X) = C_b^n f^b with f^b the IMU specific force over the same window, carried to
     /// the current body axes by the gyro. Returns the correction applied (for RBF training).
     fn specific_force_update(&mut self, s: &Accepted) -> Option<SVector<f64, 6>> {
-        let hc = self.cfg.high_dynamic.clone();
+        let hc = self.cfg.high_dynamic;
         let fix = s.gps_fix()?;
         let v1 = Vec3::from(fix.vel_ned_m_s);
         let window_ns = (hc.velocity_window_s * 1e9) as u64;

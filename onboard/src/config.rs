@@ -72,7 +72,7 @@ impl Default for ProcessConfig {
 
 /// Low-dynamic measurement (23): roll and pitch from the accelerometer (5), yaw from the
 /// magnetometer (8)–(9).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct LowDynamicConfig {
     /// σ of accelerometer roll/pitch at rest, °.
@@ -126,7 +126,7 @@ impl Default for LowDynamicConfig {
 }
 
 /// High-dynamic measurement (24)–(26): specific force in NED from the GPS velocity derivative.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct HighDynamicConfig {
     /// The velocity derivative is taken over this window (smoothing), s.

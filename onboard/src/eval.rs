@@ -220,7 +220,7 @@ pub fn format_table(report: &Report) -> String {
             if let Some(w) = w {
                 let _ = writeln!(
                     out,
-                    "{:<14} {:<11} {:>7.3} {:>7.3} {:>7.3} | {:>7.2} {:>7.2} {:>7.2} | {:>7.3} {:>7.3} {:>7.3} | {:>7.2} {:>6}",
+                    "{:<14} {:<11} {:>7.3} {:>7.3} {:>7.3} | {:>7.2} {:>7.2} {:>7.2} | {:>7.3} {:>7.3} {:>7.3} | {:>7} {:>6}",
                     r.name,
                     name,
                     w.roll_rms_deg,
@@ -232,7 +232,12 @@ pub fn format_table(report: &Report) -> String {
                     w.total_rms_deg,
                     w.heading_rms_deg,
                     w.inclination_rms_deg,
-                    r.us_per_step,
+                    // Unknown (a table of received messages) is shown as "-".
+                    if r.us_per_step.is_finite() {
+                        format!("{:.2}", r.us_per_step)
+                    } else {
+                        "-".into()
+                    },
                     r.rejected_samples
                 );
             }
