@@ -3,12 +3,14 @@
 use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
 use ground::record::{RecordOptions, Recorder, record};
+use ground::review::TimeArg;
 use ground::viz::{ViewerTarget, rerun_on_path};
 use onboard::calibration::Calibrator;
 use onboard::config::EstimatorConfig;
 use onboard::eval::{Accumulator, EstimatorResult, Report, Windows, attitude_errors, format_table};
 use onboard::math::Quat;
 use onboard::telemetry::{RunOptions, load_source, run_onboard};
+use shared::messages::AnnotationKind;
 use shared::net::{ZenohArgs, free_loopback_port};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -32,6 +34,131 @@ enum Command {
     Record(RecordArgs),
     /// A zenoh router (to join vehicles and ground stations across networks).
     Router(RouterArgs),
+    /// What a recording holds: duration, vehicles, channels, windows, estimator, file state.
+    Info(InfoArgs),
+    /// Open a recording in Rerun (viewer and/or .rrd) with the live station's layout.
+    View(ViewArgs),
+    /// List, add, remove or re-derive the annotated windows stored in a recording.
+    Annotate(AnnotateArgs),
+    /// An HTML report with plots and the paper-style error table (optionally two runs).
+    Report(ReportArgs),
+    /// Publish a recording back onto zenoh with its original timing.
+    Replay(ReplayArgs),
+}
+
+#[derive(Debug, Args)]
+struct InfoArgs {
+    recording: PathBuf,
+    /// One JSON object on stdout.
+    #[arg(long)]
+    json: bool,
+    /// Also print each vehicle's estimator configuration.
+    #[arg(long)]
+    config: bool,
+}
+
+#[derive(Debug, Args)]
+struct ViewArgs {
+    recording: PathBuf,
+    /// Write the Rerun recording here (default: beside the MCAP when no viewer is given).
+    #[arg(long)]
+    rrd: Option<PathBuf>,
+    /// `spawn`, `none` or a rerun+http://HOST:PORT/proxy URL (default: spawn when `rerun` is on
+    /// PATH and no --rrd is given).
+    #[arg(long)]
+    viewer: Option<ViewerTarget>,
+    /// Start: seconds from the recording start, or a UTC time (2026-12-14T18:42:40Z).
+    #[arg(long)]
+    from: Option<TimeArg>,
+    /// End: seconds from the recording start, or a UTC time.
+    #[arg(long)]
+    to: Option<TimeArg>,
+}
+
+#[derive(Debug, Args)]
+struct AnnotateArgs {
+    recording: PathBuf,
+    #[command(subcommand)]
+    action: AnnotateAction,
+}
+
+#[derive(Debug, Subcommand)]
+enum AnnotateAction {
+    /// The windows, sorted by start.
+    List {
+        #[arg(long)]
+        json: bool,
+    },
+    /// Add a window.
+    Add {
+        /// Start: seconds from the recording start, or a UTC time (2026-12-14T18:42:40Z).
+        #[arg(long)]
+        from: TimeArg,
+        /// End: seconds from the recording start, or a UTC time.
+        #[arg(long)]
+        to: TimeArg,
+        #[arg(long)]
+        label: String,
+        #[arg(long, default_value = "")]
+        note: String,
+        /// gps-outage, link-loss or user.
+        #[arg(long, default_value = "user", value_parser = ground::annotate::parse_kind)]
+        kind: AnnotationKind,
+        /// The vehicle (needed when the recording holds several).
+        #[arg(long)]
+        vehicle: Option<String>,
+    },
+    /// Remove windows by id (as `list` shows them).
+    Remove {
+        #[arg(required = true)]
+        ids: Vec<u64>,
+    },
+    /// Replace the GPS-outage windows by those the GPS messages define.
+    Auto {
+        #[arg(long)]
+        vehicle: Option<String>,
+    },
+}
+
+#[derive(Debug, Args)]
+struct ReportArgs {
+    recording: PathBuf,
+    /// Output directory (report.html, report.json, the PNGs).
+    #[arg(long)]
+    out: PathBuf,
+    /// A second recording to put side by side (e.g. the same data with other settings).
+    #[arg(long)]
+    compare: Option<PathBuf>,
+    #[arg(long)]
+    vehicle: Option<String>,
+    /// The vehicle in the --compare recording.
+    #[arg(long)]
+    compare_vehicle: Option<String>,
+}
+
+#[derive(Debug, Args)]
+struct ReplayArgs {
+    recording: PathBuf,
+    /// × real time.
+    #[arg(long, default_value_t = 1.0)]
+    rate: f64,
+    /// Start again at the end (until Ctrl-C).
+    #[arg(long = "loop")]
+    looped: bool,
+    /// Stop after this many passes of --loop.
+    #[arg(long)]
+    passes: Option<u64>,
+    /// Start: seconds from the recording start, or a UTC time.
+    #[arg(long)]
+    from: Option<TimeArg>,
+    /// End: seconds from the recording start, or a UTC time.
+    #[arg(long)]
+    to: Option<TimeArg>,
+    /// Also publish the recorded annotation messages.
+    #[arg(long)]
+    with_annotations: bool,
+    #[command(flatten)]
+    zenoh: ZenohArgs,
 }
 
 #[derive(Debug, Args)]
@@ -51,6 +178,9 @@ struct DemoArgs {
     speed: f64,
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// The onboard source (default: `sim:high-dynamic:SEED`); any `onboard run --source`.
+    #[arg(long)]
+    source: Option<String>,
     /// Run only the first this-many seconds of the scenario.
     #[arg(long)]
     max_seconds: Option<f64>,
@@ -86,24 +216,12 @@ struct RecordArgs {
     zenoh: ZenohArgs,
 }
 
+/// `YYYYMMDD-HHMMSS` (UTC) for file names.
 fn time_tag() -> String {
-    let secs = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_secs())
-        .unwrap_or(0);
-    // UTC date-time without a dependency: days since epoch to civil date (Hinnant).
-    let days = (secs / 86_400) as i64;
-    let (h, m, s) = ((secs / 3600) % 24, (secs / 60) % 60, secs % 60);
-    let z = days + 719_468;
-    let era = z.div_euclid(146_097);
-    let doe = z - era * 146_097;
-    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
-    let mp = (5 * doy + 2) / 153;
-    let d = doy - (153 * mp + 2) / 5 + 1;
-    let mo = if mp < 10 { mp + 3 } else { mp - 9 };
-    let y = yoe + era * 400 + i64::from(mo <= 2);
-    format!("{y:04}{mo:02}{d:02}-{h:02}{m:02}{s:02}")
+    let utc = ground::review::format_utc(onboard::telemetry::unix_ns());
+    // 2026-12-14T18:42:23.123Z → 20261214-184223
+    let digits: String = utc.chars().filter(char::is_ascii_digit).collect();
+    format!("{}-{}", &digits[..8], &digits[8..14])
 }
 
 async fn shutdown_signal() {
@@ -307,7 +425,10 @@ async fn demo_cmd(a: DemoArgs) -> Result<()> {
     };
     let mut recorder = Recorder::new(&opts)?;
     recorder.collect = Some(Default::default());
-    let source = format!("sim:high-dynamic:{}", a.seed);
+    let source = a
+        .source
+        .clone()
+        .unwrap_or_else(|| format!("sim:high-dynamic:{}", a.seed));
     eprintln!(
         "demo: {source} at {}× real time over {endpoint}; recording {}",
         a.speed,
@@ -363,6 +484,198 @@ async fn demo_cmd(a: DemoArgs) -> Result<()> {
     Ok(())
 }
 
+fn load(path: &std::path::Path) -> Result<shared::recording::Loaded> {
+    let l = shared::recording::load(path)?;
+    if !l.facts.closed_cleanly {
+        eprintln!(
+            "warning: {}: {}",
+            path.display(),
+            ground::review::file_state(&l)
+        );
+    }
+    if l.problems.count > 0 {
+        eprintln!(
+            "warning: {}: {} messages could not be decoded and are skipped; first: {} #{}: {}",
+            path.display(),
+            l.problems.count,
+            l.problems.first[0].key,
+            l.problems.first[0].index,
+            l.problems.first[0].message
+        );
+    }
+    Ok(l)
+}
+
+fn info_cmd(a: InfoArgs) -> Result<()> {
+    let l = shared::recording::load(&a.recording)?;
+    let info = ground::review::info(&l);
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&info)?);
+    } else {
+        print!("{}", ground::review::format_info(&info, &l, a.config));
+    }
+    Ok(())
+}
+
+fn view_cmd(a: ViewArgs) -> Result<()> {
+    let t0 = std::time::Instant::now();
+    let l = load(&a.recording)?;
+    let viewer = a
+        .viewer
+        .clone()
+        .unwrap_or(if a.rrd.is_none() && rerun_on_path() {
+            ViewerTarget::Spawn
+        } else {
+            ViewerTarget::None
+        });
+    let rrd = match (&a.rrd, &viewer) {
+        (Some(p), _) => Some(p.clone()),
+        (None, ViewerTarget::None) => Some(ground::review::default_rrd(&a.recording)),
+        (None, _) => None,
+    };
+    let load_s = t0.elapsed().as_secs_f64();
+    let opts = ground::review::ViewOptions {
+        rrd: rrd.clone(),
+        viewer,
+        from: a.from,
+        to: a.to,
+        progress: true,
+    };
+    let s = ground::review::view(&l, &opts)?;
+    eprintln!(
+        "{}: {} states, {} references, {} events, {} windows ({}) in {:.2} s (reading {:.2} s)",
+        a.recording.display(),
+        s.states,
+        s.references,
+        s.events,
+        s.windows,
+        ground::review::file_state(&l),
+        t0.elapsed().as_secs_f64(),
+        load_s
+    );
+    if let Some(r) = rrd {
+        eprintln!("rerun recording {}", r.display());
+    }
+    Ok(())
+}
+
+fn annotate_cmd(a: AnnotateArgs) -> Result<()> {
+    use ground::annotate::{Edit, apply};
+    let edit = match a.action {
+        AnnotateAction::List { json } => {
+            let l = load(&a.recording)?;
+            let all: std::collections::BTreeMap<String, Vec<ground::review::WindowInfo>> = l
+                .vehicles
+                .iter()
+                .map(|(v, d)| (v.clone(), ground::review::windows(d)))
+                .collect();
+            if json {
+                println!("{}", serde_json::to_string_pretty(&all)?);
+            } else {
+                for (v, ws) in &all {
+                    println!("vehicle {v} (seconds from the recording start):");
+                    print!("{}", ground::review::format_windows(ws));
+                }
+            }
+            return Ok(());
+        }
+        AnnotateAction::Add {
+            from,
+            to,
+            label,
+            note,
+            kind,
+            vehicle,
+        } => Edit::Add {
+            vehicle,
+            from,
+            to,
+            kind,
+            label,
+            note,
+        },
+        AnnotateAction::Remove { ids } => Edit::Remove { ids },
+        AnnotateAction::Auto { vehicle } => Edit::Auto { vehicle },
+    };
+    let r = apply(&a.recording, &edit)?;
+    for id in &r.removed {
+        eprintln!("removed window #{id}");
+    }
+    for id in &r.added {
+        eprintln!("added window #{id}");
+    }
+    for (v, ws) in &r.windows {
+        println!("vehicle {v} (seconds from the recording start):");
+        print!("{}", ground::review::format_windows(ws));
+    }
+    eprintln!(
+        "{} rewritten and checked: {} messages",
+        a.recording.display(),
+        r.messages
+    );
+    Ok(())
+}
+
+fn report_cmd(a: ReportArgs) -> Result<()> {
+    let t0 = std::time::Instant::now();
+    let main = load(&a.recording)?;
+    let other = a.compare.as_deref().map(load).transpose()?;
+    let out = ground::report::write_report(
+        (&main, a.vehicle.as_deref()),
+        other.as_ref().map(|l| (l, a.compare_vehicle.as_deref())),
+        &a.out,
+    )?;
+    print!("{}", ground::report::format_text(&out.runs));
+    eprintln!(
+        "report {} ({} plots, {}) in {:.2} s",
+        out.html.display(),
+        out.pngs.len(),
+        out.json.display(),
+        t0.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+async fn replay_cmd(a: ReplayArgs) -> Result<()> {
+    let session = zenoh::open(a.zenoh.to_config()?)
+        .await
+        .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+    // Give subscribers a moment to meet the new session.
+    tokio::time::sleep(std::time::Duration::from_millis(500)).await;
+    let stop = Arc::new(AtomicBool::new(false));
+    let stop_on_signal = stop.clone();
+    tokio::spawn(async move {
+        shutdown_signal().await;
+        stop_on_signal.store(true, std::sync::atomic::Ordering::Relaxed);
+    });
+    let prefix = (a.zenoh.prefix != shared::keys::DEFAULT_PREFIX).then(|| a.zenoh.prefix.clone());
+    let opts = ground::replay::ReplayOptions {
+        path: a.recording.clone(),
+        rate: a.rate,
+        looped: a.looped,
+        from: a.from,
+        to: a.to,
+        prefix,
+        with_annotations: a.with_annotations,
+        max_passes: a.passes,
+    };
+    let s = ground::replay::replay(&session, &opts, stop).await?;
+    if let Some(d) = &s.damage {
+        eprintln!("note: the recording is truncated ({d}); replayed what precedes the damage");
+    }
+    let total: u64 = s.published.values().sum();
+    eprintln!("replayed {} messages in {} pass(es)", total, s.passes);
+    for (k, n) in &s.published {
+        eprintln!("  {k:<34} {n:>8}");
+    }
+    println!("{}", serde_json::to_string(&s)?);
+    session
+        .close()
+        .await
+        .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+    Ok(())
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let runtime = match tokio::runtime::Builder::new_multi_thread()
@@ -380,6 +693,11 @@ fn main() -> ExitCode {
             Command::Demo(a) => demo_cmd(a).await,
             Command::Record(a) => record_cmd(a).await,
             Command::Router(a) => router_cmd(a).await,
+            Command::Info(a) => info_cmd(a),
+            Command::View(a) => view_cmd(a),
+            Command::Annotate(a) => annotate_cmd(a),
+            Command::Report(a) => report_cmd(a),
+            Command::Replay(a) => replay_cmd(a).await,
         }
     });
     match result {

@@ -80,6 +80,7 @@ pub struct Recorder {
     /// (vehicle, window).
     annotations: Vec<(String, AnnotationMsg)>,
     sequence_gaps: u64,
+    next_annotation_id: u64,
     started: Instant,
     last_status: Instant,
     status_count: u64,
@@ -114,6 +115,7 @@ impl Recorder {
             latencies_ms: Vec::new(),
             annotations: Vec::new(),
             sequence_gaps: 0,
+            next_annotation_id: 1,
             started: Instant::now(),
             last_status: Instant::now(),
             status_count: 0,
@@ -142,6 +144,7 @@ impl Recorder {
         let a = AnnotationMsg {
             stamp_ns: end_ns,
             seq: track.annotation_seq,
+            id: self.next_annotation_id,
             start_ns,
             end_ns,
             kind,
@@ -149,6 +152,7 @@ impl Recorder {
             note: String::new(),
         };
         track.annotation_seq += 1;
+        self.next_annotation_id += 1;
         let key = VehicleKeys::new(&self.prefix, vehicle).topic(Topic::Annotation);
         let data = serde_json::to_vec(&a).unwrap_or_default();
         self.mcap
@@ -407,8 +411,8 @@ impl Recorder {
         }
         let (p50, p99) = self.latency_percentiles();
         let onboard_dropped = self.tracks.values().map(|t| t.dropped).sum();
-        if let Some(viz) = self.viz.as_ref() {
-            viz.flush();
+        if let Some(viz) = self.viz.as_mut() {
+            viz.flush()?;
         }
         let messages = self.mcap.finish()?;
         Ok((

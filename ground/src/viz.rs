@@ -12,6 +12,15 @@ use shared::messages::{
 use std::collections::{HashMap, HashSet};
 use std::path::Path;
 
+/// The name of an annotation kind, as on the command line and in the viewer.
+pub fn annotation_kind_name(kind: AnnotationKind) -> &'static str {
+    match kind {
+        AnnotationKind::GpsOutage => "gps-outage",
+        AnnotationKind::LinkLoss => "link-loss",
+        AnnotationKind::User => "user",
+    }
+}
+
 #[derive(Debug, thiserror::Error)]
 pub enum VizError {
     #[error("rerun: {0}")]
@@ -63,7 +72,60 @@ pub struct Viz {
     blueprint_sent: HashSet<String>,
     last_ref: HashMap<String, ReferenceMsg>,
     last_lane: HashMap<(String, &'static str), String>,
+    /// Converting a file: time series are gathered into columns and sent in bulk (the same
+    /// entities and components as live, ~20× faster than one log call per value).
+    batch: Option<Batch>,
+    now: (u64, u64),
 }
+
+/// Columns gathered for `send_columns`: per entity, (onboard ns, receive unix ns) and values.
+#[derive(Default)]
+struct Batch {
+    scalars: HashMap<String, Column<f64>>,
+    rotations: HashMap<String, Column<rerun::Quaternion>>,
+    rows: usize,
+}
+
+/// One entity's gathered rows.
+struct Column<T> {
+    onboard_ns: Vec<i64>,
+    receive_unix_ns: Vec<i64>,
+    values: Vec<T>,
+}
+
+impl<T> Default for Column<T> {
+    fn default() -> Self {
+        Self {
+            onboard_ns: Vec::new(),
+            receive_unix_ns: Vec::new(),
+            values: Vec::new(),
+        }
+    }
+}
+
+impl<T> Column<T> {
+    fn push(&mut self, (onboard_ns, receive_unix_ns): (u64, u64), value: T) {
+        self.onboard_ns.push(onboard_ns as i64);
+        self.receive_unix_ns.push(receive_unix_ns as i64);
+        self.values.push(value);
+    }
+
+    fn indexes(&mut self) -> [rerun::TimeColumn; 2] {
+        [
+            rerun::TimeColumn::new_duration_nanos(
+                "onboard_time",
+                std::mem::take(&mut self.onboard_ns),
+            ),
+            rerun::TimeColumn::new_timestamp_nanos_since_epoch(
+                "receive_time",
+                std::mem::take(&mut self.receive_unix_ns),
+            ),
+        ]
+    }
+}
+
+/// Rows gathered before the batch is sent (bounds the memory of a long conversion).
+const BATCH_ROWS: usize = 2_000_000;
 
 /// The default layout for one vehicle: the body in 3D, the state lanes (GPS, mode, annotated
 /// windows) and the event log on the left; roll, pitch/yaw, the error against the reference and
@@ -86,7 +148,7 @@ pub fn blueprint(vehicle: &str) -> rerun::blueprint::Blueprint {
                 .with_origin(format!("/{v}/events"))
                 .into(),
         ])
-        .with_row_shares([3.0, 1.2, 1.5])
+        .with_row_shares([2.6, 1.9, 1.4])
         .into(),
         Vertical::new([
             TimeSeriesView::new("roll (°)")
@@ -163,10 +225,42 @@ impl Viz {
             blueprint_sent: HashSet::new(),
             last_ref: HashMap::new(),
             last_lane: HashMap::new(),
+            batch: None,
+            now: (0, 0),
         }))
     }
 
-    fn times(&self, stamp_ns: u64, receive_unix_ns: u64) {
+    /// Gather time series into columns (for converting a recording); [`Viz::flush`] sends them.
+    pub fn batched(mut self) -> Self {
+        self.batch = Some(Batch::default());
+        self
+    }
+
+    fn send_batch(&mut self) -> Result<(), VizError> {
+        let Some(batch) = self.batch.as_mut() else {
+            return Ok(());
+        };
+        let taken = std::mem::take(batch);
+        for (path, mut c) in taken.scalars {
+            let indexes = c.indexes();
+            let columns = rerun::Scalars::new(c.values)
+                .columns_of_unit_batches()
+                .map_err(rr)?;
+            self.rec.send_columns(path, indexes, columns).map_err(rr)?;
+        }
+        for (path, mut c) in taken.rotations {
+            let indexes = c.indexes();
+            let columns = rerun::Transform3D::update_fields()
+                .with_many_quaternion(c.values)
+                .columns_of_unit_batches()
+                .map_err(rr)?;
+            self.rec.send_columns(path, indexes, columns).map_err(rr)?;
+        }
+        Ok(())
+    }
+
+    fn times(&mut self, stamp_ns: u64, receive_unix_ns: u64) {
+        self.now = (stamp_ns, receive_unix_ns);
         self.rec
             .set_duration_secs("onboard_time", stamp_ns as f64 * 1e-9);
         self.rec
@@ -220,8 +314,17 @@ impl Viz {
         Ok(())
     }
 
-    fn scalar(&self, path: String, value: f64) -> Result<(), VizError> {
-        if value.is_finite() {
+    fn scalar(&mut self, path: String, value: f64) -> Result<(), VizError> {
+        if !value.is_finite() {
+            return Ok(());
+        }
+        if let Some(b) = self.batch.as_mut() {
+            b.scalars.entry(path).or_default().push(self.now, value);
+            b.rows += 1;
+            if b.rows >= BATCH_ROWS {
+                self.send_batch()?;
+            }
+        } else {
             self.rec
                 .log(path, &rerun::Scalars::single(value))
                 .map_err(rr)?;
@@ -247,14 +350,21 @@ impl Viz {
         self.ensure_vehicle(v)?;
         self.times(m.stamp_ns, receive_unix_ns);
         let [w, x, y, z] = m.q_ned_from_body;
-        self.rec
-            .log(
-                format!("{v}/world/body"),
-                &rerun::Transform3D::from_rotation(rerun::Quaternion::from_xyzw([
-                    x as f32, y as f32, z as f32, w as f32,
-                ])),
-            )
-            .map_err(rr)?;
+        let q = rerun::Quaternion::from_xyzw([x as f32, y as f32, z as f32, w as f32]);
+        if let Some(b) = self.batch.as_mut() {
+            b.rotations
+                .entry(format!("{v}/world/body"))
+                .or_default()
+                .push(self.now, q);
+            b.rows += 1;
+        } else {
+            self.rec
+                .log(
+                    format!("{v}/world/body"),
+                    &rerun::Transform3D::from_rotation(q),
+                )
+                .map_err(rr)?;
+        }
         self.scalar(format!("{v}/attitude/roll/estimate"), m.roll_deg)?;
         self.scalar(format!("{v}/attitude/pitch/estimate"), m.pitch_deg)?;
         self.scalar(format!("{v}/attitude/yaw/estimate"), m.yaw_deg)?;
@@ -333,19 +443,17 @@ impl Viz {
         Ok(())
     }
 
-    /// A closed window: a lane from start to end, and a log line.
+    /// A closed window: a lane from start to end (one lane per kind, so that a user window
+    /// over a GPS outage shows both), and a log line.
     pub fn annotation(&mut self, v: &str, a: &AnnotationMsg) -> Result<(), VizError> {
         self.ensure_vehicle(v)?;
-        let name = match a.kind {
-            AnnotationKind::GpsOutage => "gps-outage",
-            AnnotationKind::LinkLoss => "link-loss",
-            AnnotationKind::User => "user",
-        };
+        let name = annotation_kind_name(a.kind);
+        let lane = format!("{v}/lanes/windows/{name}");
         self.rec
             .set_duration_secs("onboard_time", a.start_ns as f64 * 1e-9);
         self.rec
             .log(
-                format!("{v}/lanes/windows"),
+                lane.as_str(),
                 &rerun::StateChange::single(format!("{name}: {}", a.label)),
             )
             .map_err(rr)?;
@@ -353,13 +461,16 @@ impl Viz {
             .set_duration_secs("onboard_time", a.end_ns as f64 * 1e-9);
         // (A null state would end the lane, but `rerun rrd verify` 0.36 rejects it.)
         self.rec
-            .log(
-                format!("{v}/lanes/windows"),
-                &rerun::StateChange::single("—"),
-            )
+            .log(lane.as_str(), &rerun::StateChange::single(""))
             .map_err(rr)?;
+        let note = if a.note.is_empty() {
+            String::new()
+        } else {
+            format!(" ({})", a.note)
+        };
         let text = format!(
-            "{name} window {:.2} s – {:.2} s: {}",
+            "{name} window #{} {:.2} s – {:.2} s: {}{note}",
+            a.id,
             a.start_ns as f64 * 1e-9,
             a.end_ns as f64 * 1e-9,
             a.label
@@ -373,7 +484,9 @@ impl Viz {
         Ok(())
     }
 
-    pub fn flush(&self) {
-        self.rec.flush_blocking().ok();
+    /// Sends gathered columns and waits until the sinks have everything.
+    pub fn flush(&mut self) -> Result<(), VizError> {
+        self.send_batch()?;
+        self.rec.flush_blocking().map_err(rr)
     }
 }

@@ -4,95 +4,12 @@
 //! (`SPINATT_PYTHON`) and puts `rerun` on PATH.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // tests: a failed expectation is the failure
 
+mod common;
+
+use common::*;
 use serde_json::Value;
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
-
-fn workspace() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
-
-fn python() -> PathBuf {
-    std::env::var_os("SPINATT_PYTHON").map(PathBuf::from).unwrap_or_else(|| {
-        let p = workspace().join(".venv/bin/python");
-        assert!(p.exists(), "no Python environment: run the tests with `bash scripts/test` (it installs scripts/py/requirements.txt)");
-        p
-    })
-}
-
-fn rerun_cli() -> PathBuf {
-    python().parent().expect("venv bin").join("rerun")
-}
-
-fn ground() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_ground"));
-    c.env("RERUN_ANALYTICS", "0");
-    c
-}
-
-fn onboard() -> Command {
-    let exe = Path::new(env!("CARGO_BIN_EXE_ground")).with_file_name("onboard");
-    assert!(
-        exe.exists(),
-        "onboard binary not built next to ground ({})",
-        exe.display()
-    );
-    Command::new(exe)
-}
-
-/// `onboard run ARGS --json`: asserts it succeeded and returns its run summary.
-fn onboard_run_json(args: &[&str]) -> Value {
-    let run = onboard()
-        .arg("run")
-        .args(args)
-        .arg("--json")
-        .output()
-        .expect("onboard run");
-    assert!(
-        run.status.success(),
-        "onboard run: {}",
-        String::from_utf8_lossy(&run.stderr)
-    );
-    serde_json::from_slice(&run.stdout).expect("run summary")
-}
-
-fn tmp_dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("spinatt-live-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-fn check_mcap(path: &Path, truncated: bool) -> Value {
-    let mut c = Command::new(python());
-    c.arg(workspace().join("scripts/py/check_mcap.py"))
-        .arg(path);
-    if truncated {
-        c.arg("--truncated");
-    }
-    let out = c.output().expect("run check_mcap.py");
-    assert!(
-        out.status.success(),
-        "check_mcap.py failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).expect("check_mcap.py prints JSON")
-}
-
-fn free_port() -> u16 {
-    shared::net::free_loopback_port().unwrap()
-}
-
-fn wait_ready(child: &mut Child) {
-    use std::io::BufRead;
-    let stdout = child.stdout.as_mut().expect("piped stdout");
-    let mut line = String::new();
-    std::io::BufReader::new(stdout)
-        .read_line(&mut line)
-        .expect("read ready line");
-    assert_eq!(line.trim(), "ready");
-}
 
 #[test]
 fn demo_writes_an_mcap_the_python_reader_decodes_and_an_rrd_rerun_verifies() {
@@ -169,18 +86,7 @@ fn demo_writes_an_mcap_the_python_reader_decodes_and_an_rrd_rerun_verifies() {
             .contains("[ukf]"),
         "{v}"
     );
-    let verify = Command::new(rerun_cli())
-        .args(["rrd", "verify"])
-        .arg(&rrd)
-        .env("RERUN_ANALYTICS", "0")
-        .output()
-        .expect("run rerun rrd verify");
-    assert!(
-        verify.status.success(),
-        "rerun rrd verify: {}{}",
-        String::from_utf8_lossy(&verify.stdout),
-        String::from_utf8_lossy(&verify.stderr)
-    );
+    rerun_verify(&rrd);
 }
 
 #[test]
@@ -352,6 +258,41 @@ fn a_killed_recorder_leaves_a_readable_recording() {
         "lost more than the last second: last message {} ms before the kill",
         (kill_unix_ns - last) / 1_000_000
     );
+    // The review tools open it and say that it was cut short.
+    let info = ground_json(&["info", "--json"], &mcap);
+    assert_eq!(info["closed_cleanly"], false, "{info}");
+    assert!(info["damage"].is_string(), "{info}");
+    assert_eq!(
+        info["channels"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|c| c["key"] == "spinatt/k1/state")
+            .unwrap()["messages"]
+            .as_u64(),
+        Some(states),
+        "info and the Python reader recover the same states"
+    );
+    let rrd = dir.join("killed.rrd");
+    let view = ground()
+        .arg("view")
+        .arg(&mcap)
+        .arg("--rrd")
+        .arg(&rrd)
+        .output()
+        .unwrap();
+    assert!(
+        view.status.success(),
+        "{}",
+        String::from_utf8_lossy(&view.stderr)
+    );
+    let said = String::from_utf8_lossy(&view.stderr);
+    assert!(
+        said.contains("TRUNCATED"),
+        "view must say the file was cut short: {said}"
+    );
+    assert!(said.contains(&format!("{states} states")), "{said}");
+    rerun_verify(&rrd);
 }
 
 /// No loss at 2 kHz IMU and 200 Hz state for 60 s over loopback TCP: what the recorder wrote

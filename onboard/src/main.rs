@@ -35,7 +35,8 @@ enum Command {
 
 #[derive(Debug, Args)]
 struct RunArgs {
-    /// `sim:high-dynamic[:SEED]`, `sim:low-dynamic[:SEED]` or `csv:FILE`.
+    /// `sim:high-dynamic[:SEED]`, `sim:low-dynamic[:SEED]`, `sim:SCENARIO.toml[:SEED]`,
+    /// `csv:FILE`, or `mcap:REC.mcap[@VEHICLE]` (re-estimate a recording's raw samples).
     #[arg(long)]
     source: String,
     /// Vehicle id (one key chunk).
@@ -95,7 +96,8 @@ struct SimulateArgs {
 
 #[derive(Debug, Args)]
 struct EvalArgs {
-    /// CSV file, or `sim:high-dynamic[:SEED]` / `sim:low-dynamic[:SEED]` to simulate in memory.
+    /// CSV file, `sim:high-dynamic[:SEED]` / `sim:low-dynamic[:SEED]` to simulate in memory, or
+    /// `mcap:REC.mcap[@VEHICLE]` for the raw samples of a recording.
     input: String,
     /// Estimators to run (repeatable); all of them by default.
     #[arg(long = "estimator", value_parser = clap::builder::PossibleValuesParser::new(ESTIMATOR_NAMES))]
@@ -180,6 +182,9 @@ fn load_input(input: &str) -> Result<Recording> {
         let run = run_simulation(name, seed, None, false)?;
         let text = write_csv(&run.rows, false);
         return Ok(parse_csv(input, &text)?);
+    }
+    if input.starts_with("mcap:") {
+        return Ok(onboard::telemetry::load_source(input, None)?);
     }
     Ok(read_csv(std::path::Path::new(input))?)
 }

@@ -25,8 +25,15 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 #[derive(Debug, thiserror::Error)]
 pub enum RunError {
-    #[error("source {0:?}: expected sim:high-dynamic|sim:low-dynamic[:SEED] or csv:FILE")]
+    #[error(
+        "source {0:?}: expected sim:high-dynamic|sim:low-dynamic|sim:SCENARIO.toml[:SEED], \
+         csv:FILE or mcap:FILE[@VEHICLE]"
+    )]
     BadSource(String),
+    #[error(transparent)]
+    Recording(#[from] shared::recording::RecordingError),
+    #[error("{0}")]
+    McapSource(String),
     #[error(transparent)]
     Sim(#[from] crate::sim::SimError),
     #[error(transparent)]
@@ -68,7 +75,105 @@ pub fn load_source(spec: &str, imu_rate_hz: Option<f64>) -> Result<Recording, Ru
     if let Some(path) = spec.strip_prefix("csv:") {
         return Ok(read_csv(std::path::Path::new(path))?);
     }
+    if let Some(rest) = spec.strip_prefix("mcap:") {
+        let (path, vehicle) = match rest.rsplit_once('@') {
+            Some((p, v)) if !v.contains('/') => (p, Some(v)),
+            _ => (rest, None),
+        };
+        return recording_from_mcap(std::path::Path::new(path), vehicle);
+    }
     Err(RunError::BadSource(spec.into()))
+}
+
+/// The raw sensor samples of a recording (its `imu` and `gps` messages, with the `reference`
+/// when there is one), as the estimator saw them: re-estimation with other settings.
+pub fn recording_from_mcap(
+    path: &std::path::Path,
+    vehicle: Option<&str>,
+) -> Result<Recording, RunError> {
+    use crate::math::Quat;
+    use std::collections::HashMap;
+    let loaded = shared::recording::load(path)?;
+    let (vid, v) = loaded.vehicle(vehicle).map_err(RunError::McapSource)?;
+    let bad = |m: String| RunError::McapSource(format!("{}: vehicle {vid}: {m}", path.display()));
+    if v.imu.is_empty() {
+        return Err(bad("no imu messages: nothing to re-estimate from".into()));
+    }
+    if let Some(m) = v.imu.iter().find(|m| m.msg.decimation != 1) {
+        return Err(bad(format!(
+            "the imu channel holds every {}-th sample (published with --imu-decimation {}); \
+             re-estimation needs every sample",
+            m.msg.decimation, m.msg.decimation
+        )));
+    }
+    let mut imu: Vec<&ImuMsg> = v.imu.iter().map(|m| &m.msg).collect();
+    imu.sort_by_key(|m| m.stamp_ns);
+    imu.dedup_by_key(|m| m.stamp_ns);
+    let seq_gaps = imu.windows(2).filter(|w| w[1].seq != w[0].seq + 1).count();
+    if seq_gaps > 0 {
+        return Err(bad(format!(
+            "{seq_gaps} gaps in the imu sequence numbers (samples lost on the link); \
+             re-estimation needs every sample"
+        )));
+    }
+    let gps: HashMap<u64, &GpsMsg> = v.gps.iter().map(|m| (m.msg.stamp_ns, &m.msg)).collect();
+    let refs: HashMap<u64, [f64; 4]> = v
+        .references
+        .iter()
+        .map(|m| (m.msg.stamp_ns, m.msg.q_ned_from_body))
+        .collect();
+    let mut gps_state = None;
+    let mut rows = Vec::with_capacity(imu.len());
+    for m in imu {
+        let epoch = match gps.get(&m.stamp_ns) {
+            None => None,
+            Some(g) if g.valid => match (g.lat_deg, g.lon_deg, g.alt_m, g.vel_ned_m_s) {
+                (Some(lat_deg), Some(lon_deg), Some(alt_m), Some(vel_ned_m_s)) => {
+                    Some(GpsEpoch::Fix(shared::GpsFix {
+                        lat_deg,
+                        lon_deg,
+                        alt_m,
+                        vel_ned_m_s,
+                    }))
+                }
+                _ => {
+                    return Err(bad(format!(
+                        "gps message #{} claims a fix but lacks a position or velocity",
+                        g.seq
+                    )));
+                }
+            },
+            Some(_) => Some(GpsEpoch::NoFix),
+        };
+        if let Some(e) = &epoch {
+            gps_state = Some(matches!(e, GpsEpoch::Fix(_)));
+        }
+        let q = refs
+            .get(&m.stamp_ns)
+            .map(|a| Quat::from_quaternion(nalgebra::Quaternion::new(a[0], a[1], a[2], a[3])));
+        rows.push(Row {
+            sample: SensorSample {
+                imu: shared::ImuSample {
+                    stamp_ns: m.stamp_ns,
+                    gyr_body_rad_s: m.gyr_body_rad_s,
+                    acc_body_m_s2: m.acc_body_m_s2,
+                    mag_body_ut: m.mag_body_ut,
+                },
+                gps: epoch,
+            },
+            ref_q_ned_from_body: q,
+            movement: None,
+            gps_valid_state: gps_state,
+        });
+    }
+    Ok(Recording {
+        path: path.display().to_string(),
+        has_gps_valid: !gps.is_empty(),
+        ref_frame: (!refs.is_empty()).then_some(crate::csvio::RefFrame::Ned),
+        has_movement: false,
+        t0_s: 0.0,
+        rows,
+    })
 }
 
 /// What `onboard run` does.

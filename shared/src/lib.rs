@@ -7,6 +7,7 @@
 pub mod keys;
 pub mod messages;
 pub mod net;
+pub mod recording;
 pub mod sample;
 
 pub use sample::{GpsEpoch, GpsFix, ImuSample, SensorSample};

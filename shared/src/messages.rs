@@ -78,7 +78,8 @@ pub struct StateMsg {
     pub rejected: u64,
 }
 
-/// `<prefix>/<vehicle>/imu`: a calibrated sensor sample (every `decimation`-th).
+/// `<prefix>/<vehicle>/imu`: a raw sensor sample as acquired, before calibration (every
+/// `decimation`-th; with decimation 1 a recording can be re-estimated).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct ImuMsg {
     pub stamp_ns: u64,
@@ -160,6 +161,9 @@ pub struct AnnotationMsg {
     /// When the window was closed (onboard time), ns.
     pub stamp_ns: u64,
     pub seq: u64,
+    /// Unique within a recording; `ground annotate remove` names windows by it.
+    #[serde(default)]
+    pub id: u64,
     pub start_ns: u64,
     pub end_ns: u64,
     pub kind: AnnotationKind,
@@ -338,6 +342,7 @@ mod tests {
         round_trip(&AnnotationMsg {
             stamp_ns: 7,
             seq: 6,
+            id: 3,
             start_ns: 40_000_000_000,
             end_ns: 50_000_000_000,
             kind: AnnotationKind::GpsOutage,

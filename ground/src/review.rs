@@ -1,0 +1,609 @@
+//! Reviewing a saved recording: `ground info` (what is in it) and `ground view` (the same Rerun
+//! entities and layout as live, from the file). Times on the command line are seconds from the
+//! recording start or absolute UTC times ([`TimeArg`]).
+
+use crate::viz::{ViewerTarget, Viz, VizError, annotation_kind_name};
+use serde::Serialize;
+use shared::messages::EventKind;
+use shared::recording::{Loaded, VehicleData};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, thiserror::Error)]
+pub enum ReviewError {
+    #[error(transparent)]
+    Recording(#[from] shared::recording::RecordingError),
+    #[error(transparent)]
+    Viz(#[from] VizError),
+    #[error("{0}")]
+    Input(String),
+}
+
+/// A time given on the command line.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum TimeArg {
+    /// Seconds from the recording start (the vehicle's first onboard stamp).
+    FromStart(f64),
+    /// An absolute UTC time, ns since the UNIX epoch (mapped to onboard time through the
+    /// receive times).
+    Unix(i128),
+}
+
+impl std::str::FromStr for TimeArg {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        if let Ok(v) = s.parse::<f64>() {
+            return if v.is_finite() && v >= 0.0 {
+                Ok(Self::FromStart(v))
+            } else {
+                Err(format!("{s:?}: seconds must be a finite number ≥ 0"))
+            };
+        }
+        parse_utc(s).map(Self::Unix).ok_or_else(|| {
+            format!(
+                "{s:?}: expected seconds from the recording start (40.5) or a UTC time \
+                 (2026-12-14T18:42:40.5Z)"
+            )
+        })
+    }
+}
+
+/// Days from 1970-01-01 of a civil date (Hinnant's algorithm).
+fn days_from_civil(y: i64, m: i64, d: i64) -> i64 {
+    let y = if m <= 2 { y - 1 } else { y };
+    let era = y.div_euclid(400);
+    let yoe = y - era * 400;
+    let mp = (m + 9) % 12;
+    let doy = (153 * mp + 2) / 5 + d - 1;
+    let doe = yoe * 365 + yoe / 4 - yoe / 100 + doy;
+    era * 146_097 + doe - 719_468
+}
+
+/// `YYYY-MM-DDTHH:MM:SS[.frac][Z]` (UTC; a space may replace the `T`) → ns since the epoch.
+pub fn parse_utc(s: &str) -> Option<i128> {
+    let s = s.strip_suffix('Z').unwrap_or(s);
+    let (date, time) = s.split_once(['T', ' '])?;
+    let mut d = date.split('-');
+    let (y, mo, da) = (
+        d.next()?.parse::<i64>().ok()?,
+        d.next()?.parse::<i64>().ok()?,
+        d.next()?.parse::<i64>().ok()?,
+    );
+    if d.next().is_some() || !(1..=12).contains(&mo) || !(1..=31).contains(&da) {
+        return None;
+    }
+    let mut t = time.split(':');
+    let (h, mi) = (
+        t.next()?.parse::<i64>().ok()?,
+        t.next()?.parse::<i64>().ok()?,
+    );
+    let sec: f64 = t.next().map_or(Some(0.0), |x| x.parse().ok())?;
+    if t.next().is_some()
+        || !(0..24).contains(&h)
+        || !(0..60).contains(&mi)
+        || !(0.0..61.0).contains(&sec)
+    {
+        return None;
+    }
+    let whole = days_from_civil(y, mo, da) * 86_400 + h * 3600 + mi * 60;
+    Some(whole as i128 * 1_000_000_000 + (sec * 1e9).round() as i128)
+}
+
+/// UTC text of ns since the epoch.
+pub fn format_utc(unix_ns: u64) -> String {
+    let secs = (unix_ns / 1_000_000_000) as i64;
+    let ms = (unix_ns / 1_000_000) % 1000;
+    let days = secs.div_euclid(86_400);
+    let rem = secs.rem_euclid(86_400);
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let mo = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(mo <= 2);
+    format!(
+        "{y:04}-{mo:02}-{d:02}T{:02}:{:02}:{:02}.{ms:03}Z",
+        rem / 3600,
+        (rem / 60) % 60,
+        rem % 60
+    )
+}
+
+/// Maps command-line times to onboard stamps for one vehicle.
+#[derive(Debug, Clone)]
+pub struct TimeBase {
+    /// The vehicle's first onboard stamp.
+    pub start_ns: u64,
+    pub end_ns: u64,
+    /// (receive unix ns, onboard stamp ns), sorted by receive time.
+    pairs: Vec<(u64, u64)>,
+}
+
+impl TimeBase {
+    pub fn of(v: &VehicleData) -> Self {
+        let (start_ns, end_ns) = v.stamp_range_ns().unwrap_or((0, 0));
+        let mut pairs: Vec<(u64, u64)> = v
+            .states
+            .iter()
+            .map(|m| (m.log_time_ns, m.msg.stamp_ns))
+            .chain(v.gps.iter().map(|m| (m.log_time_ns, m.msg.stamp_ns)))
+            .collect();
+        pairs.sort_unstable();
+        Self {
+            start_ns,
+            end_ns,
+            pairs,
+        }
+    }
+
+    /// The onboard stamp of a command-line time.
+    pub fn resolve(&self, t: TimeArg) -> Result<u64, String> {
+        match t {
+            TimeArg::FromStart(s) => Ok(self.start_ns + shared::s_to_stamp(s)),
+            TimeArg::Unix(ns) => {
+                if self.pairs.is_empty() {
+                    return Err("the recording has no receive times to map a UTC time to".into());
+                }
+                let ns = ns.clamp(0, u64::MAX as i128) as u64;
+                let i = self.pairs.partition_point(|p| p.0 <= ns);
+                let (log, stamp) = self.pairs[i.saturating_sub(1)];
+                let first = self.pairs[0].0;
+                let last = self.pairs[self.pairs.len() - 1].0;
+                if ns + 1_000_000_000 < first || ns > last + 1_000_000_000 {
+                    return Err(format!(
+                        "{} is outside the recording ({} – {})",
+                        format_utc(ns),
+                        format_utc(first),
+                        format_utc(last)
+                    ));
+                }
+                Ok((stamp as i128 + ns as i128 - log as i128).max(0) as u64)
+            }
+        }
+    }
+
+    /// The onboard stamps of `--from`/`--to` (open ends: the whole recording).
+    pub fn window(&self, from: Option<TimeArg>, to: Option<TimeArg>) -> Result<(u64, u64), String> {
+        let from_ns = from.map(|t| self.resolve(t)).transpose()?.unwrap_or(0);
+        let to_ns = to.map(|t| self.resolve(t)).transpose()?.unwrap_or(u64::MAX);
+        if from_ns > to_ns {
+            return Err(format!(
+                "--from ({:.3} s) is after --to ({:.3} s)",
+                self.rel_s(from_ns),
+                self.rel_s(to_ns)
+            ));
+        }
+        Ok((from_ns, to_ns))
+    }
+
+    /// Seconds from the recording start.
+    pub fn rel_s(&self, stamp_ns: u64) -> f64 {
+        (stamp_ns as f64 - self.start_ns as f64) * 1e-9
+    }
+}
+
+/// An annotated window, as `info` and `annotate list` show it.
+#[derive(Debug, Clone, Serialize)]
+pub struct WindowInfo {
+    pub id: u64,
+    pub kind: String,
+    pub label: String,
+    pub note: String,
+    /// Seconds from the recording start.
+    pub start_s: f64,
+    pub end_s: f64,
+    pub duration_s: f64,
+    pub start_stamp_ns: u64,
+    pub end_stamp_ns: u64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct ChannelInfo {
+    pub key: String,
+    pub schema: String,
+    pub messages: u64,
+    pub rate_hz: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct VehicleInfo {
+    pub id: String,
+    pub estimator: Option<String>,
+    pub source: Option<String>,
+    pub onboard_software_version: Option<String>,
+    pub start_stamp_ns: u64,
+    pub end_stamp_ns: u64,
+    pub duration_s: f64,
+    pub first_receive_utc: Option<String>,
+    pub last_receive_utc: Option<String>,
+    pub windows: Vec<WindowInfo>,
+    pub events: BTreeMap<String, u64>,
+    /// The last GPS epoch's fix state and the estimator's last aiding state.
+    pub gps_fixes: u64,
+    pub gps_no_fix: u64,
+    pub config_toml: Option<String>,
+}
+
+/// What `ground info` prints.
+#[derive(Debug, Clone, Serialize)]
+pub struct Info {
+    pub path: String,
+    pub bytes: u64,
+    pub closed_cleanly: bool,
+    pub damage: Option<String>,
+    pub library: String,
+    pub recorder_software_version: Option<String>,
+    pub messages: u64,
+    pub duration_s: f64,
+    pub channels: Vec<ChannelInfo>,
+    pub vehicles: Vec<VehicleInfo>,
+    pub foreign_messages: u64,
+    pub decode_problems: shared::recording::Problems,
+}
+
+/// The windows of a vehicle, sorted by start.
+pub fn windows(v: &VehicleData) -> Vec<WindowInfo> {
+    let tb = TimeBase::of(v);
+    let mut out: Vec<WindowInfo> = v
+        .annotations
+        .iter()
+        .map(|a| {
+            let a = &a.msg;
+            WindowInfo {
+                id: a.id,
+                kind: annotation_kind_name(a.kind).into(),
+                label: a.label.clone(),
+                note: a.note.clone(),
+                start_s: tb.rel_s(a.start_ns),
+                end_s: tb.rel_s(a.end_ns),
+                duration_s: (a.end_ns.saturating_sub(a.start_ns)) as f64 * 1e-9,
+                start_stamp_ns: a.start_ns,
+                end_stamp_ns: a.end_ns,
+            }
+        })
+        .collect();
+    out.sort_by_key(|w| (w.start_stamp_ns, w.id));
+    out
+}
+
+pub fn info(l: &Loaded) -> Info {
+    let vehicles = l
+        .vehicles
+        .iter()
+        .map(|(id, v)| {
+            let (start, end) = v.stamp_range_ns().unwrap_or((0, 0));
+            let mut events = BTreeMap::new();
+            for e in &v.events {
+                let name = serde_json::to_value(e.msg.kind)
+                    .ok()
+                    .and_then(|x| x.as_str().map(str::to_string))
+                    .unwrap_or_default();
+                *events.entry(name).or_insert(0) += 1;
+            }
+            let logs = v.states.iter().map(|m| m.log_time_ns);
+            let config = v.configs.last().map(|c| &c.msg);
+            VehicleInfo {
+                id: id.clone(),
+                estimator: v.estimator().map(str::to_string),
+                source: config.map(|c| c.source.clone()),
+                onboard_software_version: config.map(|c| c.software_version.clone()),
+                start_stamp_ns: start,
+                end_stamp_ns: end,
+                duration_s: (end - start) as f64 * 1e-9,
+                first_receive_utc: logs.clone().min().map(format_utc),
+                last_receive_utc: logs.max().map(format_utc),
+                windows: windows(v),
+                events,
+                gps_fixes: v.gps.iter().filter(|g| g.msg.valid).count() as u64,
+                gps_no_fix: v.gps.iter().filter(|g| !g.msg.valid).count() as u64,
+                config_toml: config.map(|c| c.config_toml.clone()),
+            }
+        })
+        .collect::<Vec<_>>();
+    let duration_s = vehicles
+        .iter()
+        .map(|v| v.duration_s)
+        .fold(0.0_f64, f64::max);
+    Info {
+        path: l.facts.path.clone(),
+        bytes: l.facts.bytes,
+        closed_cleanly: l.facts.closed_cleanly,
+        damage: l.facts.damage.clone(),
+        library: l.facts.library.clone(),
+        recorder_software_version: l.recording_meta("software_version").map(str::to_string),
+        messages: l.facts.messages,
+        duration_s,
+        channels: l
+            .channels
+            .values()
+            .map(|c| ChannelInfo {
+                key: c.key.clone(),
+                schema: c.schema.clone(),
+                messages: c.messages,
+                rate_hz: c.rate_hz(),
+            })
+            .collect(),
+        vehicles,
+        foreign_messages: l.foreign_messages,
+        decode_problems: l.problems.clone(),
+    }
+}
+
+/// The file's state in one line (shared by info and view).
+pub fn file_state(l: &Loaded) -> String {
+    if l.facts.closed_cleanly {
+        "closed cleanly".into()
+    } else {
+        format!(
+            "TRUNCATED — not closed by the recorder (killed or crashed?); {}",
+            l.facts.damage.as_deref().unwrap_or("no footer")
+        )
+    }
+}
+
+/// Windows as text lines.
+pub fn format_windows(ws: &[WindowInfo]) -> String {
+    use std::fmt::Write as _;
+    let mut out = String::new();
+    if ws.is_empty() {
+        out.push_str("    (no windows)\n");
+    }
+    for w in ws {
+        let _ = write!(
+            out,
+            "    #{:<3} {:<10} {:>9.3} – {:>9.3} s ({:>7.3} s)  {}",
+            w.id, w.kind, w.start_s, w.end_s, w.duration_s, w.label
+        );
+        if !w.note.is_empty() {
+            let _ = write!(out, "  — {}", w.note);
+        }
+        out.push('\n');
+    }
+    out
+}
+
+pub fn format_info(i: &Info, l: &Loaded, show_config: bool) -> String {
+    use std::fmt::Write as _;
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "{}  {:.2} MB, {} messages, {:.3} s",
+        i.path,
+        i.bytes as f64 / 1e6,
+        i.messages,
+        i.duration_s
+    );
+    let _ = writeln!(out, "  file: {}", file_state(l));
+    let _ = writeln!(
+        out,
+        "  written by {}{}",
+        i.library,
+        l.recording_meta("start_unix_ns")
+            .and_then(|s| s.parse::<u64>().ok())
+            .map_or(String::new(), |t| format!(
+                ", recording started {}",
+                format_utc(t)
+            ))
+    );
+    let _ = writeln!(out, "  channels:");
+    for c in &i.channels {
+        let _ = writeln!(
+            out,
+            "    {:<34} {:<18} {:>9} msgs {:>9.1} Hz",
+            c.key, c.schema, c.messages, c.rate_hz
+        );
+    }
+    if i.foreign_messages > 0 {
+        let _ = writeln!(
+            out,
+            "  {} messages on channels that are not ours (not decoded)",
+            i.foreign_messages
+        );
+    }
+    if i.decode_problems.count > 0 {
+        let _ = writeln!(
+            out,
+            "  {} messages could not be decoded, first:",
+            i.decode_problems.count
+        );
+        for p in i.decode_problems.first.iter().take(5) {
+            let _ = writeln!(out, "    {} message #{}: {}", p.key, p.index, p.message);
+        }
+    }
+    for v in &i.vehicles {
+        let _ = writeln!(
+            out,
+            "  vehicle {}: estimator {}, source {}, onboard {}",
+            v.id,
+            v.estimator.as_deref().unwrap_or("?"),
+            v.source.as_deref().unwrap_or("?"),
+            v.onboard_software_version.as_deref().unwrap_or("?")
+        );
+        let _ = writeln!(
+            out,
+            "    onboard time {:.3} – {:.3} s ({:.3} s); received {} – {}",
+            v.start_stamp_ns as f64 * 1e-9,
+            v.end_stamp_ns as f64 * 1e-9,
+            v.duration_s,
+            v.first_receive_utc.as_deref().unwrap_or("?"),
+            v.last_receive_utc.as_deref().unwrap_or("?")
+        );
+        let _ = writeln!(
+            out,
+            "    GPS epochs: {} with fix, {} without",
+            v.gps_fixes, v.gps_no_fix
+        );
+        let events: Vec<String> = v.events.iter().map(|(k, n)| format!("{k} {n}")).collect();
+        let _ = writeln!(out, "    events: {}", events.join(", "));
+        let _ = writeln!(out, "    windows (seconds from the recording start):");
+        out.push_str(&format_windows(&v.windows));
+        match (&v.config_toml, show_config) {
+            (Some(c), true) => {
+                let _ = writeln!(out, "    configuration:");
+                for line in c.lines() {
+                    let _ = writeln!(out, "      {line}");
+                }
+            }
+            (Some(c), false) => {
+                let _ = writeln!(
+                    out,
+                    "    configuration: {} lines of TOML (--config shows it)",
+                    c.lines().count()
+                );
+            }
+            (None, _) => {
+                let _ = writeln!(out, "    configuration: not recorded");
+            }
+        }
+    }
+    out
+}
+
+/// What `ground view` does.
+#[derive(Debug, Clone)]
+pub struct ViewOptions {
+    pub rrd: Option<PathBuf>,
+    pub viewer: ViewerTarget,
+    pub from: Option<TimeArg>,
+    pub to: Option<TimeArg>,
+    pub progress: bool,
+}
+
+/// Counts of a conversion.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct ViewSummary {
+    pub states: u64,
+    pub references: u64,
+    pub events: u64,
+    pub windows: u64,
+}
+
+/// Streams the recording into Rerun: the entities and blueprint of the live station.
+pub fn view(l: &Loaded, opts: &ViewOptions) -> Result<ViewSummary, ReviewError> {
+    let Some(mut viz) = Viz::open("spinatt", &opts.viewer, opts.rrd.as_deref())? else {
+        return Err(ReviewError::Input(
+            "nothing to send to: give --rrd FILE or --viewer spawn|URL".into(),
+        ));
+    };
+    viz = viz.batched();
+    let total: u64 = l
+        .vehicles
+        .values()
+        .map(|v| (v.states.len() + v.references.len() + v.events.len()) as u64)
+        .sum();
+    let pb = if opts.progress {
+        crate::progress_bar(total, "converting")
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+    let mut summary = ViewSummary::default();
+    for (vid, v) in &l.vehicles {
+        let (from, to) = TimeBase::of(v)
+            .window(opts.from, opts.to)
+            .map_err(ReviewError::Input)?;
+        let inside = |s: u64| s >= from && s <= to;
+        // Per stamp: references before states (the error needs the reference), events last.
+        let mut order: Vec<(u64, u8, usize)> =
+            Vec::with_capacity(v.states.len() + v.references.len() + v.events.len());
+        order.extend(
+            v.references
+                .iter()
+                .enumerate()
+                .map(|(i, m)| (m.msg.stamp_ns, 0, i)),
+        );
+        order.extend(
+            v.states
+                .iter()
+                .enumerate()
+                .map(|(i, m)| (m.msg.stamp_ns, 1, i)),
+        );
+        order.extend(
+            v.events
+                .iter()
+                .enumerate()
+                .map(|(i, m)| (m.msg.stamp_ns, 2, i)),
+        );
+        order.sort_unstable();
+        for (stamp, kind, i) in order {
+            pb.inc(1);
+            if !inside(stamp) {
+                continue;
+            }
+            match kind {
+                0 => {
+                    let m = &v.references[i];
+                    viz.reference(vid, &m.msg, m.log_time_ns)?;
+                    summary.references += 1;
+                }
+                1 => {
+                    let m = &v.states[i];
+                    viz.state(vid, &m.msg, m.log_time_ns)?;
+                    summary.states += 1;
+                }
+                _ => {
+                    let m = &v.events[i];
+                    if m.msg.kind != EventKind::Finished || inside(m.msg.stamp_ns) {
+                        viz.event(vid, &m.msg, m.log_time_ns)?;
+                        summary.events += 1;
+                    }
+                }
+            }
+        }
+        for a in &v.annotations {
+            if a.msg.end_ns >= from && a.msg.start_ns <= to {
+                viz.annotation(vid, &a.msg)?;
+                summary.windows += 1;
+            }
+        }
+    }
+    pb.set_message("writing");
+    viz.flush()?;
+    pb.finish_and_clear();
+    Ok(summary)
+}
+
+/// The default `.rrd` beside a recording.
+pub fn default_rrd(mcap: &Path) -> PathBuf {
+    mcap.with_extension("rrd")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn utc_round_trips() {
+        let ns = parse_utc("2026-12-14T18:42:40.250Z").unwrap();
+        assert_eq!(format_utc(ns as u64), "2026-12-14T18:42:40.250Z");
+        assert_eq!(parse_utc("1970-01-01T00:00:00Z"), Some(0));
+        assert_eq!(
+            parse_utc("2000-03-01 00:00:01"),
+            Some(951_868_801_000_000_000)
+        );
+        assert!(parse_utc("2026-13-01T00:00:00Z").is_none());
+        assert!("40.5".parse::<TimeArg>() == Ok(TimeArg::FromStart(40.5)));
+        assert!("-1".parse::<TimeArg>().is_err());
+        assert!("yesterday".parse::<TimeArg>().is_err());
+    }
+
+    #[test]
+    fn utc_times_map_through_receive_times() {
+        let tb = TimeBase {
+            start_ns: 5_000_000_000,
+            end_ns: 15_000_000_000,
+            pairs: vec![
+                (1_000_000_000_000, 5_000_000_000),
+                (1_010_000_000_000, 15_000_000_000),
+            ],
+        };
+        assert_eq!(tb.resolve(TimeArg::FromStart(2.0)), Ok(7_000_000_000));
+        assert_eq!(
+            tb.resolve(TimeArg::Unix(1_003_000_000_000)),
+            Ok(8_000_000_000)
+        );
+        assert!(tb.resolve(TimeArg::Unix(2_000_000_000_000)).is_err());
+    }
+}

@@ -1,0 +1,136 @@
+//! Helpers of the ground integration tests: the binaries, the Python environment, the
+//! independent readers.
+#![allow(dead_code, clippy::unwrap_used, clippy::expect_used)]
+
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command};
+
+pub fn workspace() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+pub fn python() -> PathBuf {
+    std::env::var_os("SPINATT_PYTHON").map(PathBuf::from).unwrap_or_else(|| {
+        let p = workspace().join(".venv/bin/python");
+        assert!(p.exists(), "no Python environment: run the tests with `bash scripts/test` (it installs scripts/py/requirements.txt)");
+        p
+    })
+}
+
+pub fn rerun_cli() -> PathBuf {
+    python().parent().expect("venv bin").join("rerun")
+}
+
+pub fn ground() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_ground"));
+    c.env("RERUN_ANALYTICS", "0");
+    c
+}
+
+pub fn onboard() -> Command {
+    let exe = Path::new(env!("CARGO_BIN_EXE_ground")).with_file_name("onboard");
+    assert!(
+        exe.exists(),
+        "onboard binary not built next to ground ({})",
+        exe.display()
+    );
+    Command::new(exe)
+}
+
+/// `onboard run ARGS --json`: asserts it succeeded and returns its run summary.
+pub fn onboard_run_json(args: &[&str]) -> Value {
+    let run = onboard()
+        .arg("run")
+        .args(args)
+        .arg("--json")
+        .output()
+        .expect("onboard run");
+    assert!(
+        run.status.success(),
+        "onboard run: {}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    serde_json::from_slice(&run.stdout).expect("run summary")
+}
+
+pub fn tmp_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("spinatt-live-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+pub fn check_mcap(path: &Path, truncated: bool) -> Value {
+    let mut c = Command::new(python());
+    c.arg(workspace().join("scripts/py/check_mcap.py"))
+        .arg(path);
+    if truncated {
+        c.arg("--truncated");
+    }
+    let out = c.output().expect("run check_mcap.py");
+    assert!(
+        out.status.success(),
+        "check_mcap.py failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("check_mcap.py prints JSON")
+}
+
+pub fn free_port() -> u16 {
+    shared::net::free_loopback_port().unwrap()
+}
+
+pub fn wait_ready(child: &mut Child) {
+    use std::io::BufRead;
+    let stdout = child.stdout.as_mut().expect("piped stdout");
+    let mut line = String::new();
+    std::io::BufReader::new(stdout)
+        .read_line(&mut line)
+        .expect("read ready line");
+    assert_eq!(line.trim(), "ready");
+}
+
+/// `ground ARGS FILE` printing JSON on stdout.
+pub fn ground_json(args: &[&str], file: &Path) -> Value {
+    let out = ground().args(args).arg(file).output().expect("ground");
+    assert!(
+        out.status.success(),
+        "ground {args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("JSON on stdout")
+}
+
+/// `rerun rrd verify FILE` passes.
+pub fn rerun_verify(rrd: &Path) {
+    let out = Command::new(rerun_cli())
+        .args(["rrd", "verify"])
+        .arg(rrd)
+        .env("RERUN_ANALYTICS", "0")
+        .output()
+        .expect("rerun rrd verify");
+    assert!(
+        out.status.success(),
+        "rerun rrd verify {}: {}{}",
+        rrd.display(),
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// `rerun rrd print --verbose FILE`: the text of every chunk.
+pub fn rerun_print(rrd: &Path) -> String {
+    let out = Command::new(rerun_cli())
+        .args(["rrd", "print", "-vvv"])
+        .arg(rrd)
+        .env("RERUN_ANALYTICS", "0")
+        .output()
+        .expect("rerun rrd print");
+    assert!(
+        out.status.success(),
+        "rerun rrd print: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
