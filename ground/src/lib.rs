@@ -4,7 +4,8 @@
 
 pub mod annotate;
 pub mod mcap_out;
-pub mod plot;
+pub use onboard::plot;
+
 pub mod record;
 pub mod replay;
 pub mod report;

@@ -428,12 +428,7 @@ fn attitude_view(axis: usize, points: &[(f64, f64)], spinning: bool) -> Vec<(f64
     }
 }
 
-fn line(
-    name: String,
-    color: plotters::style::RGBColor,
-    points: &[(f64, f64)],
-    thin: bool,
-) -> Series {
+fn line(name: String, color: crate::plot::RGBColor, points: &[(f64, f64)], thin: bool) -> Series {
     Series {
         name,
         color,

@@ -12,7 +12,15 @@
 //! [mag]                  # (6): m = C_e⁻¹ (m̃ − ε)
 //! hard_iron_ut = [0.0, 0.0, 0.0]
 //! soft_iron = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+//! [coupling]             # compounded calibration: ω_y,z −= c1 ω_x + c2 ω_x² after (1)
+//! linear = [0.0, 0.0]
+//! quadratic_s_rad = [0.0, 0.0]
+//! [noise]                # optional, from `onboard calibrate allan`: the filter's Q
+//! gyro_noise_density_deg_s_sqrt_hz = [0.01, 0.01, 0.01]
+//! ...
 //! ```
+//!
+//! `onboard calibrate KIND` writes its own section and keeps the others.
 
 use crate::math::Vec3;
 use nalgebra::Matrix3;
@@ -98,6 +106,34 @@ impl Default for MagCalibration {
     }
 }
 
+/// The compounded calibration of the paper's Section 2.3: the coupling Δω of the two
+/// low-dynamic axes (y, z) on the spin rate ω_x (all rad/s, after (1)):
+/// Δω_j = c1_j ω_x + c2_j ω_x².
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CouplingCalibration {
+    /// c1 for y and z (dimensionless).
+    pub linear: [f64; 2],
+    /// c2 for y and z, s/rad.
+    pub quadratic_s_rad: [f64; 2],
+}
+
+/// Stochastic errors identified by Allan variance (per axis), and what the filter uses.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct NoiseCalibration {
+    /// Angle random walk N, °/s/√Hz (= °/√s).
+    pub gyro_noise_density_deg_s_sqrt_hz: [f64; 3],
+    /// Bias drift as a first-order Gauss–Markov process: σ (°/s) and correlation time (s).
+    pub gyro_bias_sigma_deg_s: [f64; 3],
+    pub gyro_bias_tau_s: [f64; 3],
+    /// Bias instability B = min σ_A / 0.664, °/s (the classic figure, for data sheets).
+    pub gyro_bias_instability_deg_s: [f64; 3],
+    /// Velocity random walk, m/s²/√Hz.
+    pub accel_noise_density_m_s2_sqrt_hz: [f64; 3],
+    pub accel_bias_instability_m_s2: [f64; 3],
+}
+
 /// The calibration file: one section per sensor.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -105,6 +141,9 @@ pub struct Calibration {
     pub gyro: GyroCalibration,
     pub accel: AccelCalibration,
     pub mag: MagCalibration,
+    pub coupling: CouplingCalibration,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub noise: Option<NoiseCalibration>,
 }
 
 impl Calibration {
@@ -123,6 +162,37 @@ impl Calibration {
     /// The calibration as TOML text.
     pub fn to_toml(&self) -> String {
         toml::to_string_pretty(self).unwrap_or_default()
+    }
+
+    /// Sets the filter's process noise from the `[noise]` section, if there is one: the
+    /// largest axis of each (the filter has one value for all three).
+    pub fn apply_noise(&self, cfg: &mut crate::config::EstimatorConfig) -> bool {
+        let Some(n) = &self.noise else {
+            return false;
+        };
+        let max = |v: &[f64; 3]| v.iter().copied().fold(0.0_f64, f64::max);
+        if max(&n.gyro_noise_density_deg_s_sqrt_hz) > 0.0 {
+            cfg.process.gyro_noise_density_deg_s_sqrt_hz = max(&n.gyro_noise_density_deg_s_sqrt_hz);
+        }
+        if max(&n.gyro_bias_sigma_deg_s) > 0.0 {
+            let i = (0..3)
+                .max_by(|a, b| n.gyro_bias_sigma_deg_s[*a].total_cmp(&n.gyro_bias_sigma_deg_s[*b]))
+                .unwrap_or(0);
+            cfg.process.gyro_bias_sigma_deg_s = n.gyro_bias_sigma_deg_s[i];
+            if n.gyro_bias_tau_s[i] > 0.0 {
+                cfg.process.gyro_bias_tau_s = n.gyro_bias_tau_s[i];
+            }
+        }
+        true
+    }
+
+    /// Reads `path` if it exists (else the identity), for a command that replaces one section.
+    pub fn load_or_default(path: &Path) -> Result<Self, CalibrationError> {
+        if path.exists() {
+            Self::from_file(path)
+        } else {
+            Ok(Self::default())
+        }
     }
 }
 
@@ -175,6 +245,18 @@ fn finite3(
     }
 }
 
+fn finite2(v: &[f64; 2], field: &'static str) -> Result<[f64; 2], CalibrationError> {
+    if v.iter().all(|x| x.is_finite()) {
+        Ok(*v)
+    } else {
+        Err(CalibrationError::Invalid {
+            section: "coupling",
+            field,
+            message: "expected two finite numbers".into(),
+        })
+    }
+}
+
 /// The calibration with its matrices inverted once, ready to apply per sample.
 #[derive(Debug, Clone, Copy)]
 pub struct Calibrator {
@@ -184,6 +266,8 @@ pub struct Calibrator {
     acc_ma_sa: Matrix3<f64>,
     mag_hard_iron_ut: Vec3,
     mag_ce_inv: Matrix3<f64>,
+    coupling_linear: [f64; 2],
+    coupling_quadratic_s_rad: [f64; 2],
 }
 
 impl Default for Calibrator {
@@ -195,6 +279,8 @@ impl Default for Calibrator {
             acc_ma_sa: Matrix3::identity(),
             mag_hard_iron_ut: Vec3::zeros(),
             mag_ce_inv: Matrix3::identity(),
+            coupling_linear: [0.0; 2],
+            coupling_quadratic_s_rad: [0.0; 2],
         }
     }
 }
@@ -219,12 +305,19 @@ impl Calibrator {
             acc_ma_sa,
             mag_hard_iron_ut: finite3(&cal.mag.hard_iron_ut, "mag", "hard_iron_ut")?,
             mag_ce_inv: invert(mat(&cal.mag.soft_iron), "mag", "soft_iron")?,
+            coupling_linear: finite2(&cal.coupling.linear, "linear")?,
+            coupling_quadratic_s_rad: finite2(&cal.coupling.quadratic_s_rad, "quadratic_s_rad")?,
         })
     }
 
-    /// (1): ω_ib^b = S_g⁻¹ (ω̃ − b_g).
+    /// (1): ω_ib^b = S_g⁻¹ (ω̃ − b_g), then the spin coupling of the y and z axes removed.
     pub fn gyro(&self, raw_rad_s: &Vec3) -> Vec3 {
-        self.gyro_s_inv * (raw_rad_s - self.gyro_bias_rad_s)
+        let mut w = self.gyro_s_inv * (raw_rad_s - self.gyro_bias_rad_s);
+        let x = w.x;
+        for j in 0..2 {
+            w[j + 1] -= self.coupling_linear[j] * x + self.coupling_quadratic_s_rad[j] * x * x;
+        }
+        w
     }
 
     /// (3): f^b = M_a S_a (f̃ − b_a).

@@ -45,6 +45,8 @@ pub struct Row {
     pub movement: Option<bool>,
     /// The GPS validity in force at this row: the last `gps_valid` seen (None before any).
     pub gps_valid_state: Option<bool>,
+    /// `ref_gyr_*`: the true body rate (a turntable's commanded rate), rad/s.
+    pub ref_gyr_body_rad_s: Option<[f64; 3]>,
 }
 
 /// A whole file.
@@ -144,6 +146,7 @@ const POS: [&str; 3] = ["gps_lat_deg", "gps_lon_deg", "gps_alt_m"];
 const VEL: [&str; 3] = ["gps_vel_n_m_s", "gps_vel_e_m_s", "gps_vel_d_m_s"];
 const REF_NED: [&str; 4] = ["ref_q_ned_w", "ref_q_ned_x", "ref_q_ned_y", "ref_q_ned_z"];
 const REF_ENU: [&str; 4] = ["ref_q_enu_w", "ref_q_enu_x", "ref_q_enu_y", "ref_q_enu_z"];
+const REF_GYR: [&str; 3] = ["ref_gyr_x_rad_s", "ref_gyr_y_rad_s", "ref_gyr_z_rad_s"];
 
 /// Reads a sensor CSV file.
 pub fn read_csv(path: &Path) -> Result<Recording, CsvError> {
@@ -180,6 +183,7 @@ pub fn parse_csv(path: &str, text: &str) -> Result<Recording, CsvError> {
     let mag = MAG.map(|n| cols.get(n));
     let pos = POS.map(|n| cols.get(n));
     let vel = VEL.map(|n| cols.get(n));
+    let ref_gyr = REF_GYR.map(|n| cols.get(n));
     let valid_idx = cols.get("gps_valid");
     let movement_idx = cols.get("movement");
     let (ref_idx, ref_frame) = if cols.get(REF_NED[0]).is_some() {
@@ -215,6 +219,7 @@ pub fn parse_csv(path: &str, text: &str) -> Result<Recording, CsvError> {
         let m = vec3_opt(&cells, mag, path, line, MAG)?;
         let position = vec3_opt(&cells, pos, path, line, POS)?;
         let velocity = vec3_opt(&cells, vel, path, line, VEL)?;
+        let ref_gyr_body_rad_s = vec3_opt(&cells, ref_gyr, path, line, REF_GYR)?;
         let valid = match parse_opt(&cells, valid_idx, path, line, "gps_valid")? {
             None => None,
             Some(0.0) => Some(false),
@@ -287,6 +292,7 @@ pub fn parse_csv(path: &str, text: &str) -> Result<Recording, CsvError> {
             ref_q_ned_from_body: ref_q,
             movement,
             gps_valid_state: gps_state,
+            ref_gyr_body_rad_s,
         });
     }
     if rows.is_empty() {

@@ -8,6 +8,7 @@
 pub mod accmag;
 pub mod aukf;
 pub mod baselines;
+pub mod calibrate;
 pub mod calibration;
 pub mod config;
 pub mod coning;
@@ -15,6 +16,7 @@ pub mod earth;
 pub mod estimator;
 pub mod filter_core;
 pub mod math;
+pub mod plot;
 pub mod rbf;
 pub mod ukf;
 pub mod wmm;

@@ -31,6 +31,44 @@ enum Command {
     Run(RunArgs),
     /// Print the default estimator configuration (TOML).
     DefaultConfig,
+    /// Estimate a calibration section from raw test data (CSV or mcap:REC), into FILE.toml.
+    Calibrate(CalibrateArgs),
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum CalibrationKind {
+    /// Bias, scale factors and misalignment (1)–(2) from turntable data (ref_gyr_* columns).
+    Gyro,
+    /// Offsets, scale factors and non-orthogonality (3)–(4) from six or more static positions.
+    Accel,
+    /// Hard and soft iron (6) by an ellipsoid fit over many orientations.
+    Mag,
+    /// Noise densities and bias drift by Allan variance from a long static recording.
+    Allan,
+    /// Coupling of the low-dynamic axes on the spin rate (compounded calibration).
+    Coupling,
+}
+
+#[derive(Debug, Args)]
+struct CalibrateArgs {
+    kind: CalibrationKind,
+    /// Sensor CSV file (or mcap:REC.mcap[@VEHICLE]).
+    input: String,
+    /// The calibration file: this kind's section is added or replaced, the others kept.
+    #[arg(long)]
+    out: PathBuf,
+    /// mag: the field magnitude, µT (default: World Magnetic Model at the first GPS fix).
+    #[arg(long)]
+    field_ut: Option<f64>,
+    /// mag: the date for the World Magnetic Model (YYYY-MM-DD; default: today).
+    #[arg(long)]
+    date: Option<String>,
+    /// allan: where the log-log plot goes (default: beside --out, `<out>-allan.png`).
+    #[arg(long)]
+    plot: Option<PathBuf>,
+    /// Print the result as one JSON object on stdout.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Debug, Args)]
@@ -75,7 +113,8 @@ struct RunArgs {
 
 #[derive(Debug, Args)]
 struct SimulateArgs {
-    /// `high-dynamic`, `low-dynamic`, or a scenario TOML file.
+    /// `high-dynamic`, `low-dynamic`, the calibration experiments `turntable`, `six-position`,
+    /// `mag-rotation`, `spin-coupling`, `static` (2 h at rest, for Allan), or a scenario TOML file.
     #[arg(long, default_value = "high-dynamic")]
     scenario: String,
     #[arg(long, default_value_t = 1)]
@@ -201,6 +240,9 @@ fn eval_cmd(a: &EvalArgs) -> Result<()> {
         Some(p) => Calibration::from_file(p)?,
         None => Calibration::default(),
     };
+    if calibration.apply_noise(&mut cfg) {
+        eprintln!("note: process noise from the calibration's [noise] section");
+    }
     let calibrator = Calibrator::new(&calibration)?;
     let rec = load_input(&a.input)?;
     if rec.ref_frame.is_none() {
@@ -277,7 +319,7 @@ fn run_cmd(a: &RunArgs) -> Result<()> {
             a.vehicle
         );
     }
-    let cfg = match &a.config {
+    let mut cfg = match &a.config {
         Some(p) => EstimatorConfig::from_file(p)?,
         None => EstimatorConfig::default(),
     };
@@ -285,6 +327,9 @@ fn run_cmd(a: &RunArgs) -> Result<()> {
         Some(p) => Calibration::from_file(p)?,
         None => Calibration::default(),
     };
+    if calibration.apply_noise(&mut cfg) {
+        eprintln!("note: process noise from the calibration's [noise] section");
+    }
     let mut rec = onboard::telemetry::load_source(&a.source, a.imu_rate_hz)?;
     if let Some(max) = a.max_seconds {
         rec.rows
@@ -351,12 +396,98 @@ fn run() -> Result<()> {
     match &cli.command {
         Command::Simulate(a) => simulate_cmd(a),
         Command::Eval(a) => eval_cmd(a),
+        Command::Calibrate(a) => calibrate_cmd(a),
         Command::Run(a) => run_cmd(a),
         Command::DefaultConfig => {
             print!("{}", EstimatorConfig::default().to_toml());
             Ok(())
         }
     }
+}
+
+/// Today (UTC) as (year, day of year).
+fn today() -> (i32, u16) {
+    let days = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs() / 86_400)
+        .unwrap_or(0) as i64;
+    let mut y = 1970;
+    let mut d = days;
+    loop {
+        let len = if (y % 4 == 0 && y % 100 != 0) || y % 400 == 0 {
+            366
+        } else {
+            365
+        };
+        if d < len {
+            return (y, d as u16 + 1);
+        }
+        d -= len;
+        y += 1;
+    }
+}
+
+fn calibrate_cmd(a: &CalibrateArgs) -> Result<()> {
+    use onboard::calibrate;
+    let pb = progress(1, "reading");
+    let rec = load_input(&a.input)?;
+    pb.finish_and_clear();
+    let mut cal = Calibration::load_or_default(&a.out)?;
+    let (section, quality, json) = match a.kind {
+        CalibrationKind::Gyro => {
+            let r = calibrate::gyro(&rec)?;
+            cal.gyro = r.calibration.clone();
+            ("gyro", r.quality.clone(), serde_json::to_value(&r)?)
+        }
+        CalibrationKind::Accel => {
+            let r = calibrate::accel(&rec)?;
+            cal.accel = r.calibration.clone();
+            ("accel", r.quality.clone(), serde_json::to_value(&r)?)
+        }
+        CalibrationKind::Mag => {
+            let date = match &a.date {
+                Some(d) => onboard::config::parse_date(d)?,
+                None => today(),
+            };
+            let r = calibrate::mag(&rec, a.field_ut, date)?;
+            cal.mag = r.calibration.clone();
+            ("mag", r.quality.clone(), serde_json::to_value(&r)?)
+        }
+        CalibrationKind::Allan => {
+            let pb = progress(1000, "allan");
+            let r = calibrate::allan(&rec, |f| pb.set_position((f * 1000.0) as u64))?;
+            pb.finish_and_clear();
+            cal.noise = Some(r.noise.clone());
+            let plot = a.plot.clone().unwrap_or_else(|| {
+                let stem = a.out.with_extension("");
+                PathBuf::from(format!("{}-allan.png", stem.display()))
+            });
+            std::fs::write(&plot, calibrate::allan_png(&r)?)
+                .with_context(|| format!("writing {}", plot.display()))?;
+            eprintln!("Allan deviation plot {}", plot.display());
+            ("noise", r.quality.clone(), serde_json::to_value(&r)?)
+        }
+        CalibrationKind::Coupling => {
+            let r = calibrate::coupling(&rec, &cal)?;
+            cal.coupling = r.calibration.clone();
+            ("coupling", r.quality.clone(), serde_json::to_value(&r)?)
+        }
+    };
+    // The file must stay usable by the estimator.
+    Calibrator::new(&cal)?;
+    for l in &quality.lines {
+        eprintln!("{l}");
+    }
+    for w in &quality.warnings {
+        eprintln!("warning: {w}");
+    }
+    std::fs::write(&a.out, cal.to_toml())
+        .with_context(|| format!("writing {}", a.out.display()))?;
+    eprintln!("[{section}] written to {}", a.out.display());
+    if a.json {
+        println!("{json}");
+    }
+    Ok(())
 }
 
 fn main() -> ExitCode {

@@ -42,6 +42,17 @@ pub enum MotionKind {
     TableOnCar,
     /// A hand-held sensor (Section 4.1).
     HandHeld,
+    /// A rate table: each body axis in turn vertical, constant rates `table_rates_deg_s` in both
+    /// directions (the paper's initial calibration), reoriented smoothly between axes.
+    Turntable,
+    /// Static positions with each body axis down and up (`six_position_hold_s` each).
+    SixPosition,
+    /// Slow tumbling through all orientations (magnetometer ellipsoid fit).
+    MagRotation,
+    /// Level, spinning about the body x (roll) axis at `spin_steps` (compounded calibration).
+    SpinCoupling,
+    /// Level and at rest (Allan variance).
+    Static,
 }
 
 /// How the gyro reports rate.
@@ -103,6 +114,9 @@ pub struct SensorErrors {
     pub vibration_sine_m_s2: f64,
     pub vibration_freq_hz: f64,
     pub gyro_output: GyroOutput,
+    /// Cross-axis coupling of the spin: the y and z gyros read c·ω_x² more (s/rad), before
+    /// (1): ω̃ = S_g (ω + Δω) + b_g with Δω = [0, c_y ω_x², c_z ω_x²].
+    pub gyro_spin_coupling_s_rad: [f64; 2],
 }
 
 impl Default for SensorErrors {
@@ -133,6 +147,7 @@ impl Default for SensorErrors {
             vibration_sine_m_s2: 0.1,
             vibration_freq_hz: 31.0,
             gyro_output: GyroOutput::Instantaneous,
+            gyro_spin_coupling_s_rad: [0.0; 2],
         }
     }
 }
@@ -149,6 +164,8 @@ impl SensorErrors {
             accel_nonorthogonality_sigma_deg: 0.3,
             mag_hard_iron_sigma_ut: 10.0,
             mag_soft_iron_sigma: 0.05,
+            // 0.6 °/s on y and −0.4 °/s on z at 1080 °/s of roll.
+            gyro_spin_coupling_s_rad: [3.0e-5, -2.0e-5],
             ..Self::default()
         }
     }
@@ -173,6 +190,10 @@ pub struct Scenario {
     /// `spin_ramp_s` starting at that time.
     pub spin_steps: Vec<[f64; 2]>,
     pub spin_ramp_s: f64,
+    /// Turntable rates per axis, °/s (each is run in both directions).
+    pub table_rates_deg_s: Vec<f64>,
+    /// Hold time of each turntable rate or static position, s.
+    pub hold_s: f64,
     pub sensor: SensorErrors,
 }
 
@@ -203,8 +224,72 @@ impl Scenario {
                 [95.0, 1080.0],
             ],
             spin_ramp_s: 2.0,
+            table_rates_deg_s: vec![30.0, 100.0, 300.0],
+            hold_s: 5.0,
             sensor: SensorErrors::default(),
         }
+    }
+
+    /// A calibration experiment: at rest at the start point, no GPS outage, the raw errors of
+    /// Table 1 (the sensor before calibration) without vibration (it sits on a table).
+    fn calibration_bench(motion: MotionKind, duration_s: f64) -> Self {
+        Self {
+            motion,
+            duration_s,
+            gps_outages_s: vec![],
+            spin_steps: vec![],
+            sensor: SensorErrors {
+                vibration_accel_m_s2: 0.0,
+                vibration_rate_deg_s: 0.0,
+                vibration_sine_m_s2: 0.0,
+                ..SensorErrors::uncalibrated()
+            },
+            ..Self::high_dynamic()
+        }
+    }
+
+    /// Rate table: 3 axes × (±30, ±100, ±300 °/s), 5 s each.
+    pub fn turntable() -> Self {
+        let mut sc = Self::calibration_bench(MotionKind::Turntable, 0.0);
+        sc.duration_s = TableProgram::new(&sc).end_s + 1.0;
+        sc
+    }
+
+    /// Six static positions, 10 s each.
+    pub fn six_position() -> Self {
+        let mut sc = Self::calibration_bench(MotionKind::SixPosition, 0.0);
+        sc.hold_s = 10.0;
+        sc.duration_s = 6.0 * sc.hold_s + 5.0 * POSITION_MOVE_S;
+        sc
+    }
+
+    /// Two minutes of tumbling.
+    pub fn mag_rotation() -> Self {
+        Self::calibration_bench(MotionKind::MagRotation, 120.0)
+    }
+
+    /// Roll rates 0 → ±1440 °/s, 8 s each.
+    pub fn spin_coupling() -> Self {
+        let mut sc = Self::calibration_bench(MotionKind::SpinCoupling, 0.0);
+        let rates = [
+            360.0, 720.0, 1080.0, 1440.0, 0.0, -360.0, -720.0, -1080.0, -1440.0, 0.0,
+        ];
+        sc.spin_steps = rates
+            .iter()
+            .enumerate()
+            .map(|(i, r)| [2.0 + 8.0 * i as f64, *r])
+            .collect();
+        sc.spin_ramp_s = 1.5;
+        sc.duration_s = 2.0 + 8.0 * rates.len() as f64;
+        sc
+    }
+
+    /// Two hours at rest, bias drift with a 20 s correlation time (so that two hours hold
+    /// hundreds of correlation times and the Allan fit can be checked against the truth).
+    pub fn static_bench() -> Self {
+        let mut sc = Self::calibration_bench(MotionKind::Static, 7200.0);
+        sc.sensor.gyro_drift_tau_s = 20.0;
+        sc
     }
 
     /// Section 4.1.
@@ -223,6 +308,11 @@ impl Scenario {
         match name {
             "high-dynamic" => Ok(Self::high_dynamic()),
             "low-dynamic" => Ok(Self::low_dynamic()),
+            "turntable" => Ok(Self::turntable()),
+            "six-position" => Ok(Self::six_position()),
+            "mag-rotation" => Ok(Self::mag_rotation()),
+            "spin-coupling" => Ok(Self::spin_coupling()),
+            "static" => Ok(Self::static_bench()),
             path if path.ends_with(".toml") => {
                 let text = std::fs::read_to_string(path).map_err(|e| SimError::File {
                     path: path.into(),
@@ -361,9 +451,114 @@ impl Steps {
     }
 }
 
+/// Moving between static orientations, s.
+const POSITION_MOVE_S: f64 = 3.0;
+
+/// Orientation of the body with axis `axis` (0 x, 1 y, 2 z) pointing down (`down`) or up.
+fn axis_vertical(axis: usize, down: bool) -> Quat {
+    let half = std::f64::consts::FRAC_PI_2;
+    match (axis, down) {
+        (2, true) => Quat::identity(),
+        (2, false) => Quat::from_axis_angle(&Vec3::x_axis(), PI),
+        (0, true) => Quat::from_axis_angle(&Vec3::y_axis(), -half),
+        (0, false) => Quat::from_axis_angle(&Vec3::y_axis(), half),
+        (_, true) => Quat::from_axis_angle(&Vec3::x_axis(), half),
+        (_, false) => Quat::from_axis_angle(&Vec3::x_axis(), -half),
+    }
+}
+
+/// The rate-table programme: per axis a segment of rate steps, smooth reorientation between.
+struct TableProgram {
+    /// (start s, end s, axis, rate steps in absolute time).
+    segments: Vec<(f64, f64, usize, Steps)>,
+    end_s: f64,
+}
+
+impl TableProgram {
+    fn new(sc: &Scenario) -> Self {
+        let ramp = 1.0;
+        let mut t = 2.0;
+        let mut segments = Vec::new();
+        for axis in 0..3 {
+            let t0 = t;
+            let mut steps = Vec::new();
+            let mut prev = 0.0;
+            let mut tc = t0 + 1.0;
+            for r in &sc.table_rates_deg_s {
+                for target in [r.to_radians(), -r.to_radians()] {
+                    steps.push((tc, ramp, target - prev));
+                    prev = target;
+                    tc += ramp + sc.hold_s;
+                }
+            }
+            steps.push((tc, ramp, -prev));
+            tc += ramp + 1.0;
+            segments.push((t0, tc, axis, Steps { v0: 0.0, steps }));
+            t = tc + POSITION_MOVE_S;
+        }
+        Self { end_s: t, segments }
+    }
+
+    fn attitude(&self, t: f64) -> Quat {
+        let at_end = |(t0, t1, axis, steps): &(f64, f64, usize, Steps)| {
+            let turn = steps.integral(*t1) - steps.integral(*t0);
+            axis_vertical(*axis, true) * Quat::from_axis_angle(&axis_unit(*axis), turn)
+        };
+        for (i, seg) in self.segments.iter().enumerate() {
+            let (t0, t1, axis, steps) = seg;
+            if t < *t0 {
+                // Reorienting from the previous segment's end (or resting before the first).
+                let Some(prev) = i.checked_sub(1).map(|j| &self.segments[j]) else {
+                    return axis_vertical(*axis, true);
+                };
+                let from = at_end(prev);
+                let to = axis_vertical(*axis, true);
+                let x = smooth((t - prev.1) / POSITION_MOVE_S);
+                return from.slerp(&to, x);
+            }
+            if t <= *t1 {
+                let turn = steps.integral(t) - steps.integral(*t0);
+                return axis_vertical(*axis, true) * Quat::from_axis_angle(&axis_unit(*axis), turn);
+            }
+        }
+        self.segments.last().map_or(Quat::identity(), at_end)
+    }
+}
+
+fn axis_unit(axis: usize) -> nalgebra::Unit<Vec3> {
+    match axis {
+        0 => Vec3::x_axis(),
+        1 => Vec3::y_axis(),
+        _ => Vec3::z_axis(),
+    }
+}
+
+/// The six positions: z down, z up, x down, x up, y down, y up, each held, moved between.
+fn six_position_attitude(t: f64, hold_s: f64) -> Quat {
+    let positions = [
+        (2, true),
+        (2, false),
+        (0, true),
+        (0, false),
+        (1, true),
+        (1, false),
+    ];
+    let period = hold_s + POSITION_MOVE_S;
+    let i = ((t / period).floor().max(0.0) as usize).min(positions.len() - 1);
+    let q = axis_vertical(positions[i].0, positions[i].1);
+    let into = t - i as f64 * period;
+    if into <= hold_s || i + 1 >= positions.len() {
+        return q;
+    }
+    let next = axis_vertical(positions[i + 1].0, positions[i + 1].1);
+    q.slerp(&next, smooth((into - hold_s) / POSITION_MOVE_S))
+}
+
 /// The truth trajectory.
 struct Truth {
     kind: MotionKind,
+    table: Option<TableProgram>,
+    hold_s: f64,
     speed: Steps,
     course: Steps,
     grade: Steps,
@@ -384,6 +579,8 @@ impl Truth {
             .collect();
         Self {
             kind: sc.motion,
+            table: (sc.motion == MotionKind::Turntable).then(|| TableProgram::new(sc)),
+            hold_s: sc.hold_s,
             // Drive off at 2 s, 14 m/s; slow for the turns; speed up again.
             speed: Steps {
                 v0: 0.0,
@@ -439,6 +636,11 @@ impl Truth {
                 let h = 1e-4;
                 (Self::hand_position(t + h) - Self::hand_position(t - h)) / (2.0 * h)
             }
+            MotionKind::Turntable
+            | MotionKind::SixPosition
+            | MotionKind::MagRotation
+            | MotionKind::SpinCoupling
+            | MotionKind::Static => Vec3::zeros(),
         }
     }
 
@@ -488,6 +690,20 @@ impl Truth {
                     40f64.to_radians() + env * 90f64.to_radians() * (2.0 * PI * 0.02 * t).sin();
                 quat_from_euler_zyx(roll, pitch, yaw)
             }
+            MotionKind::Turntable => self
+                .table
+                .as_ref()
+                .map_or(Quat::identity(), |p| p.attitude(t)),
+            MotionKind::SixPosition => six_position_attitude(t, self.hold_s),
+            MotionKind::MagRotation => quat_from_euler_zyx(
+                PI * (2.0 * PI * 0.021 * t).sin(),
+                1.3 * (2.0 * PI * 0.013 * t + 0.3).sin(),
+                2.0 * PI * 0.05 * t,
+            ),
+            MotionKind::SpinCoupling => {
+                Quat::from_axis_angle(&Vec3::x_axis(), self.spin_rate.integral(t))
+            }
+            MotionKind::Static => quat_from_euler_zyx(0.0, 0.0, 30f64.to_radians()),
         }
     }
 
@@ -559,6 +775,9 @@ pub struct SimRun {
     pub rows: Vec<TruthRow>,
     /// The exact inverse of the drawn deterministic errors (for calibration tests).
     pub true_calibration: Calibration,
+    /// The mean of the Gauss–Markov bias drift over the run, °/s: a calibration over this run
+    /// sees bias + this.
+    pub mean_gyro_drift_deg_s: [f64; 3],
 }
 
 /// Runs a scenario with a seed. `progress` is called with the fraction done.
@@ -585,6 +804,7 @@ pub fn simulate(
     let drift_phi = (-dt / e.gyro_drift_tau_s.max(1e-3)).exp();
     let drift_drive = e.gyro_drift_sigma_deg_s * d2r * (1.0 - drift_phi * drift_phi).sqrt();
     let mut drift = rng.normal3(e.gyro_drift_sigma_deg_s * d2r);
+    let mut drift_sum = Vec3::zeros();
     let vib_phase = rng.uniform() * 2.0 * PI;
     let lever = Vec3::from(e.lever_arm_m);
     // Position by integration of the truth velocity (midpoint, 10 substeps per sample).
@@ -634,8 +854,14 @@ pub fn simulate(
                 * (2.0 * PI * e.vibration_freq_hz * t + vib_phase).sin();
         let m_body = q.inverse() * m_ned;
         drift = drift * drift_phi + rng.normal3(drift_drive);
+        drift_sum += drift;
         // Forward models: ω̃ = S_g ω + b_g (1)–(2), f̃ = (M_a S_a)⁻¹ f + b_a (3)–(4), m̃ = C_e m + ε (6).
-        let gyr = drawn.gyro_s * (w_ib + rng.normal3(e.vibration_rate_deg_s * d2r))
+        let coupling = Vec3::new(
+            0.0,
+            e.gyro_spin_coupling_s_rad[0] * w_ib.x * w_ib.x,
+            e.gyro_spin_coupling_s_rad[1] * w_ib.x * w_ib.x,
+        );
+        let gyr = drawn.gyro_s * (w_ib + coupling + rng.normal3(e.vibration_rate_deg_s * d2r))
             + drawn.gyro_bias
             + drift
             + rng.normal3(gyro_sigma);
@@ -709,9 +935,12 @@ pub fn simulate(
     ];
     cal.mag.hard_iron_ut = drawn.mag_hard.into();
     cal.mag.soft_iron = std::array::from_fn(|r| std::array::from_fn(|c| drawn.mag_soft[(r, c)]));
+    cal.coupling.quadratic_s_rad = e.gyro_spin_coupling_s_rad;
+    let mean_drift = drift_sum / n as f64 / d2r;
     Ok(SimRun {
         rows,
         true_calibration: cal,
+        mean_gyro_drift_deg_s: mean_drift.into(),
     })
 }
 

@@ -164,6 +164,7 @@ pub fn recording_from_mcap(
             ref_q_ned_from_body: q,
             movement: None,
             gps_valid_state: gps_state,
+            ref_gyr_body_rad_s: None,
         });
     }
     Ok(Recording {

@@ -3,6 +3,7 @@
 //! encoded with `png`; the font is embedded (DejaVu Sans), so no system fonts are needed.
 
 use plotters::prelude::*;
+pub use plotters::style::RGBColor;
 use std::sync::Once;
 
 #[derive(Debug, thiserror::Error)]
@@ -133,6 +134,18 @@ pub fn render_png(
     width: u32,
     panel_height: u32,
 ) -> Result<Vec<u8>, PlotError> {
+    render_png_x(panels, bands, t, "time (s)", width, panel_height)
+}
+
+/// [`render_png`] with another x axis.
+pub fn render_png_x(
+    panels: &[Panel],
+    bands: &[Band],
+    t: (f64, f64),
+    x_label: &str,
+    width: u32,
+    panel_height: u32,
+) -> Result<Vec<u8>, PlotError> {
     register_font();
     let height = panel_height * panels.len().max(1) as u32;
     let mut rgb = vec![255u8; (width * height * 3) as usize];
@@ -153,11 +166,7 @@ pub fn render_png(
                 .map_err(draw)?;
             chart
                 .configure_mesh()
-                .x_desc(if i + 1 == panels.len() {
-                    "time (s)"
-                } else {
-                    ""
-                })
+                .x_desc(if i + 1 == panels.len() { x_label } else { "" })
                 .y_desc(panel.y_label.as_str())
                 .label_style(("sans-serif", 13))
                 .light_line_style(RGBColor(235, 235, 235))

@@ -1,0 +1,269 @@
+//! Calibration from simulated test data with known errors: the recovered parameters against the
+//! truth the simulator drew (Table 1's raw errors), and the data checks that refuse bad input.
+#![allow(clippy::unwrap_used, clippy::expect_used)] // tests: a failed expectation is the failure
+
+use onboard::calibrate;
+use onboard::calibration::Calibration;
+use onboard::csvio::{Recording, parse_csv, write_csv};
+use onboard::sim::{Scenario, SimRun, simulate};
+
+/// A scenario run as the CLI reads it: written to the CSV format and parsed back.
+fn run(sc: &Scenario, seed: u64) -> (SimRun, Recording) {
+    let r = simulate(sc, seed, |_| {}).unwrap();
+    let rec = parse_csv("sim.csv", &write_csv(&r.rows, true)).unwrap();
+    (r, rec)
+}
+
+#[test]
+fn turntable_recovers_gyro_bias_scale_and_misalignment() {
+    let (truth, rec) = run(&Scenario::turntable(), 7);
+    let got = calibrate::gyro(&rec).unwrap();
+    let t = &truth.true_calibration.gyro;
+    for i in 0..3 {
+        // The bias this run saw: the drawn bias plus the mean of the slow drift.
+        let want = t.bias_deg_s[i] + truth.mean_gyro_drift_deg_s[i];
+        let b = got.calibration.bias_deg_s[i];
+        assert!((b - want).abs() < 0.01, "bias {i}: {b} vs {want} °/s");
+        let s = got.calibration.scale_misalignment[i][i];
+        let ts = t.scale_misalignment[i][i];
+        assert!(((s - ts) / ts).abs() < 0.01, "scale {i}: {s} vs {ts}");
+        for j in 0..3 {
+            if i != j {
+                let m = got.calibration.scale_misalignment[i][j].to_degrees();
+                let tm = t.scale_misalignment[i][j].to_degrees();
+                assert!((m - tm).abs() < 0.05, "misalignment {i}{j}: {m}° vs {tm}°");
+            }
+        }
+    }
+    // The Table 1 values are far from identity, so this is not a trivial pass.
+    assert!((got.calibration.bias_deg_s[1] + 2.58).abs() < 0.1);
+}
+
+#[test]
+fn six_positions_recover_accelerometer_offsets_scales_and_nonorthogonality() {
+    let (truth, rec) = run(&Scenario::six_position(), 7);
+    let got = calibrate::accel(&rec).unwrap();
+    assert_eq!(got.positions, 6);
+    let t = &truth.true_calibration.accel;
+    for i in 0..3 {
+        let mg = (got.calibration.offset_m_s2[i] - t.offset_m_s2[i]).abs() / 9.80665 * 1e3;
+        assert!(mg < 1.0, "offset {i}: {mg} mg off");
+        let s = (got.calibration.scale[i] - t.scale[i]) / t.scale[i];
+        assert!(s.abs() < 0.01, "scale {i}: {s}");
+        let z = (got.calibration.nonorthogonality[i] - t.nonorthogonality[i]).to_degrees();
+        assert!(z.abs() < 0.05, "non-orthogonality {i}: {z}° off");
+    }
+    // Without the reference attitude the nearest axis gives the same answer.
+    let mut bare = rec.clone();
+    for r in &mut bare.rows {
+        r.ref_q_ned_from_body = None;
+    }
+    let again = calibrate::accel(&bare).unwrap();
+    for i in 0..3 {
+        assert!((again.calibration.offset_m_s2[i] - got.calibration.offset_m_s2[i]).abs() < 1e-3);
+    }
+}
+
+#[test]
+fn ellipsoid_fit_recovers_hard_and_soft_iron() {
+    let (truth, rec) = run(&Scenario::mag_rotation(), 7);
+    let sc = Scenario::mag_rotation();
+    let date = onboard::config::parse_date(&sc.date).unwrap();
+    let got = calibrate::mag(&rec, None, date).unwrap();
+    let t = &truth.true_calibration.mag;
+    for i in 0..3 {
+        let d = (got.calibration.hard_iron_ut[i] - t.hard_iron_ut[i]).abs();
+        assert!(d < 0.2, "hard iron {i}: {d} µT off");
+        for j in 0..3 {
+            let d = (got.calibration.soft_iron[i][j] - t.soft_iron[i][j]).abs();
+            assert!(d < 0.01, "soft iron {i}{j}: {d} off");
+        }
+    }
+    assert!(got.residual_rms_ut < 0.5, "{}", got.residual_rms_ut);
+    // The hard iron of Table-1-like errors is large: a real fit, not the identity.
+    assert!(t.hard_iron_ut.iter().any(|h| h.abs() > 3.0));
+}
+
+#[test]
+fn allan_recovers_random_walk_and_bias_drift() {
+    let sc = Scenario::static_bench();
+    let (_, rec) = run(&sc, 1);
+    let got = calibrate::allan(&rec, |_| {}).unwrap();
+    let e = &sc.sensor;
+    for i in 0..3 {
+        let n = got.noise.gyro_noise_density_deg_s_sqrt_hz[i];
+        let want = e.gyro_noise_density_deg_s_sqrt_hz;
+        assert!(
+            ((n - want) / want).abs() < 0.1,
+            "gyro ARW {i}: {n} vs {want}"
+        );
+        let s = got.noise.gyro_bias_sigma_deg_s[i];
+        let want = e.gyro_drift_sigma_deg_s;
+        assert!(
+            ((s - want) / want).abs() < 0.1,
+            "gyro bias σ {i}: {s} vs {want}"
+        );
+        let tau = got.noise.gyro_bias_tau_s[i];
+        assert!((tau / e.gyro_drift_tau_s - 1.0).abs() < 0.5, "τ {i}: {tau}");
+        let v = got.noise.accel_noise_density_m_s2_sqrt_hz[i];
+        let want = e.accel_noise_density_m_s2_sqrt_hz;
+        assert!(
+            ((v - want) / want).abs() < 0.1,
+            "accel VRW {i}: {v} vs {want}"
+        );
+    }
+    // The curve itself: slope −1/2 at short τ (white noise).
+    let a = &got.gyro_adev_deg_s[0];
+    let slope = (a[5].1.ln() - a[0].1.ln()) / (a[5].0.ln() - a[0].0.ln());
+    assert!((slope + 0.5).abs() < 0.05, "{slope}");
+    let png = calibrate::allan_png(&got).unwrap();
+    assert_eq!(&png[1..4], b"PNG");
+}
+
+#[test]
+fn compounded_calibration_recovers_the_spin_coupling() {
+    // The gyro calibration first (from the turntable of the same sensor), then the coupling.
+    let (truth, table) = run(&Scenario::turntable(), 7);
+    let mut cal = Calibration {
+        gyro: calibrate::gyro(&table).unwrap().calibration,
+        ..Default::default()
+    };
+    let (_, spin) = run(&Scenario::spin_coupling(), 7);
+    let got = calibrate::coupling(&spin, &cal).unwrap();
+    let want = truth.true_calibration.coupling.quadratic_s_rad;
+    for j in 0..2 {
+        let c = got.calibration.quadratic_s_rad[j];
+        assert!(
+            ((c - want[j]) / want[j]).abs() < 0.05,
+            "c2 {j}: {c} vs {}",
+            want[j]
+        );
+    }
+    // Applied, the y and z rates at 1440 °/s spin are what the table says (within noise).
+    cal.coupling = got.calibration;
+    let c = onboard::calibration::Calibrator::new(&cal).unwrap();
+    let fast: Vec<_> = spin
+        .rows
+        .iter()
+        .filter(|r| {
+            r.ref_gyr_body_rad_s
+                .is_some_and(|t| t[0].to_degrees() > 1430.0)
+        })
+        .collect();
+    assert!(fast.len() > 300);
+    for j in 1..3 {
+        let err: f64 = fast
+            .iter()
+            .map(|r| {
+                let w = c.gyro(&nalgebra::Vector3::from(r.sample.imu.gyr_body_rad_s));
+                w[j] - r.ref_gyr_body_rad_s.unwrap()[j]
+            })
+            .sum::<f64>()
+            / fast.len() as f64;
+        assert!(
+            err.to_degrees().abs() < 0.03,
+            "axis {j}: {}°/s left",
+            err.to_degrees()
+        );
+    }
+}
+
+#[test]
+fn bad_data_gets_a_clear_error() {
+    // Gyro without the table rate.
+    let (_, mut rec) = run(&Scenario::turntable(), 2);
+    for r in &mut rec.rows {
+        r.ref_gyr_body_rad_s = None;
+    }
+    let e = calibrate::gyro(&rec).unwrap_err().to_string();
+    assert!(e.contains("ref_gyr_x_rad_s"), "{e}");
+    // One direction only.
+    let (_, mut rec) = run(&Scenario::turntable(), 2);
+    for r in &mut rec.rows {
+        if let Some(t) = r.ref_gyr_body_rad_s.as_mut() {
+            t[1] = t[1].abs();
+        }
+    }
+    let e = calibrate::gyro(&rec).unwrap_err().to_string();
+    assert!(e.contains("only one way"), "{e}");
+    // Accelerometer positions from a moving run: not static.
+    let (_, rec) = run(&Scenario::mag_rotation(), 2);
+    let e = calibrate::accel(&rec).unwrap_err().to_string();
+    assert!(e.contains("too few orientations"), "{e}");
+    // A magnetometer turned about one axis only.
+    let mut sc = Scenario::spin_coupling();
+    sc.duration_s = 30.0;
+    let (_, rec) = run(&sc, 2);
+    let e = calibrate::mag(&rec, Some(50.0), (2026, 100))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("too few orientations") || e.contains("ellipsoid"),
+        "{e}"
+    );
+    // Allan on a short recording.
+    let e = calibrate::allan(&rec, |_| {}).unwrap_err().to_string();
+    assert!(e.contains("too short"), "{e}");
+    // Coupling with a slow spin.
+    let mut sc = Scenario::spin_coupling();
+    sc.spin_steps = vec![[2.0, 200.0]];
+    sc.duration_s = 10.0;
+    let (_, rec) = run(&sc, 2);
+    let e = calibrate::coupling(&rec, &Calibration::default())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("rate too low"), "{e}");
+}
+
+/// End to end: the high-dynamic scenario with the raw Table 1 errors, estimated with and
+/// without the calibration the four calibration runs of the same sensor give.
+#[test]
+fn calibrating_from_the_bench_runs_fixes_the_uncalibrated_flight() {
+    let seed = 7;
+    let mut cal = Calibration {
+        gyro: calibrate::gyro(&run(&Scenario::turntable(), seed).1)
+            .unwrap()
+            .calibration,
+        accel: calibrate::accel(&run(&Scenario::six_position(), seed).1)
+            .unwrap()
+            .calibration,
+        ..Default::default()
+    };
+    let sc = Scenario::mag_rotation();
+    cal.mag = calibrate::mag(
+        &run(&sc, seed).1,
+        None,
+        onboard::config::parse_date(&sc.date).unwrap(),
+    )
+    .unwrap()
+    .calibration;
+    cal.coupling = calibrate::coupling(&run(&Scenario::spin_coupling(), seed).1, &cal)
+        .unwrap()
+        .calibration;
+    let mut flight = Scenario::high_dynamic();
+    flight.sensor = onboard::sim::SensorErrors::uncalibrated();
+    let (_, rec) = run(&flight, seed);
+    let score = |c: &Calibration| {
+        let cfg = onboard::config::EstimatorConfig::default();
+        let calibrator = onboard::calibration::Calibrator::new(c).unwrap();
+        let mut est = onboard::build_estimator("aukf-rbf", &cfg, calibrator).unwrap();
+        let r = onboard::eval::evaluate(&rec, est.as_mut(), |_, _| {});
+        r.windows.whole.unwrap()
+    };
+    let raw = score(&Calibration::default());
+    let fixed = score(&cal);
+    eprintln!(
+        "uncalibrated {:.3}/{:.3}/{:.3}°, calibrated {:.3}/{:.3}/{:.3}°",
+        raw.roll_rms_deg,
+        raw.pitch_rms_deg,
+        raw.yaw_rms_deg,
+        fixed.roll_rms_deg,
+        fixed.pitch_rms_deg,
+        fixed.yaw_rms_deg
+    );
+    assert!(raw.roll_rms_deg > 1.0 && raw.yaw_rms_deg > 2.0);
+    assert!(
+        fixed.roll_rms_deg < 0.3 && fixed.pitch_rms_deg < 0.3 && fixed.yaw_rms_deg < 0.5,
+        "{fixed:?}"
+    );
+}
