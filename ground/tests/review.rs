@@ -436,6 +436,22 @@ fn replay_and_re_estimation_reproduce_the_run() {
         py["channels"]["spinatt/demo/imu"],
         summary["published"]["spinatt/demo/imu"]
     );
+    // --loop: the window again, pass after pass.
+    let alone = format!(
+        "tcp/127.0.0.1:{}",
+        shared::net::free_loopback_port().unwrap()
+    );
+    let mut c = ground();
+    c.arg("replay").arg(rec).args([
+        "--rate", "20", "--from", "30", "--to", "32", "--loop", "--passes", "3", "--listen", &alone,
+    ]);
+    let looped: Value = serde_json::from_slice(&run_ok(c).stdout).unwrap();
+    assert_eq!(looped["passes"], 3);
+    let per_pass = looped["published"]["spinatt/demo/state"].as_u64().unwrap();
+    assert!(
+        (600..=603).contains(&per_pass),
+        "3 × 2 s of 100 Hz state: {per_pass}"
+    );
     // Timing: 4 s of run replayed at rate 1 takes about 4 s of receive time.
     let info = ground_json(&["info", "--json"], &replayed);
     let v = &info["vehicles"][0];
