@@ -78,7 +78,7 @@ fn main() {
         let summary = run_onboard(&o, "spinatt", run, Arc::new(src), Arc::new(AtomicBool::new(false))).await.unwrap();
         tokio::time::sleep(std::time::Duration::from_millis(300)).await;
         let _ = tx.send(());
-        let (rs, _) = task.await.unwrap().unwrap();
+        let rs = task.await.unwrap().unwrap();
         println!(
             "loopback TCP, 2 kHz IMU + 200 Hz state, 10 s real time: state latency p50 {:.3} ms, p99 {:.3} ms; published {:?}; dropped {}; recorded {:?}",
             rs.latency_p50_ms.unwrap_or(f64::NAN),

@@ -10,7 +10,9 @@
 use crate::mcap_out::{McapOut, McapOutError};
 use crate::review::{TimeArg, TimeBase, WindowInfo, windows};
 use shared::messages::{AnnotationKind, AnnotationMsg, Topic};
-use shared::recording::{Loaded, RecordingError, gps_outage_windows, load, scan, split_key};
+use shared::recording::{
+    Loaded, RecordingError, gps_outage_windows, load, load_bytes, read_file, scan_bytes, split_key,
+};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -34,21 +36,38 @@ pub enum AnnotateError {
     },
 }
 
-/// One edit.
-#[derive(Debug, Clone)]
+/// One edit (also the `ground annotate` subcommands that change the file).
+#[derive(Debug, Clone, clap::Subcommand)]
 pub enum Edit {
+    /// Add a window.
     Add {
+        /// The vehicle (needed when the recording holds several).
+        #[arg(long)]
         vehicle: Option<String>,
+        /// Start: seconds from the recording start, or a UTC time (2026-12-14T18:42:40Z).
+        #[arg(long)]
         from: TimeArg,
+        /// End: seconds from the recording start, or a UTC time.
+        #[arg(long)]
         to: TimeArg,
+        /// gps-outage, link-loss or user.
+        #[arg(long, default_value = "user", value_parser = parse_kind)]
         kind: AnnotationKind,
+        #[arg(long)]
         label: String,
+        #[arg(long, default_value = "")]
         note: String,
     },
-    /// Remove these windows (by id).
-    Remove { ids: Vec<u64> },
+    /// Remove windows by id (as `list` shows them).
+    Remove {
+        #[arg(required = true)]
+        ids: Vec<u64>,
+    },
     /// Replace the GPS-outage windows by those the GPS messages define.
-    Auto { vehicle: Option<String> },
+    Auto {
+        #[arg(long)]
+        vehicle: Option<String>,
+    },
 }
 
 /// After an edit: the windows of every vehicle.
@@ -283,7 +302,8 @@ fn remove_stale_temps(path: &Path) {
 
 /// Applies `edit` to the recording at `path` (see the module docs for the safety rules).
 pub fn apply(path: &Path, edit: &Edit) -> Result<EditResult, AnnotateError> {
-    let l = load(path)?;
+    let bytes = read_file(path)?;
+    let l = load_bytes(&path.display().to_string(), &bytes)?;
     if l.foreign_messages > 0 {
         return Err(AnnotateError::Input(format!(
             "{}: {} messages are on channels this tool does not know; annotate would not copy \
@@ -299,7 +319,7 @@ pub fn apply(path: &Path, edit: &Edit) -> Result<EditResult, AnnotateError> {
     } = plan(&l, edit).map_err(AnnotateError::Input)?;
     remove_stale_temps(path);
     let tmp = temp_name(path, std::process::id());
-    let expected_messages = match rewrite(path, &tmp, &l, &pending) {
+    let expected_messages = match rewrite(&bytes, &tmp, &l, &pending) {
         Ok(n) => n,
         Err(e) => {
             let _ = std::fs::remove_file(&tmp);
@@ -377,7 +397,12 @@ pub fn apply(path: &Path, edit: &Edit) -> Result<EditResult, AnnotateError> {
 
 /// Copies every message but the old annotations into `tmp`, the new ones at their receive
 /// times; returns the number of messages written.
-fn rewrite(path: &Path, tmp: &Path, l: &Loaded, pending: &[Pending]) -> Result<u64, AnnotateError> {
+fn rewrite(
+    original: &[u8],
+    tmp: &Path,
+    l: &Loaded,
+    pending: &[Pending],
+) -> Result<u64, AnnotateError> {
     let mut out = McapOut::create(tmp)?;
     for (name, entries) in &l.facts.metadata {
         out.metadata(name, entries.clone())?;
@@ -412,7 +437,7 @@ fn rewrite(path: &Path, tmp: &Path, l: &Loaded, pending: &[Pending]) -> Result<u
         )
     };
     let pb = crate::progress_bar(l.facts.messages, "rewriting");
-    scan(path, |m| {
+    scan_bytes(&l.facts.path, original, &mut |m| {
         pb.inc(1);
         if failure.is_some() {
             return;

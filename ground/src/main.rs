@@ -7,10 +7,7 @@ use ground::review::TimeArg;
 use ground::viz::{ViewerTarget, rerun_on_path};
 use onboard::calibration::Calibrator;
 use onboard::config::EstimatorConfig;
-use onboard::eval::{Accumulator, EstimatorResult, Report, Windows, attitude_errors, format_table};
-use onboard::math::Quat;
 use onboard::telemetry::{RunOptions, load_source, run_onboard};
-use shared::messages::AnnotationKind;
 use shared::net::{ZenohArgs, free_loopback_port};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -89,35 +86,8 @@ enum AnnotateAction {
         #[arg(long)]
         json: bool,
     },
-    /// Add a window.
-    Add {
-        /// Start: seconds from the recording start, or a UTC time (2026-12-14T18:42:40Z).
-        #[arg(long)]
-        from: TimeArg,
-        /// End: seconds from the recording start, or a UTC time.
-        #[arg(long)]
-        to: TimeArg,
-        #[arg(long)]
-        label: String,
-        #[arg(long, default_value = "")]
-        note: String,
-        /// gps-outage, link-loss or user.
-        #[arg(long, default_value = "user", value_parser = ground::annotate::parse_kind)]
-        kind: AnnotationKind,
-        /// The vehicle (needed when the recording holds several).
-        #[arg(long)]
-        vehicle: Option<String>,
-    },
-    /// Remove windows by id (as `list` shows them).
-    Remove {
-        #[arg(required = true)]
-        ids: Vec<u64>,
-    },
-    /// Replace the GPS-outage windows by those the GPS messages define.
-    Auto {
-        #[arg(long)]
-        vehicle: Option<String>,
-    },
+    #[command(flatten)]
+    Edit(ground::annotate::Edit),
 }
 
 #[derive(Debug, Args)]
@@ -312,7 +282,7 @@ async fn record_cmd(a: RecordArgs) -> Result<()> {
             None => shutdown_signal().await,
         }
     };
-    let (summary, _) = record(&session, &opts, recorder, stop).await?;
+    let summary = record(&session, &opts, recorder, stop).await?;
     print_summary(&summary, &mcap, a.rrd.as_deref());
     if a.json {
         println!("{}", serde_json::to_string(&summary)?);
@@ -343,53 +313,6 @@ async fn router_cmd(a: RouterArgs) -> Result<()> {
         .await
         .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
     Ok(())
-}
-
-fn q(a: [f64; 4]) -> Quat {
-    Quat::from_quaternion(nalgebra::Quaternion::new(a[0], a[1], a[2], a[3]))
-}
-
-/// The paper-style table from what the ground station received.
-fn received_table(c: &ground::record::Collected, estimator: &str, input: &str) -> Report {
-    let refs: std::collections::HashMap<u64, &shared::messages::ReferenceMsg> =
-        c.references.iter().map(|r| (r.stamp_ns, r)).collect();
-    let (mut whole, mut normal, mut outage) = (
-        Accumulator::default(),
-        Accumulator::default(),
-        Accumulator::default(),
-    );
-    for s in &c.states {
-        let Some(r) = refs.get(&s.stamp_ns) else {
-            continue;
-        };
-        let e = attitude_errors(
-            &q(s.q_ned_from_body),
-            &q(r.q_ned_from_body),
-            onboard::csvio::RefFrame::Ned,
-        );
-        whole.add(&e);
-        match s.gps {
-            shared::messages::GpsAiding::Normal => normal.add(&e),
-            shared::messages::GpsAiding::Outage => outage.add(&e),
-            shared::messages::GpsAiding::None => {}
-        }
-    }
-    Report {
-        input: format!("{input} (as received by the ground station)"),
-        samples: c.states.len(),
-        estimators: vec![EstimatorResult {
-            name: estimator.into(),
-            us_per_step: f64::NAN,
-            rejected_samples: c.states.last().map_or(0, |s| s.rejected),
-            windows: Windows {
-                whole: whole.finish(),
-                gps_normal: normal.finish(),
-                gps_outage: outage.finish(),
-                movement: None,
-            },
-            stats: Default::default(),
-        }],
-    }
 }
 
 async fn demo_cmd(a: DemoArgs) -> Result<()> {
@@ -423,8 +346,7 @@ async fn demo_cmd(a: DemoArgs) -> Result<()> {
         viewer,
         status: true,
     };
-    let mut recorder = Recorder::new(&opts)?;
-    recorder.collect = Some(Default::default());
+    let recorder = Recorder::new(&opts)?;
     let source = a
         .source
         .clone()
@@ -465,7 +387,7 @@ async fn demo_cmd(a: DemoArgs) -> Result<()> {
     let summary = run_onboard(&onboard_session, &opts.prefix, run, rec, stop).await?;
     tokio::time::sleep(std::time::Duration::from_millis(500)).await;
     let _ = done_tx.send(());
-    let (rsummary, collected) = recorder_task.await.context("recorder task")??;
+    let rsummary = recorder_task.await.context("recorder task")??;
     onboard_session
         .close()
         .await
@@ -475,12 +397,13 @@ async fn demo_cmd(a: DemoArgs) -> Result<()> {
         "published {:?}, dropped onboard {}",
         summary.published, summary.dropped
     );
-    if let Some(c) = collected {
-        print!(
-            "{}",
-            format_table(&received_table(&c, &a.estimator, &source))
-        );
-    }
+    // The paper-style table of what the ground station received: the report of the recording.
+    let run = ground::report::analyse(&shared::recording::load(&mcap)?, None)?;
+    println!("{source} (as recorded by the ground station)");
+    print!(
+        "{}",
+        ground::report::format_text(std::slice::from_ref(&run))
+    );
     Ok(())
 }
 
@@ -560,7 +483,7 @@ fn view_cmd(a: ViewArgs) -> Result<()> {
 }
 
 fn annotate_cmd(a: AnnotateArgs) -> Result<()> {
-    use ground::annotate::{Edit, apply};
+    use ground::annotate::apply;
     let edit = match a.action {
         AnnotateAction::List { json } => {
             let l = load(&a.recording)?;
@@ -579,23 +502,7 @@ fn annotate_cmd(a: AnnotateArgs) -> Result<()> {
             }
             return Ok(());
         }
-        AnnotateAction::Add {
-            from,
-            to,
-            label,
-            note,
-            kind,
-            vehicle,
-        } => Edit::Add {
-            vehicle,
-            from,
-            to,
-            kind,
-            label,
-            note,
-        },
-        AnnotateAction::Remove { ids } => Edit::Remove { ids },
-        AnnotateAction::Auto { vehicle } => Edit::Auto { vehicle },
+        AnnotateAction::Edit(edit) => edit,
     };
     let r = apply(&a.recording, &edit)?;
     for id in &r.removed {

@@ -63,13 +63,6 @@ pub struct RecordSummary {
     pub duration_s: f64,
 }
 
-/// Received state/reference pairs, for the error table at the end of a demo.
-#[derive(Debug, Default, Clone)]
-pub struct Collected {
-    pub states: Vec<StateMsg>,
-    pub references: Vec<ReferenceMsg>,
-}
-
 /// The recorder: everything but the network.
 pub struct Recorder {
     prefix: String,
@@ -86,7 +79,6 @@ pub struct Recorder {
     status_count: u64,
     status: bool,
     status_every: Duration,
-    pub collect: Option<Collected>,
 }
 
 fn unix_ns() -> u64 {
@@ -128,7 +120,6 @@ impl Recorder {
                     10
                 })
             },
-            collect: None,
         })
     }
 
@@ -158,7 +149,7 @@ impl Recorder {
         self.mcap
             .write(&key, Topic::Annotation, a.seq, unix_ns(), a.stamp_ns, &data)?;
         if let Some(viz) = self.viz.as_mut() {
-            viz.annotation(vehicle, &a)?;
+            viz.annotation(vehicle, &a, unix_ns())?;
         }
         self.annotations.push((vehicle.to_string(), a));
         Ok(())
@@ -254,19 +245,13 @@ impl Recorder {
                     if let Some(viz) = self.viz.as_mut() {
                         viz.state(&vehicle, &m, receive_unix_ns)?;
                     }
-                    if let Some(c) = self.collect.as_mut() {
-                        c.states.push(m);
-                    }
                 }
             }
             Topic::Reference => {
-                if let Ok(m) = serde_json::from_slice::<ReferenceMsg>(payload) {
-                    if let Some(viz) = self.viz.as_mut() {
-                        viz.reference(&vehicle, &m, receive_unix_ns)?;
-                    }
-                    if let Some(c) = self.collect.as_mut() {
-                        c.references.push(m);
-                    }
+                if let Ok(m) = serde_json::from_slice::<ReferenceMsg>(payload)
+                    && let Some(viz) = self.viz.as_mut()
+                {
+                    viz.reference(&vehicle, &m, receive_unix_ns)?;
                 }
             }
             Topic::Gps => {
@@ -370,7 +355,7 @@ impl Recorder {
     }
 
     /// Closes open windows, writes the summary and indexes, flushes the Rerun stream.
-    pub fn finish(mut self) -> Result<(RecordSummary, Option<Collected>), RecordError> {
+    pub fn finish(mut self) -> Result<RecordSummary, RecordError> {
         let open: Vec<(String, Option<u64>, Option<u64>, u64)> = self
             .tracks
             .iter()
@@ -415,18 +400,15 @@ impl Recorder {
             viz.flush()?;
         }
         let messages = self.mcap.finish()?;
-        Ok((
-            RecordSummary {
-                messages,
-                annotations: self.annotations.into_iter().map(|(_, a)| a).collect(),
-                latency_p50_ms: p50,
-                latency_p99_ms: p99,
-                sequence_gaps: self.sequence_gaps,
-                onboard_dropped,
-                duration_s: self.started.elapsed().as_secs_f64(),
-            },
-            self.collect,
-        ))
+        Ok(RecordSummary {
+            messages,
+            annotations: self.annotations.into_iter().map(|(_, a)| a).collect(),
+            latency_p50_ms: p50,
+            latency_p99_ms: p99,
+            sequence_gaps: self.sequence_gaps,
+            onboard_dropped,
+            duration_s: self.started.elapsed().as_secs_f64(),
+        })
     }
 }
 
@@ -436,7 +418,7 @@ pub async fn record(
     opts: &RecordOptions,
     recorder: Recorder,
     stop: impl std::future::Future<Output = ()>,
-) -> Result<(RecordSummary, Option<Collected>), RecordError> {
+) -> Result<RecordSummary, RecordError> {
     let zerr = |e: zenoh::Error| RecordError::Zenoh(e.to_string());
     let mut recorder = recorder;
     let data = session

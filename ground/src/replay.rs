@@ -9,9 +9,9 @@
 
 use crate::review::{TimeArg, TimeBase};
 use shared::messages::Topic;
-use shared::recording::{RecordingError, load, scan, split_key};
+use shared::recording::{RecordingError, load_bytes, read_file, scan_bytes, split_key};
 use std::collections::{BTreeMap, HashMap};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -79,8 +79,11 @@ pub async fn replay(
             "--rate must be a positive number".into(),
         ));
     }
+    // The file is read once; every pass walks it in memory.
+    let bytes = read_file(&opts.path)?;
+    let name = opts.path.display().to_string();
     // The time window per vehicle, in onboard stamps.
-    let loaded = load(&opts.path)?;
+    let loaded = load_bytes(&name, &bytes)?;
     let mut ranges: HashMap<String, (u64, u64)> = HashMap::new();
     for (vid, v) in &loaded.vehicles {
         let window = TimeBase::of(v)
@@ -117,6 +120,8 @@ pub async fn replay(
                 let start = Instant::now();
                 let mut t0: Option<u64> = None;
                 scan_pass(
+                    &name,
+                    &bytes,
                     &reader_opts,
                     &ranges,
                     &reader_stop,
@@ -178,13 +183,15 @@ pub async fn replay(
 
 /// One pass over the file: the messages inside the window, in file order.
 fn scan_pass(
+    name: &str,
+    bytes: &[u8],
     opts: &ReplayOptions,
     ranges: &HashMap<String, (u64, u64)>,
     stop: &AtomicBool,
     mut send: impl FnMut(u64, String, Topic, &[u8]) -> bool,
 ) -> Result<(), RecordingError> {
     let mut open = true;
-    scan(Path::new(&opts.path), |m| {
+    scan_bytes(name, bytes, &mut |m| {
         if !open || stop.load(Ordering::Relaxed) {
             open = false;
             return;

@@ -17,7 +17,7 @@ use onboard::eval::{Accumulator, WindowStats, attitude_errors};
 use onboard::math::Quat;
 use serde::Serialize;
 use shared::messages::{AnnotationKind, GpsAiding, Mode};
-use shared::recording::{Loaded, VehicleData};
+use shared::recording::Loaded;
 use std::collections::HashMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -104,6 +104,8 @@ pub struct RunReport {
     pub duration_s: f64,
     pub states: u64,
     pub has_reference: bool,
+    /// The annotated windows, sorted by start.
+    pub windows: Vec<crate::review::WindowInfo>,
     pub table: Vec<WindowRow>,
     pub outages: Vec<OutageRow>,
     pub nis: NisStats,
@@ -340,6 +342,7 @@ pub fn analyse(l: &Loaded, vehicle: Option<&str>) -> Result<RunReport, ReportErr
         duration_s: (tb.end_ns - tb.start_ns) as f64 * 1e-9,
         states: states.len() as u64,
         has_reference,
+        windows: windows(v),
         table,
         outages,
         nis: NisStats {
@@ -367,11 +370,6 @@ pub fn analyse(l: &Loaded, vehicle: Option<&str>) -> Result<RunReport, ReportErr
         },
         series: s,
     })
-}
-
-/// The windows of a vehicle as text (used by the report header).
-fn window_list(v: &VehicleData) -> String {
-    crate::review::format_windows(&windows(v))
 }
 
 const AXES: [&str; 3] = ["roll", "pitch", "yaw"];
@@ -683,11 +681,7 @@ fn cells(w: &Option<WindowStats>) -> String {
     }
 }
 
-fn html(
-    runs: &[RunReport],
-    windows_text: &[String],
-    figures: &[(String, String, Vec<u8>)],
-) -> String {
+fn html(runs: &[RunReport], figures: &[(String, String, Vec<u8>)]) -> String {
     let mut h = String::new();
     let title = if runs.len() > 1 {
         format!("{} vs {}", runs[0].estimator, runs[1].estimator)
@@ -706,7 +700,7 @@ img{{max-width:100%;border:1px solid #ddd}}pre{{background:#f7f7f7;padding:6px}}
     );
     let _ = write!(h, "<h1>Attitude estimation report: {}</h1>", esc(&title));
     h.push_str("<div class=runs>");
-    for (i, (r, wt)) in runs.iter().zip(windows_text).enumerate() {
+    for (i, r) in runs.iter().enumerate() {
         let _ = write!(
             h,
             "<div class=run><h2>{}{}</h2><table>\
@@ -742,7 +736,7 @@ img{{max-width:100%;border:1px solid #ddd}}pre{{background:#f7f7f7;padding:6px}}
             r.mu.min,
             r.mu.mean,
             100.0 * r.mu.below_one,
-            esc(wt)
+            esc(&crate::review::format_windows(&r.windows))
         );
     }
     h.push_str("</div>");
@@ -852,12 +846,8 @@ pub fn write_report(
         }
     };
     let mut runs = vec![analyse(main.0, main.1)?];
-    let mut wtexts = vec![window_list(
-        main.0.vehicle(main.1).map_err(ReportError::Input)?.1,
-    )];
     if let Some((l, v)) = other {
         runs.push(analyse(l, v)?);
-        wtexts.push(window_list(l.vehicle(v).map_err(ReportError::Input)?.1));
     }
     std::fs::create_dir_all(dir).map_err(io(dir))?;
     let figures = plots(&runs)?;
@@ -868,7 +858,7 @@ pub fn write_report(
         pngs.push(p);
     }
     let html_path = dir.join("report.html");
-    std::fs::write(&html_path, html(&runs, &wtexts, &figures)).map_err(io(&html_path))?;
+    std::fs::write(&html_path, html(&runs, &figures)).map_err(io(&html_path))?;
     let json_path = dir.join("report.json");
     let json = serde_json::to_string_pretty(&runs).unwrap_or_default();
     std::fs::write(&json_path, json).map_err(io(&json_path))?;

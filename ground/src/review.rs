@@ -4,7 +4,6 @@
 
 use crate::viz::{ViewerTarget, Viz, VizError, annotation_kind_name};
 use serde::Serialize;
-use shared::messages::EventKind;
 use shared::recording::{Loaded, VehicleData};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -545,16 +544,14 @@ pub fn view(l: &Loaded, opts: &ViewOptions) -> Result<ViewSummary, ReviewError> 
                 }
                 _ => {
                     let m = &v.events[i];
-                    if m.msg.kind != EventKind::Finished || inside(m.msg.stamp_ns) {
-                        viz.event(vid, &m.msg, m.log_time_ns)?;
-                        summary.events += 1;
-                    }
+                    viz.event(vid, &m.msg, m.log_time_ns)?;
+                    summary.events += 1;
                 }
             }
         }
         for a in &v.annotations {
             if a.msg.end_ns >= from && a.msg.start_ns <= to {
-                viz.annotation(vid, &a.msg)?;
+                viz.annotation(vid, &a.msg, a.log_time_ns)?;
                 summary.windows += 1;
             }
         }

@@ -445,8 +445,15 @@ impl Viz {
 
     /// A closed window: a lane from start to end (one lane per kind, so that a user window
     /// over a GPS outage shows both), and a log line.
-    pub fn annotation(&mut self, v: &str, a: &AnnotationMsg) -> Result<(), VizError> {
+    pub fn annotation(
+        &mut self,
+        v: &str,
+        a: &AnnotationMsg,
+        receive_unix_ns: u64,
+    ) -> Result<(), VizError> {
         self.ensure_vehicle(v)?;
+        self.rec
+            .set_timestamp_nanos_since_epoch("receive_time", receive_unix_ns as i64);
         let name = annotation_kind_name(a.kind);
         let lane = format!("{v}/lanes/windows/{name}");
         self.rec

@@ -14,19 +14,13 @@ use std::time::{Duration, Instant};
 #[test]
 fn demo_writes_an_mcap_the_python_reader_decodes_and_an_rrd_rerun_verifies() {
     let dir = tmp_dir("demo");
-    let out = ground()
-        .args(["demo", "--speed", "25", "--viewer", "none", "--out-dir"])
-        .arg(&dir)
-        .output()
-        .expect("run ground demo");
-    assert!(
-        out.status.success(),
-        "demo failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let mut c = ground();
+    c.args(["demo", "--speed", "25", "--viewer", "none", "--out-dir"])
+        .arg(&dir);
+    let out = run_ok(c);
     let table = String::from_utf8_lossy(&out.stdout);
     assert!(
-        table.contains("aukf-rbf") && table.contains("gps outage"),
+        table.contains("aukf-rbf") && table.contains("GPS outage"),
         "{table}"
     );
     let mcap = std::fs::read_dir(&dir)
@@ -100,27 +94,18 @@ fn a_python_zenoh_subscriber_decodes_state_from_onboard_run() {
         .spawn()
         .expect("python subscriber");
     wait_ready(&mut sub);
-    let run = onboard()
-        .args([
-            "run",
-            "--source",
-            "sim:high-dynamic:3",
-            "--vehicle",
-            "py1",
-            "--speed",
-            "10",
-            "--max-seconds",
-            "5",
-            "--connect",
-            &endpoint,
-        ])
-        .output()
-        .expect("onboard run");
-    assert!(
-        run.status.success(),
-        "onboard run: {}",
-        String::from_utf8_lossy(&run.stderr)
-    );
+    onboard_run_json(&[
+        "--source",
+        "sim:high-dynamic:3",
+        "--vehicle",
+        "py1",
+        "--speed",
+        "10",
+        "--max-seconds",
+        "5",
+        "--connect",
+        &endpoint,
+    ]);
     let out = sub.wait_with_output().expect("subscriber output");
     let text = String::from_utf8_lossy(&out.stdout);
     let summary: Value =
@@ -274,18 +259,9 @@ fn a_killed_recorder_leaves_a_readable_recording() {
         "info and the Python reader recover the same states"
     );
     let rrd = dir.join("killed.rrd");
-    let view = ground()
-        .arg("view")
-        .arg(&mcap)
-        .arg("--rrd")
-        .arg(&rrd)
-        .output()
-        .unwrap();
-    assert!(
-        view.status.success(),
-        "{}",
-        String::from_utf8_lossy(&view.stderr)
-    );
+    let mut c = ground();
+    c.arg("view").arg(&mcap).arg("--rrd").arg(&rrd);
+    let view = run_ok(c);
     let said = String::from_utf8_lossy(&view.stderr);
     assert!(
         said.contains("TRUNCATED"),

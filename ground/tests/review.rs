@@ -45,17 +45,6 @@ fn copy_of(src: &Path, name: &str) -> PathBuf {
     dst
 }
 
-fn run_ok(mut c: std::process::Command) -> std::process::Output {
-    let out = c.output().expect("spawn");
-    assert!(
-        out.status.success(),
-        "{:?}: {}",
-        c,
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
-}
-
 fn windows_of(info: &Value, vehicle: &str) -> Vec<(u64, String, String, f64, f64)> {
     let v = info["vehicles"]
         .as_array()
@@ -430,6 +419,10 @@ fn replay_and_re_estimation_reproduce_the_run() {
     assert!(recorder.wait().unwrap().success());
     let py = check_mcap(&replayed, false);
     let sent = summary["published"]["spinatt/demo/state"].as_u64().unwrap();
+    eprintln!(
+        "replayed 30–34 s: {sent} states, {} recorded",
+        py["channels"]["spinatt/demo/state"]
+    );
     assert!((399..=402).contains(&sent), "4 s of 100 Hz state: {sent}");
     assert_eq!(py["channels"]["spinatt/demo/state"].as_u64(), Some(sent));
     assert_eq!(

@@ -670,7 +670,6 @@ pub fn fit_noise(adev: &[(f64, f64)], record_s: f64) -> NoiseFit {
     if best_gm.2 > 0.0 && best_gm.0 < 0.5 * white.2 {
         best = best_gm;
     }
-    let _ = best.0;
     let min_adev = adev.iter().map(|p| p.1).fold(f64::INFINITY, f64::min);
     NoiseFit {
         density: best.1.sqrt(),

@@ -228,6 +228,19 @@ fn load_input(input: &str) -> Result<Recording> {
     Ok(read_csv(std::path::Path::new(input))?)
 }
 
+/// The calibration file's models (identity without one); its `[noise]` section, if any, sets
+/// the filter's process noise in `cfg`.
+fn calibrator_for(path: Option<&std::path::Path>, cfg: &mut EstimatorConfig) -> Result<Calibrator> {
+    let calibration = match path {
+        Some(p) => Calibration::from_file(p)?,
+        None => Calibration::default(),
+    };
+    if calibration.apply_noise(cfg) {
+        eprintln!("note: process noise from the calibration's [noise] section");
+    }
+    Ok(Calibrator::new(&calibration)?)
+}
+
 fn eval_cmd(a: &EvalArgs) -> Result<()> {
     let mut cfg = match &a.config {
         Some(p) => EstimatorConfig::from_file(p)?,
@@ -236,14 +249,7 @@ fn eval_cmd(a: &EvalArgs) -> Result<()> {
     if let Some(d) = a.declination_deg {
         cfg.input.declination_deg = Some(d);
     }
-    let calibration = match &a.calibration {
-        Some(p) => Calibration::from_file(p)?,
-        None => Calibration::default(),
-    };
-    if calibration.apply_noise(&mut cfg) {
-        eprintln!("note: process noise from the calibration's [noise] section");
-    }
-    let calibrator = Calibrator::new(&calibration)?;
+    let calibrator = calibrator_for(a.calibration.as_deref(), &mut cfg)?;
     let rec = load_input(&a.input)?;
     if rec.ref_frame.is_none() {
         eprintln!(
@@ -323,13 +329,7 @@ fn run_cmd(a: &RunArgs) -> Result<()> {
         Some(p) => EstimatorConfig::from_file(p)?,
         None => EstimatorConfig::default(),
     };
-    let calibration = match &a.calibration {
-        Some(p) => Calibration::from_file(p)?,
-        None => Calibration::default(),
-    };
-    if calibration.apply_noise(&mut cfg) {
-        eprintln!("note: process noise from the calibration's [noise] section");
-    }
+    let calibrator = calibrator_for(a.calibration.as_deref(), &mut cfg)?;
     let mut rec = onboard::telemetry::load_source(&a.source, a.imu_rate_hz)?;
     if let Some(max) = a.max_seconds {
         rec.rows
@@ -341,7 +341,7 @@ fn run_cmd(a: &RunArgs) -> Result<()> {
         vehicle: a.vehicle.clone(),
         estimator: a.estimator.clone(),
         cfg,
-        calibrator: Calibrator::new(&calibration)?,
+        calibrator,
         speed: if a.as_fast_as_possible {
             None
         } else {

@@ -69,7 +69,8 @@ pub fn split_key(key: &str) -> Option<(&str, &str, Topic)> {
     Some((prefix, vehicle, Topic::from_name(topic)?))
 }
 
-fn read_file(path: &Path) -> Result<Vec<u8>, RecordingError> {
+/// The bytes of a recording (for tools that decode it and then walk it again: one read).
+pub fn read_file(path: &Path) -> Result<Vec<u8>, RecordingError> {
     std::fs::read(path).map_err(|source| RecordingError::Io {
         path: path.display().to_string(),
         source,
@@ -339,9 +340,13 @@ fn decode<T: serde::de::DeserializeOwned>(
 /// Reads and decodes a recording. A damaged file gives what precedes the damage (see
 /// `facts.damage`); a file with no readable message at all is an error.
 pub fn load(path: &Path) -> Result<Loaded, RecordingError> {
-    let buf = read_file(path)?;
+    load_bytes(&path.display().to_string(), &read_file(path)?)
+}
+
+/// [`load`] over bytes already in memory (`path` names them in messages).
+pub fn load_bytes(path: &str, buf: &[u8]) -> Result<Loaded, RecordingError> {
     let mut loaded = Loaded::default();
-    let facts = scan_bytes(&path.display().to_string(), &buf, &mut |m| {
+    let facts = scan_bytes(path, buf, &mut |m| {
         let index = {
             let c = loaded
                 .channels

@@ -23,14 +23,17 @@ fn turntable_recovers_gyro_bias_scale_and_misalignment() {
         // The bias this run saw: the drawn bias plus the mean of the slow drift.
         let want = t.bias_deg_s[i] + truth.mean_gyro_drift_deg_s[i];
         let b = got.calibration.bias_deg_s[i];
+        eprintln!("gyro bias {i}: error {:+.4} °/s", b - want);
         assert!((b - want).abs() < 0.01, "bias {i}: {b} vs {want} °/s");
         let s = got.calibration.scale_misalignment[i][i];
         let ts = t.scale_misalignment[i][i];
+        eprintln!("gyro scale {i}: relative error {:+.2e}", (s - ts) / ts);
         assert!(((s - ts) / ts).abs() < 0.01, "scale {i}: {s} vs {ts}");
         for j in 0..3 {
             if i != j {
                 let m = got.calibration.scale_misalignment[i][j].to_degrees();
                 let tm = t.scale_misalignment[i][j].to_degrees();
+                eprintln!("gyro misalignment {i}{j}: error {:+.5}°", m - tm);
                 assert!((m - tm).abs() < 0.05, "misalignment {i}{j}: {m}° vs {tm}°");
             }
         }
@@ -47,10 +50,13 @@ fn six_positions_recover_accelerometer_offsets_scales_and_nonorthogonality() {
     let t = &truth.true_calibration.accel;
     for i in 0..3 {
         let mg = (got.calibration.offset_m_s2[i] - t.offset_m_s2[i]).abs() / 9.80665 * 1e3;
+        eprintln!("accel offset {i}: error {mg:.4} mg");
         assert!(mg < 1.0, "offset {i}: {mg} mg off");
         let s = (got.calibration.scale[i] - t.scale[i]) / t.scale[i];
+        eprintln!("accel scale {i}: relative error {s:+.2e}");
         assert!(s.abs() < 0.01, "scale {i}: {s}");
         let z = (got.calibration.nonorthogonality[i] - t.nonorthogonality[i]).to_degrees();
+        eprintln!("accel non-orthogonality {i}: error {z:+.5}°");
         assert!(z.abs() < 0.05, "non-orthogonality {i}: {z}° off");
     }
     // Without the reference attitude the nearest axis gives the same answer.
@@ -73,9 +79,11 @@ fn ellipsoid_fit_recovers_hard_and_soft_iron() {
     let t = &truth.true_calibration.mag;
     for i in 0..3 {
         let d = (got.calibration.hard_iron_ut[i] - t.hard_iron_ut[i]).abs();
+        eprintln!("mag hard iron {i}: error {d:.4} µT");
         assert!(d < 0.2, "hard iron {i}: {d} µT off");
         for j in 0..3 {
             let d = (got.calibration.soft_iron[i][j] - t.soft_iron[i][j]).abs();
+            eprintln!("mag soft iron {i}{j}: error {d:.2e}");
             assert!(d < 0.01, "soft iron {i}{j}: {d} off");
         }
     }
@@ -93,20 +101,27 @@ fn allan_recovers_random_walk_and_bias_drift() {
     for i in 0..3 {
         let n = got.noise.gyro_noise_density_deg_s_sqrt_hz[i];
         let want = e.gyro_noise_density_deg_s_sqrt_hz;
+        eprintln!("gyro ARW {i}: {:+.2} %", 100.0 * (n - want) / want);
         assert!(
             ((n - want) / want).abs() < 0.1,
             "gyro ARW {i}: {n} vs {want}"
         );
         let s = got.noise.gyro_bias_sigma_deg_s[i];
         let want = e.gyro_drift_sigma_deg_s;
+        eprintln!("gyro bias σ {i}: {:+.2} %", 100.0 * (s - want) / want);
         assert!(
             ((s - want) / want).abs() < 0.1,
             "gyro bias σ {i}: {s} vs {want}"
         );
         let tau = got.noise.gyro_bias_tau_s[i];
+        eprintln!(
+            "gyro bias τ {i}: {:+.1} %",
+            100.0 * (tau / e.gyro_drift_tau_s - 1.0)
+        );
         assert!((tau / e.gyro_drift_tau_s - 1.0).abs() < 0.5, "τ {i}: {tau}");
         let v = got.noise.accel_noise_density_m_s2_sqrt_hz[i];
         let want = e.accel_noise_density_m_s2_sqrt_hz;
+        eprintln!("accel VRW {i}: {:+.2} %", 100.0 * (v - want) / want);
         assert!(
             ((v - want) / want).abs() < 0.1,
             "accel VRW {i}: {v} vs {want}"
@@ -133,6 +148,7 @@ fn compounded_calibration_recovers_the_spin_coupling() {
     let want = truth.true_calibration.coupling.quadratic_s_rad;
     for j in 0..2 {
         let c = got.calibration.quadratic_s_rad[j];
+        eprintln!("coupling c2 {j}: {:+.3} %", 100.0 * (c - want[j]) / want[j]);
         assert!(
             ((c - want[j]) / want[j]).abs() < 0.05,
             "c2 {j}: {c} vs {}",
@@ -160,6 +176,10 @@ fn compounded_calibration_recovers_the_spin_coupling() {
             })
             .sum::<f64>()
             / fast.len() as f64;
+        eprintln!(
+            "coupling left at 1440 °/s, axis {j}: {:+.4} °/s",
+            err.to_degrees()
+        );
         assert!(
             err.to_degrees().abs() < 0.03,
             "axis {j}: {}°/s left",

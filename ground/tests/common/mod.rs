@@ -40,18 +40,9 @@ pub fn onboard() -> Command {
 
 /// `onboard run ARGS --json`: asserts it succeeded and returns its run summary.
 pub fn onboard_run_json(args: &[&str]) -> Value {
-    let run = onboard()
-        .arg("run")
-        .args(args)
-        .arg("--json")
-        .output()
-        .expect("onboard run");
-    assert!(
-        run.status.success(),
-        "onboard run: {}",
-        String::from_utf8_lossy(&run.stderr)
-    );
-    serde_json::from_slice(&run.stdout).expect("run summary")
+    let mut c = onboard();
+    c.arg("run").args(args).arg("--json");
+    serde_json::from_slice(&run_ok(c).stdout).expect("run summary")
 }
 
 pub fn tmp_dir(name: &str) -> PathBuf {
@@ -91,15 +82,23 @@ pub fn wait_ready(child: &mut Child) {
     assert_eq!(line.trim(), "ready");
 }
 
-/// `ground ARGS FILE` printing JSON on stdout.
-pub fn ground_json(args: &[&str], file: &Path) -> Value {
-    let out = ground().args(args).arg(file).output().expect("ground");
+/// Runs `c`, asserts it succeeded (showing its stderr otherwise), returns its output.
+pub fn run_ok(mut c: Command) -> std::process::Output {
+    let out = c.output().expect("spawn");
     assert!(
         out.status.success(),
-        "ground {args:?}: {}",
+        "{:?}: {}",
+        c,
         String::from_utf8_lossy(&out.stderr)
     );
-    serde_json::from_slice(&out.stdout).expect("JSON on stdout")
+    out
+}
+
+/// `ground ARGS FILE` printing JSON on stdout.
+pub fn ground_json(args: &[&str], file: &Path) -> Value {
+    let mut c = ground();
+    c.args(args).arg(file);
+    serde_json::from_slice(&run_ok(c).stdout).expect("JSON on stdout")
 }
 
 /// `rerun rrd verify FILE` passes.
