@@ -7,7 +7,7 @@ use ground::record::{RecordOptions, Recorder, record};
 use ground::viz::ViewerTarget;
 use onboard::calibration::Calibrator;
 use onboard::config::EstimatorConfig;
-use onboard::telemetry::{RunOptions, load_source, run_onboard, state_msg};
+use onboard::telemetry::{RunOptions, run_onboard, state_msg};
 use shared::net::{ZenohArgs, free_loopback_port};
 use std::hint::black_box;
 use std::sync::Arc;
@@ -16,7 +16,8 @@ use std::time::Instant;
 
 fn main() {
     // JSON cost of a state message, beside one estimator step.
-    let rec = load_source("sim:high-dynamic:1", None).unwrap();
+    let spec = onboard::source::spec::parse("sim:high-dynamic:1").unwrap();
+    let rec = onboard::source::collect_rows(&spec, None).unwrap();
     let cfg = EstimatorConfig::default();
     let mut est = onboard::build_estimator("aukf-rbf", &cfg, Calibrator::default()).unwrap();
     let n = rec.rows.len();
@@ -62,10 +63,10 @@ fn main() {
         let o2 = opts.clone();
         let task = tokio::spawn(async move { record(&g, &o2, recorder, async move { let _ = rx.await; }).await });
         tokio::time::sleep(std::time::Duration::from_millis(500)).await;
-        let mut src = load_source("sim:high-dynamic:2", Some(2000.0)).unwrap();
-        src.rows.retain(|r| r.sample.imu.stamp_ns <= 10_000_000_000);
         let run = RunOptions {
-            source: "sim:high-dynamic:2".into(),
+            sources: vec![onboard::source::spec::parse("sim:high-dynamic:2").unwrap()],
+            imu_rate_hz: Some(2000.0),
+            max_seconds: Some(10.0),
             vehicle: "bench".into(),
             estimator: "aukf-rbf".into(),
             cfg: EstimatorConfig::default(),
@@ -75,7 +76,7 @@ fn main() {
             state_decimation: 10,
             queue: 65_536,
         };
-        let summary = run_onboard(&o, "spinatt", run, Arc::new(src), Arc::new(AtomicBool::new(false))).await.unwrap();
+        let summary = run_onboard(&o, "spinatt", run, Arc::new(AtomicBool::new(false))).await.unwrap();
         tokio::time::sleep(std::time::Duration::from_millis(300)).await;
         let _ = tx.send(());
         let rs = task.await.unwrap().unwrap();

@@ -7,8 +7,8 @@
 //! to disk, and only then renamed over the original. An interrupted edit (Ctrl-C, `kill -9`, a
 //! full disk) leaves the original untouched.
 
-use crate::mcap_out::{McapOut, McapOutError};
 use crate::review::{TimeArg, TimeBase, WindowInfo, windows};
+use shared::mcap_out::{McapOut, McapOutError};
 use shared::messages::{AnnotationKind, AnnotationMsg, Topic};
 use shared::recording::{
     Loaded, RecordingError, gps_outage_windows, load, load_bytes, read_file, scan_bytes, split_key,
@@ -403,7 +403,7 @@ fn rewrite(
     l: &Loaded,
     pending: &[Pending],
 ) -> Result<u64, AnnotateError> {
-    let mut out = McapOut::create(tmp)?;
+    let mut out = McapOut::create(tmp, crate::WRITER)?;
     for (name, entries) in &l.facts.metadata {
         out.metadata(name, entries.clone())?;
     }

@@ -3,7 +3,6 @@
 //! recordings (info, view, annotate, report, replay).
 
 pub mod annotate;
-pub mod mcap_out;
 pub use onboard::plot;
 
 pub mod record;
@@ -11,6 +10,9 @@ pub mod replay;
 pub mod report;
 pub mod review;
 pub mod viz;
+
+/// How the ground station names itself in the files it writes.
+pub const WRITER: &str = concat!("spinatt-ground ", env!("CARGO_PKG_VERSION"));
 
 /// A progress bar for long work (hidden when stderr is not a terminal).
 pub fn progress_bar(len: u64, msg: &str) -> indicatif::ProgressBar {

@@ -7,7 +7,7 @@ use ground::review::TimeArg;
 use ground::viz::{ViewerTarget, rerun_on_path};
 use onboard::calibration::Calibrator;
 use onboard::config::EstimatorConfig;
-use onboard::telemetry::{RunOptions, load_source, run_onboard};
+use onboard::telemetry::{RunOptions, run_onboard};
 use shared::net::{ZenohArgs, free_loopback_port};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -188,7 +188,7 @@ struct RecordArgs {
 
 /// `YYYYMMDD-HHMMSS` (UTC) for file names.
 fn time_tag() -> String {
-    let utc = ground::review::format_utc(onboard::telemetry::unix_ns());
+    let utc = shared::time::format_utc(onboard::telemetry::unix_ns() as i64);
     // 2026-12-14T18:42:23.123Z → 20261214-184223
     let digits: String = utc.chars().filter(char::is_ascii_digit).collect();
     format!("{}-{}", &digits[..8], &digits[8..14])
@@ -346,22 +346,17 @@ async fn demo_cmd(a: DemoArgs) -> Result<()> {
         viewer,
         status: true,
     };
-    let recorder = Recorder::new(&opts)?;
     let source = a
         .source
         .clone()
         .unwrap_or_else(|| format!("sim:high-dynamic:{}", a.seed));
+    let spec = onboard::source::spec::parse(&source)?;
+    let recorder = Recorder::new(&opts)?;
     eprintln!(
         "demo: {source} at {}× real time over {endpoint}; recording {}",
         a.speed,
         mcap.display()
     );
-    let mut rec = load_source(&source, None)?;
-    if let Some(max) = a.max_seconds {
-        rec.rows
-            .retain(|r| r.sample.imu.stamp_ns as f64 * 1e-9 <= max);
-    }
-    let rec = Arc::new(rec);
     let (done_tx, done_rx) = tokio::sync::oneshot::channel::<()>();
     let rec_opts = opts.clone();
     let recorder_task = tokio::spawn(async move {
@@ -373,7 +368,9 @@ async fn demo_cmd(a: DemoArgs) -> Result<()> {
     // Let the subscriber declarations reach the onboard session.
     tokio::time::sleep(std::time::Duration::from_millis(500)).await;
     let run = RunOptions {
-        source: source.clone(),
+        sources: vec![spec],
+        imu_rate_hz: None,
+        max_seconds: a.max_seconds,
         vehicle,
         estimator: a.estimator.clone(),
         cfg: EstimatorConfig::default(),
@@ -384,7 +381,7 @@ async fn demo_cmd(a: DemoArgs) -> Result<()> {
         queue: 65_536,
     };
     let stop = Arc::new(AtomicBool::new(false));
-    let summary = run_onboard(&onboard_session, &opts.prefix, run, rec, stop).await?;
+    let summary = run_onboard(&onboard_session, &opts.prefix, run, stop).await?;
     tokio::time::sleep(std::time::Duration::from_millis(500)).await;
     let _ = done_tx.send(());
     let rsummary = recorder_task.await.context("recorder task")??;

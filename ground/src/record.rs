@@ -1,9 +1,9 @@
 //! `ground record`: subscribes to one vehicle or all, records every message to MCAP, detects
 //! GPS-outage and link-loss windows, streams to Rerun and prints a live status line.
 
-use crate::mcap_out::{McapOut, McapOutError};
 use crate::viz::{ViewerTarget, Viz, VizError};
 use shared::keys::{VehicleKeys, alive_subscription, parse_key, subscription};
+use shared::mcap_out::{McapOut, McapOutError};
 use shared::messages::{
     AnnotationKind, AnnotationMsg, EventMsg, GpsMsg, Header, ReferenceMsg, StateMsg, Topic,
 };
@@ -47,6 +47,7 @@ struct Track {
     gps_status: String,
     dropped: u64,
     config_written: bool,
+    utc_written: bool,
     /// The vehicle announced the end of its run: losing its liveliness then is not link loss.
     finished: bool,
 }
@@ -87,7 +88,7 @@ fn unix_ns() -> u64 {
 
 impl Recorder {
     pub fn new(opts: &RecordOptions) -> Result<Self, RecordError> {
-        let mut mcap = McapOut::create(&opts.mcap)?;
+        let mut mcap = McapOut::create(&opts.mcap, crate::WRITER)?;
         let mut meta = BTreeMap::new();
         meta.insert("software_version".into(), env!("CARGO_PKG_VERSION").into());
         meta.insert("start_unix_ns".into(), unix_ns().to_string());
@@ -282,8 +283,21 @@ impl Recorder {
             }
             Topic::Config => {
                 let track = self.tracks.entry(vehicle.clone()).or_default();
+                let config = serde_json::from_slice::<shared::messages::ConfigMsg>(payload).ok();
+                // UTC of the vehicle's clock, once GPS time gave it.
+                if let Some(utc) = config.as_ref().and_then(|c| c.utc_at_stamp0_unix_ns)
+                    && !track.utc_written
+                {
+                    track.utc_written = true;
+                    let mut meta = BTreeMap::new();
+                    meta.insert("utc_at_stamp0_unix_ns".into(), utc.to_string());
+                    meta.insert("utc_at_stamp0".into(), shared::time::format_utc(utc));
+                    self.mcap
+                        .metadata(&format!("vehicle/{vehicle}/utc"), meta)?;
+                }
+                let track = self.tracks.entry(vehicle.clone()).or_default();
                 if !track.config_written
-                    && let Ok(m) = serde_json::from_slice::<shared::messages::ConfigMsg>(payload)
+                    && let Some(m) = config
                 {
                     track.config_written = true;
                     let mut meta = BTreeMap::new();

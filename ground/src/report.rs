@@ -818,7 +818,7 @@ img{{max-width:100%;border:1px solid #ddd}}pre{{background:#f7f7f7;padding:6px}}
         h,
         "<p style='color:#888'>spinatt ground {} — {}</p></body></html>",
         env!("CARGO_PKG_VERSION"),
-        crate::review::format_utc(onboard::telemetry::unix_ns())
+        shared::time::format_utc(onboard::telemetry::unix_ns() as i64)
     );
     h
 }

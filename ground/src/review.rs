@@ -5,6 +5,7 @@
 use crate::viz::{ViewerTarget, Viz, VizError, annotation_kind_name};
 use serde::Serialize;
 use shared::recording::{Loaded, VehicleData};
+use shared::time::{format_utc, parse_utc};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -45,70 +46,6 @@ impl std::str::FromStr for TimeArg {
             )
         })
     }
-}
-
-/// Days from 1970-01-01 of a civil date (Hinnant's algorithm).
-fn days_from_civil(y: i64, m: i64, d: i64) -> i64 {
-    let y = if m <= 2 { y - 1 } else { y };
-    let era = y.div_euclid(400);
-    let yoe = y - era * 400;
-    let mp = (m + 9) % 12;
-    let doy = (153 * mp + 2) / 5 + d - 1;
-    let doe = yoe * 365 + yoe / 4 - yoe / 100 + doy;
-    era * 146_097 + doe - 719_468
-}
-
-/// `YYYY-MM-DDTHH:MM:SS[.frac][Z]` (UTC; a space may replace the `T`) → ns since the epoch.
-pub fn parse_utc(s: &str) -> Option<i128> {
-    let s = s.strip_suffix('Z').unwrap_or(s);
-    let (date, time) = s.split_once(['T', ' '])?;
-    let mut d = date.split('-');
-    let (y, mo, da) = (
-        d.next()?.parse::<i64>().ok()?,
-        d.next()?.parse::<i64>().ok()?,
-        d.next()?.parse::<i64>().ok()?,
-    );
-    if d.next().is_some() || !(1..=12).contains(&mo) || !(1..=31).contains(&da) {
-        return None;
-    }
-    let mut t = time.split(':');
-    let (h, mi) = (
-        t.next()?.parse::<i64>().ok()?,
-        t.next()?.parse::<i64>().ok()?,
-    );
-    let sec: f64 = t.next().map_or(Some(0.0), |x| x.parse().ok())?;
-    if t.next().is_some()
-        || !(0..24).contains(&h)
-        || !(0..60).contains(&mi)
-        || !(0.0..61.0).contains(&sec)
-    {
-        return None;
-    }
-    let whole = days_from_civil(y, mo, da) * 86_400 + h * 3600 + mi * 60;
-    Some(whole as i128 * 1_000_000_000 + (sec * 1e9).round() as i128)
-}
-
-/// UTC text of ns since the epoch.
-pub fn format_utc(unix_ns: u64) -> String {
-    let secs = (unix_ns / 1_000_000_000) as i64;
-    let ms = (unix_ns / 1_000_000) % 1000;
-    let days = secs.div_euclid(86_400);
-    let rem = secs.rem_euclid(86_400);
-    let z = days + 719_468;
-    let era = z.div_euclid(146_097);
-    let doe = z - era * 146_097;
-    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
-    let mp = (5 * doy + 2) / 153;
-    let d = doy - (153 * mp + 2) / 5 + 1;
-    let mo = if mp < 10 { mp + 3 } else { mp - 9 };
-    let y = yoe + era * 400 + i64::from(mo <= 2);
-    format!(
-        "{y:04}-{mo:02}-{d:02}T{:02}:{:02}:{:02}.{ms:03}Z",
-        rem / 3600,
-        (rem / 60) % 60,
-        rem % 60
-    )
 }
 
 /// Maps command-line times to onboard stamps for one vehicle.
@@ -154,9 +91,9 @@ impl TimeBase {
                 if ns + 1_000_000_000 < first || ns > last + 1_000_000_000 {
                     return Err(format!(
                         "{} is outside the recording ({} – {})",
-                        format_utc(ns),
-                        format_utc(first),
-                        format_utc(last)
+                        format_utc(ns as i64),
+                        format_utc(first as i64),
+                        format_utc(last as i64)
                     ));
                 }
                 Ok((stamp as i128 + ns as i128 - log as i128).max(0) as u64)
@@ -223,6 +160,8 @@ pub struct VehicleInfo {
     /// The last GPS epoch's fix state and the estimator's last aiding state.
     pub gps_fixes: u64,
     pub gps_no_fix: u64,
+    /// UTC at onboard time 0, from the vehicle's GPS time (ISO 8601), when it was known.
+    pub utc_at_stamp0: Option<String>,
     pub config_toml: Option<String>,
 }
 
@@ -292,12 +231,17 @@ pub fn info(l: &Loaded) -> Info {
                 start_stamp_ns: start,
                 end_stamp_ns: end,
                 duration_s: (end - start) as f64 * 1e-9,
-                first_receive_utc: logs.clone().min().map(format_utc),
-                last_receive_utc: logs.max().map(format_utc),
+                first_receive_utc: logs.clone().min().map(|t| format_utc(t as i64)),
+                last_receive_utc: logs.max().map(|t| format_utc(t as i64)),
                 windows: windows(v),
                 events,
                 gps_fixes: v.gps.iter().filter(|g| g.msg.valid).count() as u64,
                 gps_no_fix: v.gps.iter().filter(|g| !g.msg.valid).count() as u64,
+                utc_at_stamp0: v
+                    .configs
+                    .iter()
+                    .find_map(|c| c.msg.utc_at_stamp0_unix_ns)
+                    .map(format_utc),
                 config_toml: config.map(|c| c.config_toml.clone()),
             }
         })
@@ -384,7 +328,7 @@ pub fn format_info(i: &Info, l: &Loaded, show_config: bool) -> String {
             .and_then(|s| s.parse::<u64>().ok())
             .map_or(String::new(), |t| format!(
                 ", recording started {}",
-                format_utc(t)
+                format_utc(t as i64)
             ))
     );
     let _ = writeln!(out, "  channels:");
@@ -435,6 +379,9 @@ pub fn format_info(i: &Info, l: &Loaded, show_config: bool) -> String {
             "    GPS epochs: {} with fix, {} without",
             v.gps_fixes, v.gps_no_fix
         );
+        if let Some(u) = &v.utc_at_stamp0 {
+            let _ = writeln!(out, "    UTC at onboard time 0: {u} (GPS time)");
+        }
         let events: Vec<String> = v.events.iter().map(|(k, n)| format!("{k} {n}")).collect();
         let _ = writeln!(out, "    events: {}", events.join(", "));
         let _ = writeln!(out, "    windows (seconds from the recording start):");
@@ -573,14 +520,6 @@ mod tests {
 
     #[test]
     fn utc_round_trips() {
-        let ns = parse_utc("2026-12-14T18:42:40.250Z").unwrap();
-        assert_eq!(format_utc(ns as u64), "2026-12-14T18:42:40.250Z");
-        assert_eq!(parse_utc("1970-01-01T00:00:00Z"), Some(0));
-        assert_eq!(
-            parse_utc("2000-03-01 00:00:01"),
-            Some(951_868_801_000_000_000)
-        );
-        assert!(parse_utc("2026-13-01T00:00:00Z").is_none());
         assert!("40.5".parse::<TimeArg>() == Ok(TimeArg::FromStart(40.5)));
         assert!("-1".parse::<TimeArg>().is_err());
         assert!("yesterday".parse::<TimeArg>().is_err());

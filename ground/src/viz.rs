@@ -4,7 +4,7 @@
 //! Entities under `/<vehicle>`: `world/body` (a box with axes rotated by `q_ned_from_body`, NED
 //! axes), `attitude/{roll,pitch,yaw}/{estimate,reference}`, `error/{roll,pitch,yaw}`,
 //! `filter/{residual_0..2, mu, nis}`, `bias/{x,y,z}`, `sigma/{att_x,att_y,att_z}` (√P, °),
-//! `lanes/{gps,mode,annotations}` (state lanes), `events` (text log).
+//! `lanes/{gps,mode,imu,annotations}` (state lanes), `events` (text log).
 
 use shared::messages::{
     AnnotationKind, AnnotationMsg, EventMsg, Mode, ReferenceMsg, Severity, StateMsg,
@@ -349,6 +349,11 @@ impl Viz {
     pub fn state(&mut self, v: &str, m: &StateMsg, receive_unix_ns: u64) -> Result<(), VizError> {
         self.ensure_vehicle(v)?;
         self.times(m.stamp_ns, receive_unix_ns);
+        // The IMU went silent: the attitude is not being updated; say so, plot nothing new.
+        self.lane(v, "imu", if m.stale { "IMU stale" } else { "IMU live" })?;
+        if m.stale {
+            return Ok(());
+        }
         let [w, x, y, z] = m.q_ned_from_body;
         let q = rerun::Quaternion::from_xyzw([x as f32, y as f32, z as f32, w as f32]);
         if let Some(b) = self.batch.as_mut() {

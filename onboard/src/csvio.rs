@@ -148,79 +148,135 @@ const REF_NED: [&str; 4] = ["ref_q_ned_w", "ref_q_ned_x", "ref_q_ned_y", "ref_q_
 const REF_ENU: [&str; 4] = ["ref_q_enu_w", "ref_q_enu_x", "ref_q_enu_y", "ref_q_enu_z"];
 const REF_GYR: [&str; 3] = ["ref_gyr_x_rad_s", "ref_gyr_y_rad_s", "ref_gyr_z_rad_s"];
 
-/// Reads a sensor CSV file.
-pub fn read_csv(path: &Path) -> Result<Recording, CsvError> {
-    let p = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|source| CsvError::Io {
-        path: p.clone(),
-        source,
-    })?;
-    parse_csv(&p, &text)
+/// What a whole file says about itself (known from its header).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RecordingInfo {
+    pub path: String,
+    /// Frame of the reference columns, if any.
+    pub ref_frame: Option<RefFrame>,
+    pub has_gps_valid: bool,
+    pub has_movement: bool,
 }
 
-/// Parses sensor CSV text (`path` is used in messages).
-pub fn parse_csv(path: &str, text: &str) -> Result<Recording, CsvError> {
-    let mut lines = text.lines();
-    let header = lines
-        .next()
-        .ok_or_else(|| CsvError::Empty { path: path.into() })?;
-    let cols = Columns {
-        index: header
-            .split(',')
-            .enumerate()
-            .map(|(i, h)| (h.trim().to_string(), i))
-            .collect(),
-    };
-    let req = |name: &'static str| {
-        cols.get(name).ok_or(CsvError::MissingColumn {
-            path: path.into(),
-            column: name,
-        })
-    };
-    let t_idx = req("t_s")?;
-    let gyr = [req(GYR[0])?, req(GYR[1])?, req(GYR[2])?];
-    let acc = [req(ACC[0])?, req(ACC[1])?, req(ACC[2])?];
-    let mag = MAG.map(|n| cols.get(n));
-    let pos = POS.map(|n| cols.get(n));
-    let vel = VEL.map(|n| cols.get(n));
-    let ref_gyr = REF_GYR.map(|n| cols.get(n));
-    let valid_idx = cols.get("gps_valid");
-    let movement_idx = cols.get("movement");
-    let (ref_idx, ref_frame) = if cols.get(REF_NED[0]).is_some() {
-        (REF_NED.map(|n| cols.get(n)), Some(RefFrame::Ned))
-    } else if cols.get(REF_ENU[0]).is_some() {
-        (REF_ENU.map(|n| cols.get(n)), Some(RefFrame::Enu))
-    } else {
-        ([None; 4], None)
-    };
-    let ref_names = if ref_frame == Some(RefFrame::Enu) {
-        REF_ENU
-    } else {
-        REF_NED
-    };
-    let q_ned_enu = q_ned_from_enu();
-    let mut rows = Vec::new();
-    let mut t0_s = None;
-    let mut gps_state = None;
-    for (k, raw) in lines.enumerate() {
-        let line = k + 2;
-        if raw.trim().is_empty() {
-            continue;
+impl Recording {
+    pub fn info(&self) -> RecordingInfo {
+        RecordingInfo {
+            path: self.path.clone(),
+            ref_frame: self.ref_frame,
+            has_gps_valid: self.has_gps_valid,
+            has_movement: self.has_movement,
         }
+    }
+}
+
+/// Parses data lines of one file, given its header: one row per line, the stamps counted from
+/// the first row's `t_s`, the GPS validity carried from row to row.
+#[derive(Debug, Clone)]
+pub struct LineParser {
+    path: String,
+    t_idx: usize,
+    gyr: [usize; 3],
+    acc: [usize; 3],
+    mag: [Option<usize>; 3],
+    pos: [Option<usize>; 3],
+    vel: [Option<usize>; 3],
+    ref_gyr: [Option<usize>; 3],
+    valid_idx: Option<usize>,
+    movement_idx: Option<usize>,
+    ref_idx: [Option<usize>; 4],
+    ref_names: [&'static str; 4],
+    info: RecordingInfo,
+    q_ned_enu: Quat,
+    t0_s: Option<f64>,
+    gps_state: Option<bool>,
+}
+
+impl LineParser {
+    /// From the header line.
+    pub fn new(path: &str, header: &str) -> Result<Self, CsvError> {
+        let cols = Columns {
+            index: header
+                .split(',')
+                .enumerate()
+                .map(|(i, h)| (h.trim().to_string(), i))
+                .collect(),
+        };
+        let req = |name: &'static str| {
+            cols.get(name).ok_or(CsvError::MissingColumn {
+                path: path.into(),
+                column: name,
+            })
+        };
+        let t_idx = req("t_s")?;
+        let gyr = [req(GYR[0])?, req(GYR[1])?, req(GYR[2])?];
+        let acc = [req(ACC[0])?, req(ACC[1])?, req(ACC[2])?];
+        let (ref_idx, ref_frame) = if cols.get(REF_NED[0]).is_some() {
+            (REF_NED.map(|n| cols.get(n)), Some(RefFrame::Ned))
+        } else if cols.get(REF_ENU[0]).is_some() {
+            (REF_ENU.map(|n| cols.get(n)), Some(RefFrame::Enu))
+        } else {
+            ([None; 4], None)
+        };
+        let valid_idx = cols.get("gps_valid");
+        let movement_idx = cols.get("movement");
+        Ok(Self {
+            path: path.into(),
+            t_idx,
+            gyr,
+            acc,
+            mag: MAG.map(|n| cols.get(n)),
+            pos: POS.map(|n| cols.get(n)),
+            vel: VEL.map(|n| cols.get(n)),
+            ref_gyr: REF_GYR.map(|n| cols.get(n)),
+            valid_idx,
+            movement_idx,
+            ref_idx,
+            ref_names: if ref_frame == Some(RefFrame::Enu) {
+                REF_ENU
+            } else {
+                REF_NED
+            },
+            info: RecordingInfo {
+                path: path.into(),
+                ref_frame,
+                has_gps_valid: valid_idx.is_some(),
+                has_movement: movement_idx.is_some(),
+            },
+            q_ned_enu: q_ned_from_enu(),
+            t0_s: None,
+            gps_state: None,
+        })
+    }
+
+    pub fn info(&self) -> &RecordingInfo {
+        &self.info
+    }
+
+    /// `t_s` of the first row parsed (stamps count from it).
+    pub fn t0_s(&self) -> Option<f64> {
+        self.t0_s
+    }
+
+    /// One data line (`line` is its 1-based number in the file); `None` for a blank line.
+    pub fn parse(&mut self, line: usize, raw: &str) -> Result<Option<Row>, CsvError> {
+        if raw.trim().is_empty() {
+            return Ok(None);
+        }
+        let path = self.path.as_str();
         let cells: Vec<&str> = raw.split(',').collect();
-        let t_s = parse_req(&cells, t_idx, path, line, "t_s")?;
-        let t0 = *t0_s.get_or_insert(t_s);
+        let t_s = parse_req(&cells, self.t_idx, path, line, "t_s")?;
+        let t0 = *self.t0_s.get_or_insert(t_s);
         let mut g = [0.0; 3];
         let mut a = [0.0; 3];
         for i in 0..3 {
-            g[i] = parse_req(&cells, gyr[i], path, line, GYR[i])?;
-            a[i] = parse_req(&cells, acc[i], path, line, ACC[i])?;
+            g[i] = parse_req(&cells, self.gyr[i], path, line, GYR[i])?;
+            a[i] = parse_req(&cells, self.acc[i], path, line, ACC[i])?;
         }
-        let m = vec3_opt(&cells, mag, path, line, MAG)?;
-        let position = vec3_opt(&cells, pos, path, line, POS)?;
-        let velocity = vec3_opt(&cells, vel, path, line, VEL)?;
-        let ref_gyr_body_rad_s = vec3_opt(&cells, ref_gyr, path, line, REF_GYR)?;
-        let valid = match parse_opt(&cells, valid_idx, path, line, "gps_valid")? {
+        let m = vec3_opt(&cells, self.mag, path, line, MAG)?;
+        let position = vec3_opt(&cells, self.pos, path, line, POS)?;
+        let velocity = vec3_opt(&cells, self.vel, path, line, VEL)?;
+        let ref_gyr_body_rad_s = vec3_opt(&cells, self.ref_gyr, path, line, REF_GYR)?;
+        let valid = match parse_opt(&cells, self.valid_idx, path, line, "gps_valid")? {
             None => None,
             Some(0.0) => Some(false),
             Some(1.0) => Some(true),
@@ -252,12 +308,13 @@ pub fn parse_csv(path: &str, text: &str) -> Result<Recording, CsvError> {
             (None, _, _) => None,
         };
         if let Some(v) = valid {
-            gps_state = Some(v);
+            self.gps_state = Some(v);
         }
-        let movement = parse_opt(&cells, movement_idx, path, line, "movement")?.map(|v| v != 0.0);
+        let movement =
+            parse_opt(&cells, self.movement_idx, path, line, "movement")?.map(|v| v != 0.0);
         let mut qv = [None; 4];
         for i in 0..4 {
-            qv[i] = parse_opt(&cells, ref_idx[i], path, line, ref_names[i])?;
+            qv[i] = parse_opt(&cells, self.ref_idx[i], path, line, self.ref_names[i])?;
         }
         let ref_q = match qv {
             [Some(w), Some(x), Some(y), Some(z)] => {
@@ -266,20 +323,20 @@ pub fn parse_csv(path: &str, text: &str) -> Result<Recording, CsvError> {
                     return Err(cell_err(
                         path,
                         line,
-                        ref_names[0],
+                        self.ref_names[0],
                         format!("reference quaternion has norm {:.3}, expected 1", q.norm()),
                     ));
                 }
                 let q = Quat::from_quaternion(q);
-                Some(if ref_frame == Some(RefFrame::Enu) {
-                    q_ned_enu * q
+                Some(if self.info.ref_frame == Some(RefFrame::Enu) {
+                    self.q_ned_enu * q
                 } else {
                     q
                 })
             }
             _ => None,
         };
-        rows.push(Row {
+        Ok(Some(Row {
             sample: SensorSample {
                 imu: ImuSample {
                     stamp_ns: s_to_stamp(t_s - t0),
@@ -291,21 +348,113 @@ pub fn parse_csv(path: &str, text: &str) -> Result<Recording, CsvError> {
             },
             ref_q_ned_from_body: ref_q,
             movement,
-            gps_valid_state: gps_state,
+            gps_valid_state: self.gps_state,
             ref_gyr_body_rad_s,
-        });
+        }))
     }
-    if rows.is_empty() {
-        return Err(CsvError::Empty { path: path.into() });
+}
+
+/// Reads a sensor CSV file row by row (only the current line in memory).
+pub struct CsvReader<R> {
+    reader: R,
+    parser: LineParser,
+    line: usize,
+    buf: String,
+}
+
+impl CsvReader<std::io::BufReader<std::fs::File>> {
+    /// Opens a file and reads its header.
+    pub fn open(path: &Path) -> Result<Self, CsvError> {
+        let p = path.display().to_string();
+        let file = std::fs::File::open(path).map_err(|source| CsvError::Io {
+            path: p.clone(),
+            source,
+        })?;
+        Self::new(&p, std::io::BufReader::with_capacity(1 << 16, file))
     }
-    Ok(Recording {
-        path: path.into(),
-        rows,
-        ref_frame,
-        has_gps_valid: valid_idx.is_some(),
-        has_movement: movement_idx.is_some(),
-        t0_s: t0_s.unwrap_or(0.0),
-    })
+}
+
+impl<R: std::io::BufRead> CsvReader<R> {
+    /// Reads the header from `reader` (`path` names it in messages).
+    pub fn new(path: &str, mut reader: R) -> Result<Self, CsvError> {
+        let mut header = String::new();
+        let n = reader
+            .read_line(&mut header)
+            .map_err(|source| CsvError::Io {
+                path: path.into(),
+                source,
+            })?;
+        if n == 0 {
+            return Err(CsvError::Empty { path: path.into() });
+        }
+        let header = header.trim_end_matches(['\r', '\n']).to_string();
+        Ok(Self {
+            reader,
+            parser: LineParser::new(path, &header)?,
+            line: 1,
+            buf: String::new(),
+        })
+    }
+
+    pub fn info(&self) -> &RecordingInfo {
+        self.parser.info()
+    }
+
+    pub fn t0_s(&self) -> Option<f64> {
+        self.parser.t0_s()
+    }
+
+    /// The next row, `None` at the end of the file.
+    pub fn next_row(&mut self) -> Result<Option<Row>, CsvError> {
+        loop {
+            self.buf.clear();
+            let n = self
+                .reader
+                .read_line(&mut self.buf)
+                .map_err(|source| CsvError::Io {
+                    path: self.parser.path.clone(),
+                    source,
+                })?;
+            if n == 0 {
+                return Ok(None);
+            }
+            self.line += 1;
+            let text = self.buf.trim_end_matches(['\r', '\n']);
+            if let Some(row) = self.parser.parse(self.line, text)? {
+                return Ok(Some(row));
+            }
+        }
+    }
+
+    /// Every remaining row, as a whole recording.
+    pub fn collect(mut self) -> Result<Recording, CsvError> {
+        let mut rows = Vec::new();
+        while let Some(row) = self.next_row()? {
+            rows.push(row);
+        }
+        let info = self.parser.info().clone();
+        if rows.is_empty() {
+            return Err(CsvError::Empty { path: info.path });
+        }
+        Ok(Recording {
+            path: info.path,
+            rows,
+            ref_frame: info.ref_frame,
+            has_gps_valid: info.has_gps_valid,
+            has_movement: info.has_movement,
+            t0_s: self.parser.t0_s().unwrap_or(0.0),
+        })
+    }
+}
+
+/// Reads a whole sensor CSV file.
+pub fn read_csv(path: &Path) -> Result<Recording, CsvError> {
+    CsvReader::open(path)?.collect()
+}
+
+/// Parses sensor CSV text (`path` is used in messages).
+pub fn parse_csv(path: &str, text: &str) -> Result<Recording, CsvError> {
+    CsvReader::new(path, text.as_bytes())?.collect()
 }
 
 /// A row to write: the sample, the true attitude (NED) and the true body rate.
@@ -315,59 +464,114 @@ pub struct TruthRow {
     pub gyr_true_body_rad_s: Option<[f64; 3]>,
 }
 
-/// Writes rows in the CSV format (NED reference, `gps_valid` column).
-pub fn write_csv(rows: &[TruthRow], with_ref_gyr: bool) -> String {
-    let mut out = String::with_capacity(rows.len() * 200);
-    out.push_str("t_s,gyr_x_rad_s,gyr_y_rad_s,gyr_z_rad_s,acc_x_m_s2,acc_y_m_s2,acc_z_m_s2,mag_x_uT,mag_y_uT,mag_z_uT,");
-    out.push_str("gps_lat_deg,gps_lon_deg,gps_alt_m,gps_vel_n_m_s,gps_vel_e_m_s,gps_vel_d_m_s,gps_valid,ref_q_ned_w,ref_q_ned_x,ref_q_ned_y,ref_q_ned_z");
-    if with_ref_gyr {
+/// The optional column groups of a written file (the sensor, GPS and `gps_valid` columns are
+/// always there).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct CsvColumns {
+    /// `ref_q_ned_*`: the reference attitude.
+    pub reference: bool,
+    /// `ref_gyr_*`: the true body rate.
+    pub ref_gyr: bool,
+}
+
+/// The header line (with its newline).
+pub fn csv_header(cols: CsvColumns) -> String {
+    let mut out = String::from(
+        "t_s,gyr_x_rad_s,gyr_y_rad_s,gyr_z_rad_s,acc_x_m_s2,acc_y_m_s2,acc_z_m_s2,mag_x_uT,mag_y_uT,mag_z_uT,\
+         gps_lat_deg,gps_lon_deg,gps_alt_m,gps_vel_n_m_s,gps_vel_e_m_s,gps_vel_d_m_s,gps_valid",
+    );
+    if cols.reference {
+        out.push_str(",ref_q_ned_w,ref_q_ned_x,ref_q_ned_y,ref_q_ned_z");
+    }
+    if cols.ref_gyr {
         out.push_str(",ref_gyr_x_rad_s,ref_gyr_y_rad_s,ref_gyr_z_rad_s");
     }
     out.push('\n');
-    for r in rows {
-        let imu = &r.sample.imu;
-        let g = imu.gyr_body_rad_s;
-        let a = imu.acc_body_m_s2;
-        let _ = write!(
-            out,
-            "{:.6},{:.9},{:.9},{:.9},{:.7},{:.7},{:.7},",
-            imu.stamp_ns as f64 * 1e-9,
-            g[0],
-            g[1],
-            g[2],
-            a[0],
-            a[1],
-            a[2]
-        );
-        match imu.mag_body_ut {
-            Some(m) => {
-                let _ = write!(out, "{:.5},{:.5},{:.5},", m[0], m[1], m[2]);
+    out
+}
+
+/// Appends one data line (with its newline). `t_s` is the sample's stamp in seconds.
+pub fn write_row(
+    out: &mut String,
+    sample: &SensorSample,
+    q_ned_from_body: Option<&Quat>,
+    gyr_true_body_rad_s: Option<[f64; 3]>,
+    cols: CsvColumns,
+) {
+    let imu = &sample.imu;
+    let g = imu.gyr_body_rad_s;
+    let a = imu.acc_body_m_s2;
+    let _ = write!(
+        out,
+        "{:.6},{:.9},{:.9},{:.9},{:.7},{:.7},{:.7},",
+        imu.stamp_ns as f64 * 1e-9,
+        g[0],
+        g[1],
+        g[2],
+        a[0],
+        a[1],
+        a[2]
+    );
+    match imu.mag_body_ut {
+        Some(m) => {
+            let _ = write!(out, "{:.5},{:.5},{:.5},", m[0], m[1], m[2]);
+        }
+        None => out.push_str(",,,"),
+    }
+    match &sample.gps {
+        Some(GpsEpoch::Fix(f)) => {
+            let v = f.vel_ned_m_s;
+            let _ = write!(
+                out,
+                "{:.9},{:.9},{:.3},{:.4},{:.4},{:.4},1",
+                f.lat_deg, f.lon_deg, f.alt_m, v[0], v[1], v[2]
+            );
+        }
+        Some(GpsEpoch::NoFix) => out.push_str(",,,,,,0"),
+        None => out.push_str(",,,,,,"),
+    }
+    if cols.reference {
+        match q_ned_from_body {
+            Some(q) => {
+                let q = q.quaternion();
+                let _ = write!(out, ",{:.9},{:.9},{:.9},{:.9}", q.w, q.i, q.j, q.k);
+            }
+            None => out.push_str(",,,,"),
+        }
+    }
+    if cols.ref_gyr {
+        match gyr_true_body_rad_s {
+            Some(w) => {
+                let _ = write!(out, ",{:.9},{:.9},{:.9}", w[0], w[1], w[2]);
             }
             None => out.push_str(",,,"),
         }
-        match &r.sample.gps {
-            Some(GpsEpoch::Fix(f)) => {
-                let v = f.vel_ned_m_s;
-                let _ = write!(
-                    out,
-                    "{:.9},{:.9},{:.3},{:.4},{:.4},{:.4},1,",
-                    f.lat_deg, f.lon_deg, f.alt_m, v[0], v[1], v[2]
-                );
-            }
-            Some(GpsEpoch::NoFix) => out.push_str(",,,,,,0,"),
-            None => out.push_str(",,,,,,,"),
-        }
-        let q = r.q_ned_from_body.quaternion();
-        let _ = write!(out, "{:.9},{:.9},{:.9},{:.9}", q.w, q.i, q.j, q.k);
-        if with_ref_gyr {
-            match r.gyr_true_body_rad_s {
-                Some(w) => {
-                    let _ = write!(out, ",{:.9},{:.9},{:.9}", w[0], w[1], w[2]);
-                }
-                None => out.push_str(",,,"),
-            }
-        }
-        out.push('\n');
+    }
+    out.push('\n');
+}
+
+/// The columns the simulator writes.
+pub const SIM_COLUMNS: CsvColumns = CsvColumns {
+    reference: true,
+    ref_gyr: false,
+};
+
+/// Writes rows in the CSV format (NED reference, `gps_valid` column).
+pub fn write_csv(rows: &[TruthRow], with_ref_gyr: bool) -> String {
+    let cols = CsvColumns {
+        reference: true,
+        ref_gyr: with_ref_gyr,
+    };
+    let mut out = String::with_capacity(rows.len() * 200);
+    out.push_str(&csv_header(cols));
+    for r in rows {
+        write_row(
+            &mut out,
+            &r.sample,
+            Some(&r.q_ned_from_body),
+            r.gyr_true_body_rad_s,
+            cols,
+        );
     }
     out
 }

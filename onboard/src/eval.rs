@@ -1,7 +1,7 @@
 //! Running estimators over a recording and scoring them against its reference: the paper's
 //! roll/pitch/yaw RMS and max (Tables 2 and 3) and the BROAD total/heading/inclination errors.
 
-use crate::csvio::{Recording, RefFrame};
+use crate::csvio::{Recording, RecordingInfo, RefFrame, Row};
 use crate::estimator::Estimator;
 use crate::math::{Quat, euler_zyx, q_ned_from_enu, wrap_pi};
 use serde::Serialize;
@@ -113,65 +113,88 @@ pub fn attitude_errors(q_est_ned: &Quat, q_ref_ned: &Quat, frame: RefFrame) -> [
     ]
 }
 
+/// Scores one estimator row by row (a run of any length in constant memory).
+#[derive(Debug, Clone)]
+pub struct Scorer {
+    frame: RefFrame,
+    has_gps_valid: bool,
+    has_movement: bool,
+    whole: Accumulator,
+    normal: Accumulator,
+    outage: Accumulator,
+    moving: Accumulator,
+    step_ns: u128,
+    rows: usize,
+}
+
+impl Scorer {
+    pub fn new(info: &RecordingInfo) -> Self {
+        Self {
+            frame: info.ref_frame.unwrap_or(RefFrame::Ned),
+            has_gps_valid: info.has_gps_valid,
+            has_movement: info.has_movement,
+            whole: Accumulator::default(),
+            normal: Accumulator::default(),
+            outage: Accumulator::default(),
+            moving: Accumulator::default(),
+            step_ns: 0,
+            rows: 0,
+        }
+    }
+
+    /// One row and what the estimator made of it (`None`: rejected), with its step time.
+    pub fn add(&mut self, row: &Row, est: Option<&crate::estimator::Estimate>, step_ns: u128) {
+        self.rows += 1;
+        self.step_ns += step_ns;
+        let (Some(est), Some(q_ref)) = (est, row.ref_q_ned_from_body) else {
+            return;
+        };
+        let e = attitude_errors(&est.q_ned_from_body, &q_ref, self.frame);
+        self.whole.add(&e);
+        match row.gps_valid_state {
+            Some(true) => self.normal.add(&e),
+            Some(false) => self.outage.add(&e),
+            None => {}
+        }
+        if row.movement == Some(true) {
+            self.moving.add(&e);
+        }
+    }
+
+    pub fn finish(&self, estimator: &dyn Estimator) -> EstimatorResult {
+        let stats = estimator.stats();
+        EstimatorResult {
+            name: estimator.name().to_string(),
+            us_per_step: self.step_ns as f64 / 1e3 / self.rows.max(1) as f64,
+            rejected_samples: stats.rejected(),
+            windows: Windows {
+                whole: self.whole.finish(),
+                gps_normal: self.has_gps_valid.then(|| self.normal.finish()).flatten(),
+                gps_outage: self.has_gps_valid.then(|| self.outage.finish()).flatten(),
+                movement: self.has_movement.then(|| self.moving.finish()).flatten(),
+            },
+            stats,
+        }
+    }
+}
+
 /// Runs one estimator over a recording; `per_sample` sees every estimate (for plots/CSV).
 pub fn evaluate(
     rec: &Recording,
     estimator: &mut dyn Estimator,
     mut per_sample: impl FnMut(usize, &crate::estimator::Estimate),
 ) -> EstimatorResult {
-    let frame = rec.ref_frame.unwrap_or(RefFrame::Ned);
-    let (mut whole, mut normal, mut outage, mut moving) = (
-        Accumulator::default(),
-        Accumulator::default(),
-        Accumulator::default(),
-        Accumulator::default(),
-    );
-    let mut step_ns: u128 = 0;
+    let mut scorer = Scorer::new(&rec.info());
     for (i, row) in rec.rows.iter().enumerate() {
         let t0 = Instant::now();
         let result = estimator.step(&row.sample).copied();
-        step_ns += t0.elapsed().as_nanos();
-        let Ok(est) = result else { continue };
-        per_sample(i, &est);
-        let Some(q_ref) = row.ref_q_ned_from_body else {
-            continue;
-        };
-        let e = attitude_errors(&est.q_ned_from_body, &q_ref, frame);
-        whole.add(&e);
-        match row.gps_valid_state {
-            Some(true) => normal.add(&e),
-            Some(false) => outage.add(&e),
-            None => {}
+        let dt = t0.elapsed().as_nanos();
+        if let Ok(est) = &result {
+            per_sample(i, est);
         }
-        if row.movement == Some(true) {
-            moving.add(&e);
-        }
+        scorer.add(row, result.as_ref().ok(), dt);
     }
-    let stats = estimator.stats();
-    EstimatorResult {
-        name: estimator.name().to_string(),
-        us_per_step: step_ns as f64 / 1e3 / rec.rows.len().max(1) as f64,
-        rejected_samples: stats.rejected(),
-        windows: Windows {
-            whole: whole.finish(),
-            gps_normal: if rec.has_gps_valid {
-                normal.finish()
-            } else {
-                None
-            },
-            gps_outage: if rec.has_gps_valid {
-                outage.finish()
-            } else {
-                None
-            },
-            movement: if rec.has_movement {
-                moving.finish()
-            } else {
-                None
-            },
-        },
-        stats,
-    }
+    scorer.finish(estimator)
 }
 
 /// The report as one JSON object.

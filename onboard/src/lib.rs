@@ -67,7 +67,9 @@ pub fn build_estimator(
         other => return Err(BuildError::UnknownEstimator(other.to_string())),
     })
 }
+pub mod capture;
 pub mod csvio;
 pub mod eval;
 pub mod sim;
+pub mod source;
 pub mod telemetry;

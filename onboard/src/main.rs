@@ -6,9 +6,10 @@ use clap::{Args, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use onboard::calibration::{Calibration, Calibrator};
 use onboard::config::EstimatorConfig;
-use onboard::csvio::{Recording, parse_csv, read_csv, write_csv};
-use onboard::eval::{Report, evaluate, format_table};
+use onboard::csvio::{Recording, write_csv};
+use onboard::eval::{Report, Scorer, format_table};
 use onboard::sim::{Scenario, SensorErrors, simulate};
+use onboard::source::SourceSpec;
 use onboard::{ESTIMATOR_NAMES, build_estimator};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -31,8 +32,69 @@ enum Command {
     Run(RunArgs),
     /// Print the default estimator configuration (TOML).
     DefaultConfig,
+    /// List the forms of --source.
+    Sources,
     /// Estimate a calibration section from raw test data (CSV or mcap:REC), into FILE.toml.
     Calibrate(CalibrateArgs),
+    /// Record the raw samples of sources (a bench session) to a sensor CSV or an MCAP file.
+    Capture(CaptureArgs),
+}
+
+fn parse_source(text: &str) -> Result<SourceSpec, String> {
+    onboard::source::spec::parse(text).map_err(|e| e.to_string())
+}
+
+/// Seconds: finite and positive.
+fn positive_seconds(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
+        _ => Err(format!("{text:?} is not a positive number of seconds")),
+    }
+}
+
+/// A speed factor: finite and positive.
+fn positive_factor(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
+        _ => Err(format!("{text:?} is not a positive number")),
+    }
+}
+
+/// An input file of eval and calibrate: `sim:`, `csv:`, `mcap:`, or a plain CSV path.
+fn input_spec(input: &str) -> Result<SourceSpec> {
+    if ["sim:", "csv:", "mcap:"]
+        .iter()
+        .any(|p| input.starts_with(p))
+    {
+        Ok(onboard::source::spec::parse(input)?)
+    } else {
+        Ok(SourceSpec::Csv {
+            path: PathBuf::from(input),
+        })
+    }
+}
+
+#[derive(Debug, Args)]
+#[command(after_help = onboard::source::FORMS)]
+struct CaptureArgs {
+    /// A source (repeatable); the forms are listed by `onboard run --help`.
+    #[arg(long = "source", required = true, value_parser = parse_source)]
+    sources: Vec<SourceSpec>,
+    /// Output: `.csv` (the sensor CSV format) or `.mcap` (imu/gps/event channels).
+    #[arg(long)]
+    out: PathBuf,
+    /// Stop after this much sample time (default: until Ctrl-C).
+    #[arg(long, value_parser = positive_seconds)]
+    seconds: Option<f64>,
+    /// Vehicle id of the MCAP channels.
+    #[arg(long, default_value = "capture")]
+    vehicle: String,
+    /// Overwrite an existing output file.
+    #[arg(long)]
+    force: bool,
+    /// Print the capture summary as JSON on stdout at the end.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -72,18 +134,19 @@ struct CalibrateArgs {
 }
 
 #[derive(Debug, Args)]
+#[command(after_help = onboard::source::FORMS)]
 struct RunArgs {
-    /// `sim:high-dynamic[:SEED]`, `sim:low-dynamic[:SEED]`, `sim:SCENARIO.toml[:SEED]`,
-    /// `csv:FILE`, or `mcap:REC.mcap[@VEHICLE]` (re-estimate a recording's raw samples).
-    #[arg(long)]
-    source: String,
+    /// Where samples come from (repeatable): sim:, csv:, mcap:, mavlink:serial|udpin|tcp:,
+    /// ubx:, nmea:, iio: — `onboard sources` lists the forms.
+    #[arg(long = "source", required = true, value_parser = parse_source)]
+    sources: Vec<SourceSpec>,
     /// Vehicle id (one key chunk).
     #[arg(long)]
     vehicle: String,
     #[arg(long, default_value = onboard::DEFAULT_ESTIMATOR, value_parser = clap::builder::PossibleValuesParser::new(ESTIMATOR_NAMES))]
     estimator: String,
-    /// Real time × this factor.
-    #[arg(long, default_value_t = 1.0, conflicts_with = "as_fast_as_possible")]
+    /// Replayed sources: real time × this factor.
+    #[arg(long, default_value_t = 1.0, conflicts_with = "as_fast_as_possible", value_parser = positive_factor)]
     speed: f64,
     /// No pacing.
     #[arg(long)]
@@ -92,7 +155,7 @@ struct RunArgs {
     #[arg(long)]
     imu_rate_hz: Option<f64>,
     /// Stop after this much sample time, s.
-    #[arg(long)]
+    #[arg(long, value_parser = positive_seconds)]
     max_seconds: Option<f64>,
     /// Publish every n-th IMU sample.
     #[arg(long, default_value_t = 1)]
@@ -209,23 +272,14 @@ fn simulate_cmd(a: &SimulateArgs) -> Result<()> {
 }
 
 fn load_input(input: &str) -> Result<Recording> {
-    if let Some(spec) = input.strip_prefix("sim:") {
-        let (name, seed) = match spec.split_once(':') {
-            Some((n, s)) => (
-                n,
-                s.parse::<u64>()
-                    .with_context(|| format!("seed {s:?} in {input:?} is not a number"))?,
-            ),
-            None => (spec, 1),
-        };
-        let run = run_simulation(name, seed, None, false)?;
-        let text = write_csv(&run.rows, false);
-        return Ok(parse_csv(input, &text)?);
+    let spec = input_spec(input)?;
+    let pb = progress(1, "reading");
+    let rec = onboard::source::collect_rows(&spec, None)?;
+    pb.finish_and_clear();
+    if rec.rows.is_empty() {
+        anyhow::bail!("{input}: no samples");
     }
-    if input.starts_with("mcap:") {
-        return Ok(onboard::telemetry::load_source(input, None)?);
-    }
-    Ok(read_csv(std::path::Path::new(input))?)
+    Ok(rec)
 }
 
 /// The calibration file's models (identity without one); its `[noise]` section, if any, sets
@@ -242,6 +296,7 @@ fn calibrator_for(path: Option<&std::path::Path>, cfg: &mut EstimatorConfig) -> 
 }
 
 fn eval_cmd(a: &EvalArgs) -> Result<()> {
+    use std::fmt::Write as _;
     let mut cfg = match &a.config {
         Some(p) => EstimatorConfig::from_file(p)?,
         None => EstimatorConfig::default(),
@@ -250,8 +305,9 @@ fn eval_cmd(a: &EvalArgs) -> Result<()> {
         cfg.input.declination_deg = Some(d);
     }
     let calibrator = calibrator_for(a.calibration.as_deref(), &mut cfg)?;
-    let rec = load_input(&a.input)?;
-    if rec.ref_frame.is_none() {
+    let mut rows = onboard::source::open_rows(&input_spec(&a.input)?, None)?;
+    let info = rows.info().clone();
+    if info.ref_frame.is_none() {
         eprintln!(
             "note: {} has no reference attitude; no errors can be scored",
             a.input
@@ -262,23 +318,42 @@ fn eval_cmd(a: &EvalArgs) -> Result<()> {
     } else {
         a.estimators.clone()
     };
-    let mut results = Vec::new();
-    let mut trace = a.trace.as_ref().map(|_| String::from("estimator,t_s,roll_deg,pitch_deg,yaw_deg,mode,mu,nis,measurement,gps,bias_x_deg_s,bias_y_deg_s,bias_z_deg_s,res_0,res_1,res_2\n"));
+    // Every estimator steps through the same rows in one pass over the source.
+    let mut estimators = Vec::new();
     for name in &names {
-        let mut est = build_estimator(name, &cfg, calibrator)?;
-        let pb = progress(rec.rows.len() as u64, name);
-        let result = evaluate(&rec, est.as_mut(), |i, e| {
-            if i % 4096 == 0 {
-                pb.set_position(i as u64);
-            }
-            if let Some(t) = trace.as_mut() {
-                use std::fmt::Write as _;
+        estimators.push(build_estimator(name, &cfg, calibrator)?);
+    }
+    let mut scorers: Vec<Scorer> = names.iter().map(|_| Scorer::new(&info)).collect();
+    let mut trace = a.trace.as_ref().map(|_| String::from("estimator,t_s,roll_deg,pitch_deg,yaw_deg,mode,mu,nis,measurement,gps,bias_x_deg_s,bias_y_deg_s,bias_z_deg_s,res_0,res_1,res_2\n"));
+    let pb = ProgressBar::new_spinner();
+    pb.set_style(
+        ProgressStyle::with_template("{spinner} {msg} {elapsed}")
+            .unwrap_or_else(|_| ProgressStyle::default_spinner()),
+    );
+    let mut samples = 0usize;
+    while let Some(row) = rows.next_row()? {
+        samples += 1;
+        if samples.is_multiple_of(4096) {
+            pb.set_message(format!(
+                "{} samples, {:.0} s",
+                samples,
+                row.sample.imu.stamp_ns as f64 * 1e-9
+            ));
+            pb.tick();
+        }
+        for (est, scorer) in estimators.iter_mut().zip(scorers.iter_mut()) {
+            let t0 = std::time::Instant::now();
+            let result = est.step(&row.sample).copied();
+            let dt = t0.elapsed().as_nanos();
+            scorer.add(&row, result.as_ref().ok(), dt);
+            if let (Some(t), Ok(e)) = (trace.as_mut(), &result) {
                 let d = e.euler_rad.map(f64::to_degrees);
                 let b = e.gyro_bias_rad_s.map(f64::to_degrees);
                 let r = e.residual;
                 let _ = writeln!(
                     t,
-                    "{name},{:.4},{:.4},{:.4},{:.4},{:?},{:.4},{:.3},{:?},{:?},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5}",
+                    "{},{:.4},{:.4},{:.4},{:.4},{:?},{:.4},{:.3},{:?},{:?},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5}",
+                    est.name(),
                     e.stamp_ns as f64 * 1e-9,
                     d.x,
                     d.y,
@@ -296,16 +371,23 @@ fn eval_cmd(a: &EvalArgs) -> Result<()> {
                     r[2]
                 );
             }
-        });
-        pb.finish_and_clear();
-        results.push(result);
+        }
+    }
+    pb.finish_and_clear();
+    if samples == 0 {
+        anyhow::bail!("{}: no samples", a.input);
     }
     if let (Some(path), Some(text)) = (&a.trace, trace) {
         std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
     }
+    let results = estimators
+        .iter()
+        .zip(&scorers)
+        .map(|(e, s)| s.finish(e.as_ref()))
+        .collect();
     let report = Report {
         input: a.input.clone(),
-        samples: rec.rows.len(),
+        samples,
         estimators: results,
     };
     if a.json {
@@ -325,19 +407,16 @@ fn run_cmd(a: &RunArgs) -> Result<()> {
             a.vehicle
         );
     }
+    onboard::source::spec::roles(&a.sources).map_err(anyhow::Error::msg)?;
     let mut cfg = match &a.config {
         Some(p) => EstimatorConfig::from_file(p)?,
         None => EstimatorConfig::default(),
     };
     let calibrator = calibrator_for(a.calibration.as_deref(), &mut cfg)?;
-    let mut rec = onboard::telemetry::load_source(&a.source, a.imu_rate_hz)?;
-    if let Some(max) = a.max_seconds {
-        rec.rows
-            .retain(|r| r.sample.imu.stamp_ns as f64 * 1e-9 <= max);
-    }
-    let rec = Arc::new(rec);
     let opts = onboard::telemetry::RunOptions {
-        source: a.source.clone(),
+        sources: a.sources.clone(),
+        imu_rate_hz: a.imu_rate_hz,
+        max_seconds: a.max_seconds,
         vehicle: a.vehicle.clone(),
         estimator: a.estimator.clone(),
         cfg,
@@ -366,14 +445,12 @@ fn run_cmd(a: &RunArgs) -> Result<()> {
             }
         });
         eprintln!(
-            "onboard: {} → {}/{}/* ({} samples)",
-            a.source,
+            "onboard: {} → {}/{}/*",
+            opts.source_text(),
             a.zenoh.prefix,
-            a.vehicle,
-            rec.rows.len()
+            a.vehicle
         );
-        let summary =
-            onboard::telemetry::run_onboard(&session, &a.zenoh.prefix, opts, rec, stop).await?;
+        let summary = onboard::telemetry::run_onboard(&session, &a.zenoh.prefix, opts, stop).await?;
         // Give subscribers a moment to receive the last messages before the session closes.
         tokio::time::sleep(std::time::Duration::from_millis(300)).await;
         session
@@ -381,14 +458,77 @@ fn run_cmd(a: &RunArgs) -> Result<()> {
             .await
             .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
         eprintln!(
-            "onboard: {} samples, published {:?}, dropped {}, rejected {}",
-            summary.samples, summary.published, summary.dropped, summary.rejected
+            "onboard: {} samples, published {:?}, dropped {}, rejected {}; bytes to published state p50 {:.0} µs, p99 {:.0} µs",
+            summary.samples,
+            summary.published,
+            summary.dropped,
+            summary.rejected,
+            summary.publish_latency.p50_us,
+            summary.publish_latency.p99_us
         );
+        for s in &summary.sources {
+            if s.bytes > 0 {
+                eprintln!(
+                    "onboard: {}: {} bytes, {} frames, {} discarded, {} checksum failures, opened {}×, lost {}×",
+                    s.source, s.bytes, s.frames, s.bytes_discarded, s.checksum_failures, s.opened, s.closed
+                );
+            }
+        }
         if a.json {
             println!("{}", serde_json::to_string(&summary)?);
         }
         anyhow::Ok(())
     })
+}
+
+fn capture_cmd(a: &CaptureArgs) -> Result<()> {
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicBool, Ordering};
+    if !shared::keys::valid_vehicle_id(&a.vehicle) {
+        anyhow::bail!("vehicle id {:?} must be one key chunk", a.vehicle);
+    }
+    let stop = Arc::new(AtomicBool::new(false));
+    let stop_signal = stop.clone();
+    // Only for Ctrl-C.
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()?;
+    runtime.spawn(async move {
+        if tokio::signal::ctrl_c().await.is_ok() {
+            stop_signal.store(true, Ordering::Relaxed);
+        }
+    });
+    let opts = onboard::capture::CaptureOptions {
+        sources: a.sources.clone(),
+        out: a.out.clone(),
+        seconds: a.seconds,
+        vehicle: a.vehicle.clone(),
+        force: a.force,
+    };
+    let pb = ProgressBar::new_spinner();
+    pb.set_style(
+        ProgressStyle::with_template("{spinner} capture {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_spinner()),
+    );
+    let summary = onboard::capture::capture(
+        &opts,
+        &stop,
+        |p| {
+            pb.set_message(p.line());
+            pb.tick();
+        },
+        |event| pb.println(event),
+    );
+    pb.finish_and_clear();
+    drop(runtime);
+    let summary = summary?;
+    eprintln!("{}", summary.progress.line());
+    eprintln!("wrote {}", a.out.display());
+    if a.json {
+        println!("{}", serde_json::to_string(&summary)?);
+    }
+    Ok(())
 }
 
 fn run() -> Result<()> {
@@ -398,6 +538,11 @@ fn run() -> Result<()> {
         Command::Eval(a) => eval_cmd(a),
         Command::Calibrate(a) => calibrate_cmd(a),
         Command::Run(a) => run_cmd(a),
+        Command::Capture(a) => capture_cmd(a),
+        Command::Sources => {
+            println!("{}", onboard::source::FORMS);
+            Ok(())
+        }
         Command::DefaultConfig => {
             print!("{}", EstimatorConfig::default().to_toml());
             Ok(())
@@ -429,9 +574,7 @@ fn today() -> (i32, u16) {
 
 fn calibrate_cmd(a: &CalibrateArgs) -> Result<()> {
     use onboard::calibrate;
-    let pb = progress(1, "reading");
     let rec = load_input(&a.input)?;
-    pb.finish_and_clear();
     let mut cal = Calibration::load_or_default(&a.out)?;
     let (section, quality, json) = match a.kind {
         CalibrationKind::Gyro => {

@@ -780,57 +780,159 @@ pub struct SimRun {
     pub mean_gyro_drift_deg_s: [f64; 3],
 }
 
-/// Runs a scenario with a seed. `progress` is called with the fraction done.
-pub fn simulate(
-    sc: &Scenario,
-    seed: u64,
-    mut progress: impl FnMut(f64),
-) -> Result<SimRun, SimError> {
-    sc.validate()?;
-    let mut rng = Rng::new(seed);
-    let e = &sc.sensor;
-    let drawn = draw_errors(e, &mut rng);
-    let truth = Truth::new(sc);
-    let date = crate::config::parse_date(&sc.date).unwrap_or((2026, 182));
-    let m_ned = crate::wmm::field_ned_ut(sc.start_lat_deg, sc.start_lon_deg, sc.start_alt_m, date)
-        .map(Vec3::from)
-        .unwrap_or_else(|| Vec3::new(25.0, -4.0, 45.0));
-    let dt = 1.0 / sc.imu_rate_hz;
-    let n = (sc.duration_s * sc.imu_rate_hz).round() as usize + 1;
-    let gps_every = (sc.imu_rate_hz / sc.gps_rate_hz).round().max(1.0) as usize;
-    let d2r = PI / 180.0;
-    let gyro_sigma = e.gyro_noise_density_deg_s_sqrt_hz * d2r * sc.imu_rate_hz.sqrt();
-    let acc_sigma = e.accel_noise_density_m_s2_sqrt_hz * sc.imu_rate_hz.sqrt();
-    let drift_phi = (-dt / e.gyro_drift_tau_s.max(1e-3)).exp();
-    let drift_drive = e.gyro_drift_sigma_deg_s * d2r * (1.0 - drift_phi * drift_phi).sqrt();
-    let mut drift = rng.normal3(e.gyro_drift_sigma_deg_s * d2r);
-    let mut drift_sum = Vec3::zeros();
-    let vib_phase = rng.uniform() * 2.0 * PI;
-    let lever = Vec3::from(e.lever_arm_m);
-    // Position by integration of the truth velocity (midpoint, 10 substeps per sample).
-    let (mut lat, mut lon, mut alt) = (
-        sc.start_lat_deg.to_radians(),
-        sc.start_lon_deg.to_radians(),
-        sc.start_alt_m,
-    );
-    let mut history: Vec<(f64, f64, f64, f64)> = Vec::with_capacity(n); // t, lat, lon, alt
-    let mut rows = Vec::with_capacity(n);
-    let mut prev_q = truth.attitude(-dt);
-    let mut t_prev = 0.0;
-    for k in 0..n {
+/// A scenario run sample by sample: the simulator holds only the state of the moment (and the
+/// last few positions, for the GPS latency), so a run of any length takes constant memory.
+pub struct SimStream {
+    sc: Scenario,
+    rng: Rng,
+    drawn: DrawnErrors,
+    truth: Truth,
+    m_ned: Vec3,
+    dt: f64,
+    n: usize,
+    k: usize,
+    gps_every: usize,
+    gyro_sigma: f64,
+    acc_sigma: f64,
+    drift_phi: f64,
+    drift_drive: f64,
+    drift: Vec3,
+    drift_sum: Vec3,
+    vib_phase: f64,
+    lever: Vec3,
+    lat: f64,
+    lon: f64,
+    alt: f64,
+    /// (sample index, lat, lon, alt) of the last samples, for the delayed GPS position.
+    history: std::collections::VecDeque<(usize, f64, f64, f64)>,
+    history_len: usize,
+    prev_q: Quat,
+    t_prev: f64,
+}
+
+impl SimStream {
+    pub fn new(sc: &Scenario, seed: u64) -> Result<Self, SimError> {
+        sc.validate()?;
+        let mut rng = Rng::new(seed);
+        let e = &sc.sensor;
+        let drawn = draw_errors(e, &mut rng);
+        let truth = Truth::new(sc);
+        let date = crate::config::parse_date(&sc.date).unwrap_or((2026, 182));
+        let m_ned =
+            crate::wmm::field_ned_ut(sc.start_lat_deg, sc.start_lon_deg, sc.start_alt_m, date)
+                .map(Vec3::from)
+                .unwrap_or_else(|| Vec3::new(25.0, -4.0, 45.0));
+        let dt = 1.0 / sc.imu_rate_hz;
+        let d2r = PI / 180.0;
+        let drift_phi = (-dt / e.gyro_drift_tau_s.max(1e-3)).exp();
+        let drift = rng.normal3(e.gyro_drift_sigma_deg_s * d2r);
+        let vib_phase = rng.uniform() * 2.0 * PI;
+        let history_len = (e.gps_latency_s.max(0.0) / dt).ceil() as usize + 3;
+        Ok(Self {
+            n: (sc.duration_s * sc.imu_rate_hz).round() as usize + 1,
+            gps_every: (sc.imu_rate_hz / sc.gps_rate_hz).round().max(1.0) as usize,
+            gyro_sigma: e.gyro_noise_density_deg_s_sqrt_hz * d2r * sc.imu_rate_hz.sqrt(),
+            acc_sigma: e.accel_noise_density_m_s2_sqrt_hz * sc.imu_rate_hz.sqrt(),
+            drift_phi,
+            drift_drive: e.gyro_drift_sigma_deg_s * d2r * (1.0 - drift_phi * drift_phi).sqrt(),
+            drift,
+            drift_sum: Vec3::zeros(),
+            vib_phase,
+            lever: Vec3::from(e.lever_arm_m),
+            lat: sc.start_lat_deg.to_radians(),
+            lon: sc.start_lon_deg.to_radians(),
+            alt: sc.start_alt_m,
+            history: std::collections::VecDeque::with_capacity(history_len + 1),
+            history_len,
+            prev_q: truth.attitude(-dt),
+            t_prev: 0.0,
+            k: 0,
+            dt,
+            m_ned,
+            truth,
+            drawn,
+            rng,
+            sc: sc.clone(),
+        })
+    }
+
+    /// Samples in the whole run.
+    pub fn len(&self) -> usize {
+        self.n
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.n == 0
+    }
+
+    /// Fraction of the run produced.
+    pub fn fraction_done(&self) -> f64 {
+        self.k as f64 / self.n.max(1) as f64
+    }
+
+    /// The exact inverse of the drawn deterministic errors (drift and noise aside).
+    pub fn true_calibration(&self) -> Calibration {
+        let d2r = PI / 180.0;
+        let drawn = &self.drawn;
+        let mut cal = Calibration::default();
+        cal.gyro.bias_deg_s = (drawn.gyro_bias / d2r).into();
+        cal.gyro.scale_misalignment =
+            std::array::from_fn(|r| std::array::from_fn(|c| drawn.gyro_s[(r, c)]));
+        cal.accel.offset_m_s2 = drawn.acc_bias.into();
+        let ma_sa = drawn
+            .acc_ma_sa_inv
+            .try_inverse()
+            .unwrap_or_else(Matrix3::identity);
+        cal.accel.scale = [ma_sa[(0, 0)], ma_sa[(1, 1)], ma_sa[(2, 2)]];
+        cal.accel.nonorthogonality = [
+            ma_sa[(1, 0)] / ma_sa[(0, 0)],
+            ma_sa[(2, 0)] / ma_sa[(0, 0)],
+            ma_sa[(2, 1)] / ma_sa[(1, 1)],
+        ];
+        cal.mag.hard_iron_ut = drawn.mag_hard.into();
+        cal.mag.soft_iron =
+            std::array::from_fn(|r| std::array::from_fn(|c| drawn.mag_soft[(r, c)]));
+        cal.coupling.quadratic_s_rad = self.sc.sensor.gyro_spin_coupling_s_rad;
+        cal
+    }
+
+    /// The mean of the bias drift over the samples produced so far, °/s.
+    pub fn mean_gyro_drift_deg_s(&self) -> [f64; 3] {
+        (self.drift_sum / self.k.max(1) as f64 / (PI / 180.0)).into()
+    }
+}
+
+impl Iterator for SimStream {
+    type Item = TruthRow;
+
+    fn next(&mut self) -> Option<TruthRow> {
+        if self.k >= self.n {
+            return None;
+        }
+        let k = self.k;
+        self.k += 1;
+        let e = &self.sc.sensor;
+        let truth = &self.truth;
+        let rng = &mut self.rng;
+        let dt = self.dt;
+        let d2r = PI / 180.0;
         let t = k as f64 * dt;
         let sub = 10;
         for j in 0..sub {
-            let tm = t_prev + (t - t_prev) * (j as f64 + 0.5) / sub as f64;
+            let tm = self.t_prev + (t - self.t_prev) * (j as f64 + 0.5) / sub as f64;
             let v = truth.velocity(tm);
-            let (dlat, dlon) = lat_lon_rates(lat, alt, &v);
-            let h = (t - t_prev) / sub as f64;
-            lat += dlat * h;
-            lon += dlon * h;
-            alt -= v.z * h;
+            let (dlat, dlon) = lat_lon_rates(self.lat, self.alt, &v);
+            let h = (t - self.t_prev) / sub as f64;
+            self.lat += dlat * h;
+            self.lon += dlon * h;
+            self.alt -= v.z * h;
         }
-        t_prev = t;
-        history.push((t, lat, lon, alt));
+        self.t_prev = t;
+        let (lat, alt) = (self.lat, self.alt);
+        if self.history.len() >= self.history_len {
+            self.history.pop_front();
+        }
+        self.history.push_back((k, lat, self.lon, alt));
         let q = truth.attitude(t);
         let v = truth.velocity(t);
         let hv = 1e-4;
@@ -842,46 +944,53 @@ pub fn simulate(
         let f_ned = a_ned + (2.0 * w_ie + w_en).cross(&v) - g_ned;
         let w_nb = match e.gyro_output {
             GyroOutput::Instantaneous => truth.rate_nb(t),
-            GyroOutput::IntervalAverage => rotvec_between(&prev_q, &q) / dt,
+            GyroOutput::IntervalAverage => rotvec_between(&self.prev_q, &q) / dt,
         };
-        prev_q = q;
+        self.prev_q = q;
         // (14): the gyro measures ω_ib = ω_nb + C_n^b ω_in.
         let w_ib = w_nb + q.inverse() * (w_ie + w_en);
         let f_body = q.inverse() * f_ned
             + rng.normal3(e.vibration_accel_m_s2)
             + Vec3::new(0.0, 1.0, 1.0)
                 * e.vibration_sine_m_s2
-                * (2.0 * PI * e.vibration_freq_hz * t + vib_phase).sin();
-        let m_body = q.inverse() * m_ned;
-        drift = drift * drift_phi + rng.normal3(drift_drive);
-        drift_sum += drift;
+                * (2.0 * PI * e.vibration_freq_hz * t + self.vib_phase).sin();
+        let m_body = q.inverse() * self.m_ned;
+        self.drift = self.drift * self.drift_phi + rng.normal3(self.drift_drive);
+        self.drift_sum += self.drift;
         // Forward models: ω̃ = S_g ω + b_g (1)–(2), f̃ = (M_a S_a)⁻¹ f + b_a (3)–(4), m̃ = C_e m + ε (6).
         let coupling = Vec3::new(
             0.0,
             e.gyro_spin_coupling_s_rad[0] * w_ib.x * w_ib.x,
             e.gyro_spin_coupling_s_rad[1] * w_ib.x * w_ib.x,
         );
+        let drawn = &self.drawn;
         let gyr = drawn.gyro_s * (w_ib + coupling + rng.normal3(e.vibration_rate_deg_s * d2r))
             + drawn.gyro_bias
-            + drift
-            + rng.normal3(gyro_sigma);
-        let acc = drawn.acc_ma_sa_inv * f_body + drawn.acc_bias + rng.normal3(acc_sigma);
+            + self.drift
+            + rng.normal3(self.gyro_sigma);
+        let acc = drawn.acc_ma_sa_inv * f_body + drawn.acc_bias + rng.normal3(self.acc_sigma);
         let mag = drawn.mag_soft * m_body + drawn.mag_hard + rng.normal3(e.mag_noise_ut);
-        let gps = if k % gps_every == 0 {
-            let in_outage = sc.gps_outages_s.iter().any(|w| t >= w[0] && t < w[1]);
+        let gps = if k.is_multiple_of(self.gps_every) {
+            let in_outage = self.sc.gps_outages_s.iter().any(|w| t >= w[0] && t < w[1]);
             if in_outage {
                 Some(GpsEpoch::NoFix)
             } else {
                 let td = (t - e.gps_latency_s).max(0.0);
-                let idx = ((td / dt).round() as usize).min(history.len() - 1);
-                let (_, la, lo, al) = history[idx];
+                let idx = ((td / dt).round() as usize).min(k);
+                // The oldest kept sample when the latency reaches further back than kept.
+                let (_, la, lo, al) = self
+                    .history
+                    .iter()
+                    .find(|h| h.0 >= idx)
+                    .copied()
+                    .unwrap_or((k, lat, self.lon, alt));
                 let q_d = truth.attitude(td);
                 let w_d = truth.rate_nb(td);
                 // Antenna velocity: vehicle velocity plus ω × lever arm (vehicle axes ≈ body without spin).
                 let car_q =
                     q_d * Quat::from_axis_angle(&Vec3::x_axis(), -truth.spin_rate.integral(td));
-                let v_ant = truth.velocity(td) + car_q * w_d.cross(&lever);
-                let p_ant = car_q * lever;
+                let v_ant = truth.velocity(td) + car_q * w_d.cross(&self.lever);
+                let p_ant = car_q * self.lever;
                 let (r_m, r_n) = crate::earth::radii_m(la);
                 let noise_p = rng.normal3(e.gps_position_sigma_m);
                 let noise_v = rng.normal3(e.gps_velocity_sigma_m_s);
@@ -899,7 +1008,7 @@ pub fn simulate(
         } else {
             None
         };
-        rows.push(TruthRow {
+        Some(TruthRow {
             sample: SensorSample {
                 imu: ImuSample {
                     stamp_ns: s_to_stamp(t),
@@ -911,36 +1020,30 @@ pub fn simulate(
             },
             q_ned_from_body: q,
             gyr_true_body_rad_s: Some(w_ib.into()),
-        });
-        if k % 1000 == 0 {
-            progress(k as f64 / n as f64);
+        })
+    }
+}
+
+/// Runs a scenario with a seed, all in memory. `progress` is called with the fraction done.
+pub fn simulate(
+    sc: &Scenario,
+    seed: u64,
+    mut progress: impl FnMut(f64),
+) -> Result<SimRun, SimError> {
+    let mut stream = SimStream::new(sc, seed)?;
+    let n = stream.len();
+    let mut rows = Vec::with_capacity(n);
+    for row in stream.by_ref() {
+        if rows.len().is_multiple_of(1000) {
+            progress(rows.len() as f64 / n.max(1) as f64);
         }
+        rows.push(row);
     }
     progress(1.0);
-    // The calibration that undoes the drawn errors exactly (drift and noise aside).
-    let mut cal = Calibration::default();
-    cal.gyro.bias_deg_s = (drawn.gyro_bias / d2r).into();
-    cal.gyro.scale_misalignment =
-        std::array::from_fn(|r| std::array::from_fn(|c| drawn.gyro_s[(r, c)]));
-    cal.accel.offset_m_s2 = drawn.acc_bias.into();
-    let ma_sa = drawn
-        .acc_ma_sa_inv
-        .try_inverse()
-        .unwrap_or_else(Matrix3::identity);
-    cal.accel.scale = [ma_sa[(0, 0)], ma_sa[(1, 1)], ma_sa[(2, 2)]];
-    cal.accel.nonorthogonality = [
-        ma_sa[(1, 0)] / ma_sa[(0, 0)],
-        ma_sa[(2, 0)] / ma_sa[(0, 0)],
-        ma_sa[(2, 1)] / ma_sa[(1, 1)],
-    ];
-    cal.mag.hard_iron_ut = drawn.mag_hard.into();
-    cal.mag.soft_iron = std::array::from_fn(|r| std::array::from_fn(|c| drawn.mag_soft[(r, c)]));
-    cal.coupling.quadratic_s_rad = e.gyro_spin_coupling_s_rad;
-    let mean_drift = drift_sum / n as f64 / d2r;
     Ok(SimRun {
         rows,
-        true_calibration: cal,
-        mean_gyro_drift_deg_s: mean_drift.into(),
+        true_calibration: stream.true_calibration(),
+        mean_gyro_drift_deg_s: stream.mean_gyro_drift_deg_s(),
     })
 }
 

@@ -1,43 +1,38 @@
 //! `onboard run`: acquisition, estimation and publishing as three stages.
 //!
-//! - acquisition (a thread): reads the source and paces samples to real time × speed, into a
-//!   bounded channel (it may wait: it is the sensor side);
+//! - acquisition: one thread per source (replayed sources paced to real time × speed, devices
+//!   at their own pace, reopened when they fail), merged onto the onboard clock by the
+//!   acquisition thread ([`crate::source::merge`]), into a bounded channel;
 //! - estimation (its own thread): `step` per sample, then builds messages and hands them to the
 //!   network side with `try_send` on a bounded channel — it never waits; a full queue drops the
 //!   message and counts it (`dropped` in every `state` message);
-//! - publishing (async, zenoh): one publisher per key, JSON encoding, a liveliness token.
+//! - publishing (async, zenoh): one publisher per key, JSON encoding, a liveliness token; the
+//!   time from a sample's bytes arriving to its state being put is measured.
 
 use crate::calibration::Calibrator;
 use crate::config::EstimatorConfig;
-use crate::csvio::{Recording, Row, parse_csv, read_csv, write_csv};
+use crate::csvio::Row;
 use crate::estimator::{DynamicMode, Estimate, GpsAiding, MeasurementKind};
 use crate::math::euler_zyx;
-use crate::sim::{Scenario, simulate};
+use crate::source::merge::{Acquired, MergeOptions, MergeSummary, Merger};
+use crate::source::{SourceContext, SourceCounters, SourceSpec, SourceSummary};
 use shared::keys::VehicleKeys;
 use shared::messages::{
-    ConfigMsg, EventKind, EventMsg, GpsMsg, ImuMsg, Mode, RbfStatusMsg, ReferenceMsg, Severity,
-    StateMsg, Topic,
+    ConfigMsg, EventKind, EventMsg, GpsMsg, GpsReceiverMsg, ImuMsg, Mode, RbfStatusMsg,
+    ReferenceMsg, Severity, StateMsg, Topic,
 };
+use shared::stats::{LatencyHistogram, LatencySummary};
 use shared::{GpsEpoch, SensorSample};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 #[derive(Debug, thiserror::Error)]
 pub enum RunError {
-    #[error(
-        "source {0:?}: expected sim:high-dynamic|sim:low-dynamic|sim:SCENARIO.toml[:SEED], \
-         csv:FILE or mcap:FILE[@VEHICLE]"
-    )]
-    BadSource(String),
-    #[error(transparent)]
-    Recording(#[from] shared::recording::RecordingError),
     #[error("{0}")]
-    McapSource(String),
+    Sources(String),
     #[error(transparent)]
-    Sim(#[from] crate::sim::SimError),
-    #[error(transparent)]
-    Csv(#[from] crate::csvio::CsvError),
+    Source(#[from] crate::source::SourceError),
     #[error(transparent)]
     Build(#[from] crate::BuildError),
     #[error("zenoh: {0}")]
@@ -54,133 +49,14 @@ pub fn unix_ns() -> u64 {
         .unwrap_or(0)
 }
 
-/// Loads `sim:NAME[:SEED]` (optionally at an IMU rate) or `csv:FILE`.
-pub fn load_source(spec: &str, imu_rate_hz: Option<f64>) -> Result<Recording, RunError> {
-    if let Some(rest) = spec.strip_prefix("sim:") {
-        let (name, seed) = match rest.split_once(':') {
-            Some((n, s)) => (
-                n,
-                s.parse::<u64>()
-                    .map_err(|_| RunError::BadSource(spec.into()))?,
-            ),
-            None => (rest, 1),
-        };
-        let mut sc = Scenario::by_name(name)?;
-        if let Some(r) = imu_rate_hz {
-            sc.imu_rate_hz = r;
-        }
-        let run = simulate(&sc, seed, |_| {})?;
-        return Ok(parse_csv(spec, &write_csv(&run.rows, false))?);
-    }
-    if let Some(path) = spec.strip_prefix("csv:") {
-        return Ok(read_csv(std::path::Path::new(path))?);
-    }
-    if let Some(rest) = spec.strip_prefix("mcap:") {
-        let (path, vehicle) = match rest.rsplit_once('@') {
-            Some((p, v)) if !v.contains('/') => (p, Some(v)),
-            _ => (rest, None),
-        };
-        return recording_from_mcap(std::path::Path::new(path), vehicle);
-    }
-    Err(RunError::BadSource(spec.into()))
-}
-
-/// The raw sensor samples of a recording (its `imu` and `gps` messages, with the `reference`
-/// when there is one), as the estimator saw them: re-estimation with other settings.
-pub fn recording_from_mcap(
-    path: &std::path::Path,
-    vehicle: Option<&str>,
-) -> Result<Recording, RunError> {
-    use crate::math::Quat;
-    use std::collections::HashMap;
-    let loaded = shared::recording::load(path)?;
-    let (vid, v) = loaded.vehicle(vehicle).map_err(RunError::McapSource)?;
-    let bad = |m: String| RunError::McapSource(format!("{}: vehicle {vid}: {m}", path.display()));
-    if v.imu.is_empty() {
-        return Err(bad("no imu messages: nothing to re-estimate from".into()));
-    }
-    if let Some(m) = v.imu.iter().find(|m| m.msg.decimation != 1) {
-        return Err(bad(format!(
-            "the imu channel holds every {}-th sample (published with --imu-decimation {}); \
-             re-estimation needs every sample",
-            m.msg.decimation, m.msg.decimation
-        )));
-    }
-    let mut imu: Vec<&ImuMsg> = v.imu.iter().map(|m| &m.msg).collect();
-    imu.sort_by_key(|m| m.stamp_ns);
-    imu.dedup_by_key(|m| m.stamp_ns);
-    let seq_gaps = imu.windows(2).filter(|w| w[1].seq != w[0].seq + 1).count();
-    if seq_gaps > 0 {
-        return Err(bad(format!(
-            "{seq_gaps} gaps in the imu sequence numbers (samples lost on the link); \
-             re-estimation needs every sample"
-        )));
-    }
-    let gps: HashMap<u64, &GpsMsg> = v.gps.iter().map(|m| (m.msg.stamp_ns, &m.msg)).collect();
-    let refs: HashMap<u64, [f64; 4]> = v
-        .references
-        .iter()
-        .map(|m| (m.msg.stamp_ns, m.msg.q_ned_from_body))
-        .collect();
-    let mut gps_state = None;
-    let mut rows = Vec::with_capacity(imu.len());
-    for m in imu {
-        let epoch = match gps.get(&m.stamp_ns) {
-            None => None,
-            Some(g) if g.valid => match (g.lat_deg, g.lon_deg, g.alt_m, g.vel_ned_m_s) {
-                (Some(lat_deg), Some(lon_deg), Some(alt_m), Some(vel_ned_m_s)) => {
-                    Some(GpsEpoch::Fix(shared::GpsFix {
-                        lat_deg,
-                        lon_deg,
-                        alt_m,
-                        vel_ned_m_s,
-                    }))
-                }
-                _ => {
-                    return Err(bad(format!(
-                        "gps message #{} claims a fix but lacks a position or velocity",
-                        g.seq
-                    )));
-                }
-            },
-            Some(_) => Some(GpsEpoch::NoFix),
-        };
-        if let Some(e) = &epoch {
-            gps_state = Some(matches!(e, GpsEpoch::Fix(_)));
-        }
-        let q = refs
-            .get(&m.stamp_ns)
-            .map(|a| Quat::from_quaternion(nalgebra::Quaternion::new(a[0], a[1], a[2], a[3])));
-        rows.push(Row {
-            sample: SensorSample {
-                imu: shared::ImuSample {
-                    stamp_ns: m.stamp_ns,
-                    gyr_body_rad_s: m.gyr_body_rad_s,
-                    acc_body_m_s2: m.acc_body_m_s2,
-                    mag_body_ut: m.mag_body_ut,
-                },
-                gps: epoch,
-            },
-            ref_q_ned_from_body: q,
-            movement: None,
-            gps_valid_state: gps_state,
-            ref_gyr_body_rad_s: None,
-        });
-    }
-    Ok(Recording {
-        path: path.display().to_string(),
-        has_gps_valid: !gps.is_empty(),
-        ref_frame: (!refs.is_empty()).then_some(crate::csvio::RefFrame::Ned),
-        has_movement: false,
-        t0_s: 0.0,
-        rows,
-    })
-}
-
 /// What `onboard run` does.
 #[derive(Debug, Clone)]
 pub struct RunOptions {
-    pub source: String,
+    pub sources: Vec<SourceSpec>,
+    /// IMU rate of a simulated source, Hz.
+    pub imu_rate_hz: Option<f64>,
+    /// Stop after this much onboard time, s.
+    pub max_seconds: Option<f64>,
     pub vehicle: String,
     pub estimator: String,
     pub cfg: EstimatorConfig,
@@ -195,6 +71,17 @@ pub struct RunOptions {
     pub queue: usize,
 }
 
+impl RunOptions {
+    /// The sources as one text (`mavlink:… + ubx:…`).
+    pub fn source_text(&self) -> String {
+        self.sources
+            .iter()
+            .map(|s| s.to_string())
+            .collect::<Vec<_>>()
+            .join(" + ")
+    }
+}
+
 /// Counts at the end of a run.
 #[derive(Debug, Clone, Default, serde::Serialize)]
 pub struct RunSummary {
@@ -202,12 +89,21 @@ pub struct RunSummary {
     pub published: std::collections::BTreeMap<String, u64>,
     pub dropped: u64,
     pub rejected: u64,
+    /// Per source: bytes, frames, discarded bytes, checksum failures, reopenings.
+    pub sources: Vec<SourceSummary>,
+    /// The onboard clock: gaps, rate, jumps, silences, GPS epochs carried, UTC.
+    pub acquisition: MergeSummary,
+    /// From a sample's bytes arriving to its state having been put on the network.
+    pub publish_latency: LatencySummary,
+    /// States republished as stale while the IMU was silent.
+    pub stale_states: u64,
 }
 
 /// One message on its way to the network.
 #[derive(Debug)]
 pub enum Outgoing {
-    State(Box<StateMsg>),
+    /// A state and the host monotonic time its sample's bytes arrived (0: a stale state).
+    State(Box<StateMsg>, u64),
     Imu(ImuMsg),
     Gps(GpsMsg),
     Reference(ReferenceMsg),
@@ -218,7 +114,7 @@ pub enum Outgoing {
 impl Outgoing {
     pub fn topic(&self) -> Topic {
         match self {
-            Outgoing::State(_) => Topic::State,
+            Outgoing::State(..) => Topic::State,
             Outgoing::Imu(_) => Topic::Imu,
             Outgoing::Gps(_) => Topic::Gps,
             Outgoing::Reference(_) => Topic::Reference,
@@ -228,7 +124,7 @@ impl Outgoing {
     }
     pub fn to_json(&self) -> Vec<u8> {
         let r = match self {
-            Outgoing::State(m) => serde_json::to_vec(m),
+            Outgoing::State(m, _) => serde_json::to_vec(m),
             Outgoing::Imu(m) => serde_json::to_vec(m),
             Outgoing::Gps(m) => serde_json::to_vec(m),
             Outgoing::Reference(m) => serde_json::to_vec(m),
@@ -309,6 +205,7 @@ pub fn state_msg(
         },
         dropped,
         rejected,
+        stale: false,
     }
 }
 
@@ -328,13 +225,32 @@ impl Seqs {
 /// The estimation stage: turns samples into messages.
 struct Stage {
     opts: RunOptions,
+    source_text: String,
     seqs: Seqs,
     last: Option<Estimate>,
+    /// `dropped` and `rejected` of the last state.
+    last_counts: (u64, u64),
     last_stats: crate::estimator::EstimatorStats,
     last_config_ns: Option<u64>,
+    utc_at_stamp0_unix_ns: Option<i64>,
+    last_stamp_ns: u64,
 }
 
 impl Stage {
+    fn new(opts: RunOptions) -> Self {
+        Self {
+            source_text: opts.source_text(),
+            opts,
+            seqs: Seqs::default(),
+            last: None,
+            last_counts: (0, 0),
+            last_stats: Default::default(),
+            last_config_ns: None,
+            utc_at_stamp0_unix_ns: None,
+            last_stamp_ns: 0,
+        }
+    }
+
     fn event(
         &mut self,
         out: &mut Vec<Outgoing>,
@@ -353,15 +269,54 @@ impl Stage {
     }
 
     fn config(&mut self, stamp_ns: u64) -> Outgoing {
+        self.last_config_ns = Some(stamp_ns);
         Outgoing::Config(Box::new(ConfigMsg {
             stamp_ns,
             seq: self.seqs.next(Topic::Config),
             vehicle: self.opts.vehicle.clone(),
             estimator: self.opts.estimator.clone(),
-            source: self.opts.source.clone(),
+            source: self.source_text.clone(),
             software_version: env!("CARGO_PKG_VERSION").into(),
             config_toml: self.opts.cfg.to_toml(),
+            utc_at_stamp0_unix_ns: self.utc_at_stamp0_unix_ns,
         }))
+    }
+
+    /// What came from acquisition that is not a sample.
+    fn acquired(&mut self, a: Acquired, out: &mut Vec<Outgoing>) -> bool {
+        match a {
+            Acquired::Event {
+                stamp_ns,
+                kind,
+                severity,
+                text,
+            } => {
+                self.event(out, stamp_ns, kind, severity, text);
+            }
+            Acquired::Utc {
+                utc_at_stamp0_unix_ns,
+                ..
+            } => {
+                self.utc_at_stamp0_unix_ns = Some(utc_at_stamp0_unix_ns);
+                // Tell a recorder at once.
+                let c = self.config(self.last_stamp_ns);
+                out.push(c);
+            }
+            Acquired::Stale { stamp_ns } => {
+                if let Some(e) = self.last {
+                    let seq = self.seqs.next(Topic::State);
+                    let (dropped, rejected) = self.last_counts;
+                    let mut m =
+                        state_msg(&e, seq, unix_ns(), &self.opts.estimator, dropped, rejected);
+                    m.stamp_ns = stamp_ns.max(e.stamp_ns);
+                    m.stale = true;
+                    out.push(Outgoing::State(Box::new(m), 0));
+                    return true;
+                }
+            }
+            Acquired::Row { .. } => {}
+        }
+        false
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -369,7 +324,9 @@ impl Stage {
         &mut self,
         index: u64,
         acquired_unix_ns: u64,
+        rx_mono_ns: u64,
         row: &Row,
+        receiver: Option<&GpsReceiverMsg>,
         result: Result<Estimate, crate::estimator::RejectReason>,
         stats: crate::estimator::EstimatorStats,
         dropped: u64,
@@ -377,13 +334,13 @@ impl Stage {
     ) {
         let s: &SensorSample = &row.sample;
         let stamp = s.imu.stamp_ns;
+        self.last_stamp_ns = stamp;
         if self
             .last_config_ns
             .is_none_or(|t| stamp.saturating_sub(t) >= 5_000_000_000)
         {
             let c = self.config(stamp);
             out.push(c);
-            self.last_config_ns = Some(stamp);
         }
         if index.is_multiple_of(self.opts.imu_decimation.max(1) as u64) {
             out.push(Outgoing::Imu(ImuMsg {
@@ -397,19 +354,12 @@ impl Stage {
             }));
         }
         if let Some(epoch) = &s.gps {
-            let (valid, fix) = match epoch {
-                GpsEpoch::Fix(f) => (true, Some(f)),
-                GpsEpoch::NoFix => (false, None),
-            };
-            out.push(Outgoing::Gps(GpsMsg {
-                stamp_ns: stamp,
-                seq: self.seqs.next(Topic::Gps),
-                valid,
-                lat_deg: fix.map(|f| f.lat_deg),
-                lon_deg: fix.map(|f| f.lon_deg),
-                alt_m: fix.map(|f| f.alt_m),
-                vel_ned_m_s: fix.map(|f| f.vel_ned_m_s),
-            }));
+            out.push(Outgoing::Gps(gps_msg(
+                stamp,
+                self.seqs.next(Topic::Gps),
+                epoch,
+                receiver,
+            )));
         }
         if let Some(q) = &row.ref_q_ned_from_body
             && index.is_multiple_of(self.opts.state_decimation.max(1) as u64)
@@ -484,15 +434,19 @@ impl Stage {
                 }
                 if index.is_multiple_of(self.opts.state_decimation.max(1) as u64) {
                     let seq = self.seqs.next(Topic::State);
-                    out.push(Outgoing::State(Box::new(state_msg(
-                        &e,
-                        seq,
-                        acquired_unix_ns,
-                        &self.opts.estimator,
-                        dropped,
-                        stats.rejected(),
-                    ))));
+                    out.push(Outgoing::State(
+                        Box::new(state_msg(
+                            &e,
+                            seq,
+                            acquired_unix_ns,
+                            &self.opts.estimator,
+                            dropped,
+                            stats.rejected(),
+                        )),
+                        rx_mono_ns,
+                    ));
                 }
+                self.last_counts = (dropped, stats.rejected());
                 self.last = Some(e);
             }
         }
@@ -500,12 +454,112 @@ impl Stage {
     }
 }
 
-/// Runs the onboard pipeline on `session` until the source ends or `stop` is set.
+/// The `gps` message of an epoch.
+pub fn gps_msg(
+    stamp_ns: u64,
+    seq: u64,
+    epoch: &GpsEpoch,
+    receiver: Option<&GpsReceiverMsg>,
+) -> GpsMsg {
+    let (valid, fix) = match epoch {
+        GpsEpoch::Fix(f) => (true, Some(f)),
+        GpsEpoch::NoFix => (false, None),
+    };
+    GpsMsg {
+        stamp_ns,
+        seq,
+        valid,
+        lat_deg: fix.map(|f| f.lat_deg),
+        lon_deg: fix.map(|f| f.lon_deg),
+        alt_m: fix.map(|f| f.alt_m),
+        vel_ned_m_s: fix.map(|f| f.vel_ned_m_s),
+        receiver: receiver.cloned(),
+    }
+}
+
+/// The sources of a run, started: deliveries flow into `tx`.
+pub struct Acquisition {
+    pub running: Vec<crate::source::Running>,
+    pub merger: std::thread::JoinHandle<MergeSummary>,
+}
+
+/// Starts the sources and the acquisition thread; `Acquired` items come out of the returned
+/// receiver until the sources end, `max_seconds` is reached, or `stop`.
+pub fn start_acquisition(
+    sources: &[SourceSpec],
+    imu_rate_hz: Option<f64>,
+    speed: Option<f64>,
+    max_seconds: Option<f64>,
+    stop: &Arc<AtomicBool>,
+) -> Result<(Acquisition, std::sync::mpsc::Receiver<Acquired>), RunError> {
+    let (imu_source, gps_source) =
+        crate::source::spec::roles(sources).map_err(RunError::Sources)?;
+    let (tx, rx) = std::sync::mpsc::sync_channel(4096);
+    let mut running = Vec::new();
+    for (i, spec) in sources.iter().enumerate() {
+        let ctx = SourceContext {
+            index: i,
+            tx: tx.clone(),
+            stop: stop.clone(),
+            counters: Arc::new(SourceCounters::default()),
+            speed,
+        };
+        running.push(crate::source::start(
+            spec,
+            ctx,
+            imu_rate_hz,
+            i == imu_source,
+            Some(i) == gps_source,
+        )?);
+    }
+    drop(tx);
+    let merger = Merger::new(MergeOptions {
+        names: sources.iter().map(|s| s.to_string()).collect(),
+        imu_source,
+        gps_source,
+        replay: sources.iter().any(SourceSpec::is_replay),
+        max_stamp_ns: max_seconds.map(shared::s_to_stamp),
+    });
+    let (acq_tx, acq_rx) = std::sync::mpsc::sync_channel::<Acquired>(4096);
+    let merge_stop = stop.clone();
+    let merger = std::thread::Builder::new()
+        .name("acquisition".into())
+        .spawn(move || crate::source::merge::run(merger, rx, acq_tx, merge_stop))
+        .map_err(|e| RunError::Thread(e.to_string()))?;
+    Ok((Acquisition { running, merger }, acq_rx))
+}
+
+impl Acquisition {
+    /// Stops the sources, waits for them (a device blocked in a read gets up to a second),
+    /// undoes what they changed on their devices; returns the counts.
+    pub fn finish(self, stop: &AtomicBool) -> (MergeSummary, Vec<SourceSummary>) {
+        stop.store(true, Ordering::Relaxed);
+        let merge = self.merger.join().unwrap_or_default();
+        let mut summaries = Vec::new();
+        for mut r in self.running {
+            if let Some(t) = r.thread.take() {
+                let deadline = std::time::Instant::now() + Duration::from_secs(1);
+                while !t.is_finished() && std::time::Instant::now() < deadline {
+                    std::thread::sleep(Duration::from_millis(10));
+                }
+                if t.is_finished() {
+                    let _ = t.join();
+                }
+            }
+            if let Some(f) = r.on_end.take() {
+                f();
+            }
+            summaries.push(r.counters.summary(&r.name));
+        }
+        (merge, summaries)
+    }
+}
+
+/// Runs the onboard pipeline on `session` until the sources end, `max_seconds`, or `stop`.
 pub async fn run_onboard(
     session: &zenoh::Session,
     prefix: &str,
     opts: RunOptions,
-    rec: Arc<Recording>,
     stop: Arc<AtomicBool>,
 ) -> Result<RunSummary, RunError> {
     let keys = VehicleKeys::new(prefix, &opts.vehicle);
@@ -525,86 +579,75 @@ pub async fn run_onboard(
             .map_err(zerr)?;
         publishers.push(p);
     }
-    let (tx_samples, rx_samples) = std::sync::mpsc::sync_channel::<(u64, usize)>(4096);
+    let mut estimator = crate::build_estimator(&opts.estimator, &opts.cfg, opts.calibrator)?;
+    let (acquisition, rx_acquired) = start_acquisition(
+        &opts.sources,
+        opts.imu_rate_hz,
+        opts.speed,
+        opts.max_seconds,
+        &stop,
+    )?;
     let (tx_out, mut rx_out) = tokio::sync::mpsc::channel::<Outgoing>(opts.queue.max(16));
     let dropped = Arc::new(AtomicU64::new(0));
 
-    // Acquisition.
-    let acq_rec = rec.clone();
-    let acq_stop = stop.clone();
-    let speed = opts.speed;
-    let acquisition = std::thread::Builder::new()
-        .name("acquisition".into())
-        .spawn(move || {
-            let start = Instant::now();
-            for (i, row) in acq_rec.rows.iter().enumerate() {
-                if acq_stop.load(Ordering::Relaxed) {
-                    break;
-                }
-                if let Some(speed) = speed {
-                    let due =
-                        Duration::from_secs_f64(row.sample.imu.stamp_ns as f64 * 1e-9 / speed);
-                    let now = start.elapsed();
-                    if due > now {
-                        std::thread::sleep(due - now);
-                    }
-                }
-                if tx_samples.send((unix_ns(), i)).is_err() {
-                    break;
-                }
-            }
-        })
-        .map_err(|e| RunError::Thread(e.to_string()))?;
-
     // Estimation.
-    let mut estimator = crate::build_estimator(&opts.estimator, &opts.cfg, opts.calibrator)?;
-    let est_rec = rec.clone();
     let est_dropped = dropped.clone();
     let est_opts = opts.clone();
     let estimation = std::thread::Builder::new()
         .name("estimator".into())
         .spawn(move || {
-            let mut stage = Stage {
-                opts: est_opts,
-                seqs: Seqs::default(),
-                last: None,
-                last_stats: Default::default(),
-                last_config_ns: None,
-            };
+            let mut stage = Stage::new(est_opts);
             let mut out = Vec::with_capacity(16);
             let mut samples = 0u64;
             let mut rejected = 0u64;
+            let mut stale = 0u64;
             let mut published: std::collections::BTreeMap<String, u64> = Default::default();
-            while let Ok((acquired_ns, i)) = rx_samples.recv() {
-                let row = &est_rec.rows[i];
-                let result = estimator.step(&row.sample).copied();
-                let stats = estimator.stats();
-                rejected = stats.rejected();
-                samples += 1;
-                stage.messages(
-                    i as u64,
-                    acquired_ns,
-                    row,
-                    result,
-                    stats,
-                    est_dropped.load(Ordering::Relaxed),
-                    &mut out,
-                );
-                for m in out.drain(..) {
-                    let topic = m.topic().name();
-                    match tx_out.try_send(m) {
-                        Ok(()) => *published.entry(topic.to_string()).or_insert(0) += 1,
-                        Err(_) => {
-                            est_dropped.fetch_add(1, Ordering::Relaxed);
+            let send =
+                |out: &mut Vec<Outgoing>,
+                 published: &mut std::collections::BTreeMap<String, u64>| {
+                    for m in out.drain(..) {
+                        let topic = m.topic().name();
+                        match tx_out.try_send(m) {
+                            Ok(()) => *published.entry(topic.to_string()).or_insert(0) += 1,
+                            Err(_) => {
+                                est_dropped.fetch_add(1, Ordering::Relaxed);
+                            }
+                        }
+                    }
+                };
+            while let Ok(a) = rx_acquired.recv() {
+                match a {
+                    Acquired::Row {
+                        row,
+                        receiver,
+                        rx_mono_ns,
+                        rx_unix_ns,
+                    } => {
+                        let result = estimator.step(&row.sample).copied();
+                        let stats = estimator.stats();
+                        rejected = stats.rejected();
+                        stage.messages(
+                            samples,
+                            rx_unix_ns,
+                            rx_mono_ns,
+                            &row,
+                            receiver.as_deref(),
+                            result,
+                            stats,
+                            est_dropped.load(Ordering::Relaxed),
+                            &mut out,
+                        );
+                        samples += 1;
+                    }
+                    other => {
+                        if stage.acquired(other, &mut out) {
+                            stale += 1;
                         }
                     }
                 }
+                send(&mut out, &mut published);
             }
-            let stamp = est_rec
-                .rows
-                .last()
-                .map(|r| r.sample.imu.stamp_ns)
-                .unwrap_or(0);
+            let stamp = stage.last_stamp_ns;
             stage.event(
                 &mut out,
                 stamp,
@@ -618,25 +661,33 @@ pub async fn run_onboard(
                     *published.entry(topic.to_string()).or_insert(0) += 1;
                 }
             }
-            (samples, rejected, published)
+            (samples, rejected, published, stale)
         })
         .map_err(|e| RunError::Thread(e.to_string()))?;
 
     // Publishing.
+    let mut latency = LatencyHistogram::default();
     while let Some(m) = rx_out.recv().await {
         let i = Topic::ALL.iter().position(|t| *t == m.topic()).unwrap_or(0);
         publishers[i].put(m.to_json()).await.map_err(zerr)?;
+        if let Outgoing::State(_, rx) = &m
+            && *rx > 0
+        {
+            latency.add(crate::source::mono_ns().saturating_sub(*rx));
+        }
     }
-    let (samples, rejected, published) = estimation
+    let (samples, rejected, published, stale_states) = estimation
         .join()
         .map_err(|_| RunError::Thread("estimator panicked".into()))?;
-    acquisition
-        .join()
-        .map_err(|_| RunError::Thread("acquisition panicked".into()))?;
+    let (acquisition, sources) = acquisition.finish(&stop);
     Ok(RunSummary {
         samples,
         published,
         dropped: dropped.load(Ordering::Relaxed),
         rejected,
+        sources,
+        acquisition,
+        publish_latency: latency.summary(),
+        stale_states,
     })
 }

@@ -74,3 +74,107 @@ fn a_bad_row_is_a_clear_error_naming_file_line_and_column() {
         "{err}"
     );
 }
+
+/// What `onboard run` says about sources it cannot use, before it touches the network.
+#[test]
+fn bad_sources_are_clear_errors_that_list_the_forms() {
+    for (args, says) in [
+        (
+            vec!["--source", "mavlink:udp:0.0.0.0:14550"],
+            "unknown MAVLink transport \"udp\"",
+        ),
+        (
+            vec!["--source", "ubx:/dev/ttyUSB0"],
+            "expected ubx:PATH:BAUD",
+        ),
+        (
+            vec!["--source", "ubx:/dev/ttyUSB0:115200"],
+            "no source gives IMU samples",
+        ),
+        (
+            vec![
+                "--source",
+                "sim:high-dynamic",
+                "--source",
+                "nmea:/dev/ttyUSB1:9600",
+            ],
+            "cannot be combined",
+        ),
+        (
+            vec!["--source", "sim:high-dynamic", "--speed", "0"],
+            "\"0\" is not a positive number",
+        ),
+        (
+            vec!["--source", "sim:high-dynamic", "--max-seconds", "nan"],
+            "is not a positive number of seconds",
+        ),
+    ] {
+        let out = onboard()
+            .arg("run")
+            .args(&args)
+            .args(["--vehicle", "v"])
+            .output()
+            .expect("run");
+        assert!(!out.status.success(), "{args:?}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(says), "{args:?}: {err}");
+    }
+    let out = onboard()
+        .args(["run", "--source", "iio", "--vehicle", "v"])
+        .output()
+        .expect("run");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("mavlink:udpin:HOST:PORT") && err.contains("iio:SYSFS_DIR"),
+        "the forms are listed: {err}"
+    );
+}
+
+/// `capture` of a replayed source writes the sensor CSV format that `eval` reads back.
+#[test]
+fn capture_of_a_simulated_run_reads_back_as_the_same_samples() {
+    let csv = tmp("capture.csv");
+    let _ = std::fs::remove_file(&csv);
+    let out = onboard()
+        .args([
+            "capture",
+            "--source",
+            "sim:high-dynamic:4",
+            "--seconds",
+            "3",
+            "--json",
+            "--out",
+        ])
+        .arg(&csv)
+        .output()
+        .expect("capture");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("summary");
+    assert_eq!(v["progress"]["imu_samples"], 301, "{v}");
+    assert_eq!(v["progress"]["gps_epochs"], 31, "{v}");
+    let rec = onboard::csvio::read_csv(&csv).expect("read back");
+    let sim = onboard::source::collect_rows(
+        &onboard::source::spec::parse("sim:high-dynamic:4").unwrap(),
+        None,
+    )
+    .unwrap();
+    assert_eq!(rec.rows.len(), 301);
+    for (a, b) in rec.rows.iter().zip(&sim.rows) {
+        assert_eq!(
+            a.sample, b.sample,
+            "capture writes the samples as they came"
+        );
+    }
+    // A second capture to the same file is refused without --force.
+    let again = onboard()
+        .args(["capture", "--source", "sim:high-dynamic:4", "--out"])
+        .arg(&csv)
+        .output()
+        .expect("capture");
+    assert!(!again.status.success());
+    assert!(String::from_utf8_lossy(&again.stderr).contains("give --force"));
+}

@@ -5,10 +5,13 @@
 //! is a sample time in integer nanoseconds since the start of the run.
 
 pub mod keys;
+pub mod mcap_out;
 pub mod messages;
 pub mod net;
 pub mod recording;
 pub mod sample;
+pub mod stats;
+pub mod time;
 
 pub use sample::{GpsEpoch, GpsFix, ImuSample, SensorSample};
 

@@ -76,6 +76,10 @@ pub struct StateMsg {
     pub dropped: u64,
     /// Samples the estimator rejected, since start.
     pub rejected: u64,
+    /// The IMU has gone silent: this is the last estimate, republished (at `stamp_ns`, the
+    /// onboard clock now) so that a viewer sees the attitude is no longer being updated.
+    #[serde(default)]
+    pub stale: bool,
 }
 
 /// `<prefix>/<vehicle>/imu`: a raw sensor sample as acquired, before calibration (every
@@ -103,6 +107,33 @@ pub struct GpsMsg {
     pub lon_deg: Option<f64>,
     pub alt_m: Option<f64>,
     pub vel_ned_m_s: Option<[f64; 3]>,
+    /// What the receiver reported, as far as its protocol says (absent for replayed data).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub receiver: Option<GpsReceiverMsg>,
+}
+
+/// Receiver-reported quality of one GPS epoch.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct GpsReceiverMsg {
+    /// The receiver's fix type in words (`no-fix`, `2d`, `3d`, `gnss+dr`, `dgps`, `rtk-float`,
+    /// `rtk-fixed`, `time-only`, `dead-reckoning`).
+    pub fix: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub satellites: Option<u32>,
+    /// Horizontal and vertical position accuracy (1σ as the receiver states it), m.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub h_acc_m: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub v_acc_m: Option<f64>,
+    /// Speed accuracy, m/s.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub s_acc_m_s: Option<f64>,
+    /// The vertical velocity was derived from the altitude rate (the protocol has none).
+    #[serde(default)]
+    pub vel_d_from_altitude: bool,
+    /// UTC of the navigation epoch, ns since the UNIX epoch, when the receiver knows it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub utc_unix_ns: Option<u64>,
 }
 
 /// `<prefix>/<vehicle>/reference`: the true attitude, when the source has one.
@@ -127,6 +158,27 @@ pub enum EventKind {
     RbfTrained,
     Started,
     Finished,
+    /// The IMU source stopped delivering samples (device silent or gone): states go stale.
+    ImuLost,
+    ImuRegained,
+    /// The GPS source stopped delivering epochs (the estimator then sees an outage).
+    GpsReceiverLost,
+    GpsReceiverRegained,
+    /// A device could not be read (unplugged, closed); the source keeps trying to reopen it.
+    DeviceClosed,
+    DeviceOpened,
+    /// Samples missing in the sensor's own time (lost on the wire or by the device).
+    SampleGap,
+    /// The sensor's sample rate changed.
+    RateChange,
+    /// The sensor's clock jumped (went back, or forward by far more than a gap).
+    ClockJump,
+    /// Bytes discarded, checksum failures, undecodable frames (counts).
+    StreamErrors,
+    /// UTC is known from GPS time.
+    UtcKnown,
+    /// A source's own message (receiver configured, IMU selected, …).
+    Source,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
@@ -182,6 +234,10 @@ pub struct ConfigMsg {
     pub source: String,
     pub software_version: String,
     pub config_toml: String,
+    /// UTC at `stamp_ns = 0` (ns since the UNIX epoch), once GPS time is known:
+    /// `utc = utc_at_stamp0_unix_ns + stamp_ns`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub utc_at_stamp0_unix_ns: Option<i64>,
 }
 
 /// The topics under a vehicle and their message types.
@@ -296,6 +352,7 @@ mod tests {
             rbf,
             dropped: 0,
             rejected: 2,
+            stale: false,
         });
         round_trip(&ImuMsg {
             stamp_ns: 2,
@@ -314,6 +371,7 @@ mod tests {
             lon_deg: None,
             alt_m: None,
             vel_ned_m_s: None,
+            receiver: None,
         });
         round_trip(&GpsMsg {
             stamp_ns: 4,
@@ -323,6 +381,15 @@ mod tests {
             lon_deg: Some(123.4),
             alt_m: Some(50.0),
             vel_ned_m_s: Some([10.0, 1.0, 0.0]),
+            receiver: Some(GpsReceiverMsg {
+                fix: "3d".into(),
+                satellites: Some(12),
+                h_acc_m: Some(1.5),
+                v_acc_m: None,
+                s_acc_m_s: Some(0.05),
+                vel_d_from_altitude: false,
+                utc_unix_ns: Some(1_797_000_000_000_000_000),
+            }),
         });
         round_trip(&ReferenceMsg {
             stamp_ns: 5,
@@ -357,6 +424,7 @@ mod tests {
             source: "sim:high-dynamic".into(),
             software_version: "0.1.0".into(),
             config_toml: "[ukf]\n".into(),
+            utc_at_stamp0_unix_ns: Some(1_797_000_000_000_000_000),
         });
     }
 

@@ -77,15 +77,83 @@ pub fn read_file(path: &Path) -> Result<Vec<u8>, RecordingError> {
     })
 }
 
-/// Walks every record of the file in order, calling `on_message` for each message; metadata
-/// and the file's state end up in the returned facts. Stops at the first damaged record and
-/// says where in [`FileFacts::damage`].
+/// Walks every record of the file in order, calling `on_message` for each message (which
+/// returns false to stop early); metadata and the file's state end up in the returned facts.
+/// Stops at the first damaged record and says where in [`FileFacts::damage`]. Reads the file
+/// as a stream: one chunk in memory at a time, whatever the file's size.
 pub fn scan(
     path: &Path,
-    mut on_message: impl FnMut(&RawMessage<'_>),
+    mut on_message: impl FnMut(&RawMessage<'_>) -> bool,
 ) -> Result<FileFacts, RecordingError> {
-    let buf = read_file(path)?;
-    scan_bytes(&path.display().to_string(), &buf, &mut on_message)
+    use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
+    use std::io::Read as _;
+    let name = path.display().to_string();
+    let io_err = |source| RecordingError::Io {
+        path: name.clone(),
+        source,
+    };
+    let mut file = std::fs::File::open(path).map_err(io_err)?;
+    let bytes = file.metadata().map_err(io_err)?.len();
+    let mut magic = [0u8; 8];
+    let got = read_up_to(&mut file, &mut magic).map_err(io_err)?;
+    if got < 8 || magic != mcap::MAGIC {
+        return Err(RecordingError::NotMcap {
+            path: name,
+            message: "the file does not start with the MCAP magic".into(),
+        });
+    }
+    let mut scanner = Scanner::new(&name, bytes);
+    let go_on = std::cell::Cell::new(true);
+    let mut on_message = |m: &RawMessage<'_>| {
+        if go_on.get() {
+            go_on.set(on_message(m));
+        }
+    };
+    // Every chunk is checked whole before its messages are given out: a chunk cut off by a
+    // killed recorder yields nothing (as the independent readers do).
+    let mut reader = LinearReader::new_with_options(
+        LinearReaderOptions::default()
+            .with_skip_start_magic(true)
+            .with_prevalidate_chunk_crcs(true),
+    );
+    while let Some(event) = reader.next_event() {
+        match event {
+            Ok(LinearReadEvent::ReadRequest(need)) => {
+                let n = file.read(reader.insert(need)).map_err(io_err)?;
+                reader.notify_read(n);
+            }
+            Ok(LinearReadEvent::Record { opcode, data }) => {
+                match mcap::parse_record(opcode, data) {
+                    Ok(record) => {
+                        if !scanner.record(record, &mut on_message) || !go_on.get() {
+                            break;
+                        }
+                    }
+                    Err(e) => {
+                        scanner.damaged(e);
+                        break;
+                    }
+                }
+            }
+            Err(e) => {
+                scanner.damaged(e);
+                break;
+            }
+        }
+    }
+    Ok(scanner.finish())
+}
+
+fn read_up_to(file: &mut std::fs::File, buf: &mut [u8]) -> std::io::Result<usize> {
+    use std::io::Read as _;
+    let mut got = 0;
+    while got < buf.len() {
+        match file.read(&mut buf[got..])? {
+            0 => break,
+            n => got += n,
+        }
+    }
+    Ok(got)
 }
 
 /// [`scan`] over bytes already in memory.
@@ -94,74 +162,112 @@ pub fn scan_bytes(
     buf: &[u8],
     on_message: &mut dyn FnMut(&RawMessage<'_>),
 ) -> Result<FileFacts, RecordingError> {
-    use mcap::records::Record;
     if buf.len() < 8 || &buf[..8] != mcap::MAGIC {
         return Err(RecordingError::NotMcap {
             path: path.into(),
             message: "the file does not start with the MCAP magic".into(),
         });
     }
-    let mut facts = FileFacts {
-        path: path.into(),
-        bytes: buf.len() as u64,
-        ..Default::default()
-    };
     let reader = mcap::read::ChunkFlattener::new(buf).map_err(|e| RecordingError::NotMcap {
         path: path.into(),
         message: e.to_string(),
     })?;
-    // channel id → (key, encoding, schema id); schema id → name.
-    let mut channels: HashMap<u16, (String, String, u16)> = HashMap::new();
-    let mut schemas: HashMap<u16, String> = HashMap::new();
-    let mut footer = false;
+    let mut scanner = Scanner::new(path, buf.len() as u64);
     for record in reader {
-        let record = match record {
-            Ok(r) => r,
+        match record {
+            Ok(r) => {
+                if !scanner.record(r, on_message) {
+                    break;
+                }
+            }
             Err(e) => {
-                facts.damage = Some(format!(
-                    "reading stopped after {} messages: {e}",
-                    facts.messages
-                ));
+                scanner.damaged(e);
                 break;
             }
-        };
+        }
+    }
+    Ok(scanner.finish())
+}
+
+/// The state of a walk over records: channels and schemas seen, the file's facts.
+struct Scanner {
+    facts: FileFacts,
+    /// channel id → (key, encoding, schema id); schema id → name.
+    channels: HashMap<u16, (String, String, u16)>,
+    schemas: HashMap<u16, String>,
+    footer: bool,
+}
+
+impl Scanner {
+    fn new(path: &str, bytes: u64) -> Self {
+        Self {
+            facts: FileFacts {
+                path: path.into(),
+                bytes,
+                ..Default::default()
+            },
+            channels: HashMap::new(),
+            schemas: HashMap::new(),
+            footer: false,
+        }
+    }
+
+    fn damaged(&mut self, e: mcap::McapError) {
+        self.facts.damage = Some(format!(
+            "reading stopped after {} messages: {e}",
+            self.facts.messages
+        ));
+    }
+
+    /// One record; false when reading must stop (the damage is recorded).
+    fn record(
+        &mut self,
+        record: mcap::records::Record<'_>,
+        on_message: &mut dyn FnMut(&RawMessage<'_>),
+    ) -> bool {
+        use mcap::records::Record;
         match record {
-            Record::Header(h) => facts.library = h.library,
+            Record::Header(h) => self.facts.library = h.library,
             Record::Schema { header, .. } => {
-                schemas.insert(header.id, header.name);
+                self.schemas.insert(header.id, header.name);
             }
             Record::Channel(c) => {
-                channels.insert(c.id, (c.topic, c.message_encoding, c.schema_id));
+                self.channels
+                    .insert(c.id, (c.topic, c.message_encoding, c.schema_id));
             }
             Record::Message { header, data } => {
-                let Some((key, encoding, schema)) = channels.get(&header.channel_id) else {
-                    facts.damage = Some(format!(
+                let Some((key, encoding, schema)) = self.channels.get(&header.channel_id) else {
+                    self.facts.damage = Some(format!(
                         "message {} names channel {} that was never defined",
-                        facts.messages, header.channel_id
+                        self.facts.messages, header.channel_id
                     ));
-                    break;
+                    return false;
                 };
-                facts.messages += 1;
+                self.facts.messages += 1;
                 on_message(&RawMessage {
                     key,
                     encoding,
-                    schema_name: schemas.get(schema).map_or("", String::as_str),
+                    schema_name: self.schemas.get(schema).map_or("", String::as_str),
                     sequence: header.sequence,
                     log_time_ns: header.log_time,
                     publish_time_ns: header.publish_time,
                     data: &data,
                 });
             }
-            Record::Metadata(m) => facts.metadata.push((m.name, m.metadata)),
-            Record::Footer(_) => footer = true,
+            Record::Metadata(m) => self.facts.metadata.push((m.name, m.metadata)),
+            Record::Footer(_) => self.footer = true,
             _ => {}
         }
+        true
     }
-    facts.closed_cleanly = footer && facts.damage.is_none();
-    if !footer && facts.damage.is_none() {
-        facts.damage = Some("the file ends without a footer".into());
+
+    fn finish(mut self) -> FileFacts {
+        self.facts.closed_cleanly = self.footer && self.facts.damage.is_none();
+        if !self.footer && self.facts.damage.is_none() {
+            self.facts.damage = Some("the file ends without a footer".into());
+        }
+        self.facts
     }
-    Ok(facts)
 }
 
 /// A decoded message with its receive time.

@@ -1,7 +1,7 @@
 //! The MCAP side of the recorder: one channel per key, a JSON Schema per message type, zstd
 //! chunks closed at least every second so a killed recorder loses at most the last second.
 
-use shared::messages::Topic;
+use crate::messages::Topic;
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
 use std::io::BufWriter;
@@ -34,7 +34,9 @@ pub struct McapOut {
 }
 
 impl McapOut {
-    pub fn create(path: &Path) -> Result<Self, McapOutError> {
+    /// Creates `path` (and its directory); `library` names the writer in the file header
+    /// (`spinatt-ground 0.1.0`).
+    pub fn create(path: &Path, library: &str) -> Result<Self, McapOutError> {
         if let Some(dir) = path.parent()
             && !dir.as_os_str().is_empty()
         {
@@ -54,7 +56,7 @@ impl McapOut {
             // holds a chunk with a placeholder header, so a killed recorder leaves only
             // complete chunks (at most the last second is lost).
             .disable_seeking(true)
-            .library(format!("spinatt-ground {}", env!("CARGO_PKG_VERSION")))
+            .library(library)
             .create(BufWriter::new(file))
             .map_err(|source| McapOutError::Write {
                 path: path.display().to_string(),
