@@ -28,7 +28,7 @@ fn main() {
     }
     let step_us = t0.elapsed().as_secs_f64() * 1e6 / n as f64;
     let e = last.unwrap();
-    let msg = state_msg(&e, 1, 0, "aukf-rbf", 0, 0);
+    let msg = state_msg(&e, 7, 1, 0, "aukf-rbf", 0, 0);
     let reps = 20_000;
     let t0 = Instant::now();
     let mut bytes = 0;
@@ -57,13 +57,14 @@ fn main() {
         let g = zenoh::open(ZenohArgs::listening_on(&endpoint).to_config().unwrap()).await.unwrap();
         let o = zenoh::open(ZenohArgs::connecting_to(&endpoint).to_config().unwrap()).await.unwrap();
         let dir = std::env::temp_dir().join(format!("spinatt-bench-{}", std::process::id()));
-        let opts = RecordOptions { prefix: "spinatt".into(), vehicle: Some("bench".into()), mcap: dir.join("bench.mcap"), rrd: None, viewer: ViewerTarget::None, status: false };
+        let opts = RecordOptions { prefix: "spinatt".into(), vehicle: Some("bench".into()), mcap: dir.join("bench.mcap"), rrd: None, viewer: ViewerTarget::None, status: false, force: true };
         let recorder = Recorder::new(&opts).unwrap();
         let (tx, rx) = tokio::sync::oneshot::channel::<()>();
         let o2 = opts.clone();
         let task = tokio::spawn(async move { record(&g, &o2, recorder, async move { let _ = rx.await; }).await });
         tokio::time::sleep(std::time::Duration::from_millis(500)).await;
         let run = RunOptions {
+            run_id: shared::keys::new_run_id(onboard::telemetry::unix_ns()),
             sources: vec![onboard::source::spec::parse("sim:high-dynamic:2").unwrap()],
             imu_rate_hz: Some(2000.0),
             max_seconds: Some(10.0),

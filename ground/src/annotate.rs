@@ -6,6 +6,12 @@
 //! checked (closed cleanly, every message there, the intended windows and nothing else), synced
 //! to disk, and only then renamed over the original. An interrupted edit (Ctrl-C, `kill -9`, a
 //! full disk) leaves the original untouched.
+//!
+//! A file being recorded (its writer holds its lock) is refused. A damaged file (cut off by a
+//! killed recorder, or with an unreadable chunk) is refused unless `--repair`: then every
+//! readable chunk is kept (those after a damaged one too), the damage is written into the new
+//! file's metadata (`repair`) so that every tool goes on reporting it, and the original is kept
+//! beside it as `FILE.bak`.
 
 use crate::review::{TimeArg, TimeBase, WindowInfo, windows};
 use shared::mcap_out::{McapOut, McapOutError};
@@ -26,6 +32,16 @@ pub enum AnnotateError {
     Input(String),
     #[error("{path}: {message}")]
     Io { path: String, message: String },
+    #[error(
+        "{path} is being recorded (its writer holds the file's lock): annotate it once the \
+         recording has ended, or mark windows live with the recorder"
+    )]
+    Locked { path: String },
+    #[error(
+        "{path} is damaged ({damage}); annotate would rewrite it: give --repair to rewrite it \
+         keeping every readable chunk (the original is kept as {path}.bak)"
+    )]
+    Damaged { path: String, damage: String },
     #[error(
         "checking the rewritten file {tmp} failed ({message}); the original {path} is unchanged"
     )]
@@ -75,6 +91,10 @@ pub enum Edit {
 pub struct EditResult {
     pub added: Vec<u64>,
     pub removed: Vec<u64>,
+    /// The damage of a repaired file (kept in the new file's `repair` metadata).
+    pub repaired: Option<String>,
+    /// Where the damaged original went (`FILE.bak`).
+    pub backup: Option<String>,
     pub windows: BTreeMap<String, Vec<WindowInfo>>,
     pub messages: u64,
 }
@@ -172,6 +192,7 @@ fn plan(l: &Loaded, edit: &Edit) -> Result<Plan, String> {
                 msg: AnnotationMsg {
                     stamp_ns: end_ns,
                     seq: 0,
+                    run_id: l.vehicles.get(vid).map_or(0, |v| v.run_id()),
                     id: next_id,
                     start_ns,
                     end_ns,
@@ -229,6 +250,7 @@ fn plan(l: &Loaded, edit: &Edit) -> Result<Plan, String> {
                         msg: AnnotationMsg {
                             stamp_ns: w.end_ns,
                             seq: 0,
+                            run_id: v.run_id(),
                             id: next_id,
                             start_ns: w.start_ns,
                             end_ns: w.end_ns,
@@ -300,10 +322,46 @@ fn remove_stale_temps(path: &Path) {
     }
 }
 
-/// Applies `edit` to the recording at `path` (see the module docs for the safety rules).
-pub fn apply(path: &Path, edit: &Edit) -> Result<EditResult, AnnotateError> {
+/// `FILE.bak` (or `FILE.bak.2`, … when that exists).
+fn backup_name(path: &Path) -> PathBuf {
+    let base = format!("{}.bak", path.display());
+    let mut p = PathBuf::from(&base);
+    let mut n = 2;
+    while p.exists() {
+        p = PathBuf::from(format!("{base}.{n}"));
+        n += 1;
+    }
+    p
+}
+
+/// Applies `edit` to the recording at `path` (see the module docs for the safety rules);
+/// `repair` allows rewriting a damaged file.
+pub fn apply(path: &Path, edit: &Edit, repair: bool) -> Result<EditResult, AnnotateError> {
+    let io_at = |p: &Path| {
+        let p = p.display().to_string();
+        move |e: std::io::Error| AnnotateError::Io {
+            path: p.clone(),
+            message: e.to_string(),
+        }
+    };
+    // Held until the new file has replaced this one: a recorder holding it means the file is
+    // still being written.
+    let lock = std::fs::File::open(path).map_err(io_at(path))?;
+    if lock.try_lock().is_err() {
+        return Err(AnnotateError::Locked {
+            path: path.display().to_string(),
+        });
+    }
     let bytes = read_file(path)?;
     let l = load_bytes(&path.display().to_string(), &bytes)?;
+    if let Some(damage) = &l.facts.damage
+        && !repair
+    {
+        return Err(AnnotateError::Damaged {
+            path: path.display().to_string(),
+            damage: damage.clone(),
+        });
+    }
     if l.foreign_messages > 0 {
         return Err(AnnotateError::Input(format!(
             "{}: {} messages are on channels this tool does not know; annotate would not copy \
@@ -366,17 +424,25 @@ pub fn apply(path: &Path, edit: &Edit) -> Result<EditResult, AnnotateError> {
         let _ = std::fs::remove_file(&tmp);
         return Err(verify(m));
     }
-    let io = |e: std::io::Error| AnnotateError::Io {
-        path: tmp.display().to_string(),
-        message: e.to_string(),
-    };
     std::fs::File::open(&tmp)
         .and_then(|f| f.sync_all())
-        .map_err(io)?;
+        .map_err(io_at(&tmp))?;
+    let kept = if l.facts.damage.is_some() {
+        // A repair: the damaged original stays beside the new file.
+        let bak = backup_name(path);
+        std::fs::rename(path, &bak).map_err(|e| AnnotateError::Io {
+            path: path.display().to_string(),
+            message: format!("keeping it as {}: {e}", bak.display()),
+        })?;
+        Some(bak)
+    } else {
+        None
+    };
     std::fs::rename(&tmp, path).map_err(|e| AnnotateError::Io {
         path: path.display().to_string(),
         message: format!("renaming {} over it: {e}", tmp.display()),
     })?;
+    drop(lock);
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         // Make the rename itself durable (best effort: not every platform can open a dir).
         if let Ok(d) = std::fs::File::open(dir) {
@@ -386,6 +452,8 @@ pub fn apply(path: &Path, edit: &Edit) -> Result<EditResult, AnnotateError> {
     Ok(EditResult {
         added,
         removed,
+        repaired: l.facts.damage.clone(),
+        backup: kept.map(|b| b.display().to_string()),
         windows: back
             .vehicles
             .iter()
@@ -409,8 +477,16 @@ fn rewrite(
     }
     if let Some(d) = &l.facts.damage {
         let mut m = BTreeMap::new();
-        m.insert("rewritten_from_truncated".to_string(), d.clone());
-        out.metadata("annotate", m)?;
+        m.insert("damage".to_string(), d.clone());
+        m.insert("messages_read".to_string(), l.facts.messages.to_string());
+        let lost: u64 = l.facts.damages.iter().filter_map(|d| d.messages_lost).sum();
+        m.insert("messages_lost_known".to_string(), lost.to_string());
+        m.insert(
+            "repaired_at".to_string(),
+            shared::time::format_utc(onboard::telemetry::unix_ns() as i64),
+        );
+        m.insert("repaired_by".to_string(), crate::WRITER.to_string());
+        out.metadata("repair", m)?;
     }
     let prefixes: BTreeMap<&str, &str> = l
         .vehicles
@@ -439,19 +515,16 @@ fn rewrite(
     let pb = crate::progress_bar(l.facts.messages, "rewriting");
     scan_bytes(&l.facts.path, original, &mut |m| {
         pb.inc(1);
-        if failure.is_some() {
-            return;
-        }
         let Some((_, _, topic)) = split_key(m.key) else {
-            return;
+            return true;
         };
         if topic == Topic::Annotation {
-            return;
+            return true;
         }
         while let Some(p) = queue.next_if(|p| p.log_time_ns <= m.log_time_ns) {
             if let Err(e) = write_annotation(&mut out, p) {
                 failure = Some(e);
-                return;
+                return false;
             }
             written += 1;
         }
@@ -463,8 +536,14 @@ fn rewrite(
             m.publish_time_ns,
             m.data,
         ) {
-            Ok(()) => written += 1,
-            Err(e) => failure = Some(e),
+            Ok(()) => {
+                written += 1;
+                true
+            }
+            Err(e) => {
+                failure = Some(e);
+                false
+            }
         }
     })?;
     pb.finish_and_clear();

@@ -75,6 +75,10 @@ struct ViewArgs {
 #[derive(Debug, Args)]
 struct AnnotateArgs {
     recording: PathBuf,
+    /// Rewrite a damaged recording (cut off, or with an unreadable chunk) keeping every
+    /// readable chunk; the original is kept as FILE.bak and the damage stays in the metadata.
+    #[arg(long)]
+    repair: bool,
     #[command(subcommand)]
     action: AnnotateAction,
 }
@@ -110,14 +114,14 @@ struct ReportArgs {
 struct ReplayArgs {
     recording: PathBuf,
     /// × real time.
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, value_parser = shared::cli::positive_factor)]
     rate: f64,
     /// Start again at the end (until Ctrl-C).
     #[arg(long = "loop")]
     looped: bool,
     /// Stop after this many passes of --loop.
-    #[arg(long)]
-    passes: Option<u64>,
+    #[arg(long, value_parser = shared::cli::count)]
+    passes: Option<u32>,
     /// Start: seconds from the recording start, or a UTC time.
     #[arg(long)]
     from: Option<TimeArg>,
@@ -137,14 +141,14 @@ struct RouterArgs {
     #[arg(long, default_value = "tcp/0.0.0.0:7447")]
     listen: Vec<String>,
     /// Stop after this many seconds (default: at Ctrl-C / SIGTERM).
-    #[arg(long)]
+    #[arg(long, value_parser = shared::cli::positive_seconds)]
     duration_s: Option<f64>,
 }
 
 #[derive(Debug, Args)]
 struct DemoArgs {
     /// Real time × speed (1 = 100 s).
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, value_parser = shared::cli::positive_factor)]
     speed: f64,
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -152,7 +156,7 @@ struct DemoArgs {
     #[arg(long)]
     source: Option<String>,
     /// Run only the first this-many seconds of the scenario.
-    #[arg(long)]
+    #[arg(long, value_parser = shared::cli::positive_seconds)]
     max_seconds: Option<f64>,
     #[arg(long, default_value = onboard::DEFAULT_ESTIMATOR)]
     estimator: String,
@@ -177,11 +181,14 @@ struct RecordArgs {
     #[arg(long, default_value = "none")]
     viewer: ViewerTarget,
     /// Stop after this many seconds (default: at Ctrl-C / SIGTERM).
-    #[arg(long)]
+    #[arg(long, value_parser = shared::cli::positive_seconds)]
     duration_s: Option<f64>,
     /// Print the summary as JSON on stdout at the end.
     #[arg(long)]
     json: bool,
+    /// Overwrite an existing --out file (refused otherwise).
+    #[arg(long)]
+    force: bool,
     #[command(flatten)]
     zenoh: ZenohArgs,
 }
@@ -268,6 +275,7 @@ async fn record_cmd(a: RecordArgs) -> Result<()> {
         rrd: a.rrd.clone(),
         viewer: a.viewer.clone(),
         status: true,
+        force: a.force,
     };
     let session = zenoh::open(a.zenoh.to_config()?)
         .await
@@ -345,6 +353,8 @@ async fn demo_cmd(a: DemoArgs) -> Result<()> {
         rrd: Some(rrd.clone()),
         viewer,
         status: true,
+        // A new file name each time (the time tag).
+        force: false,
     };
     let source = a
         .source
@@ -368,6 +378,7 @@ async fn demo_cmd(a: DemoArgs) -> Result<()> {
     // Let the subscriber declarations reach the onboard session.
     tokio::time::sleep(std::time::Duration::from_millis(500)).await;
     let run = RunOptions {
+        run_id: shared::keys::new_run_id(onboard::telemetry::unix_ns()),
         sources: vec![spec],
         imu_rate_hz: None,
         max_seconds: a.max_seconds,
@@ -406,7 +417,7 @@ async fn demo_cmd(a: DemoArgs) -> Result<()> {
 
 fn load(path: &std::path::Path) -> Result<shared::recording::Loaded> {
     let l = shared::recording::load(path)?;
-    if !l.facts.closed_cleanly {
+    if !l.facts.closed_cleanly || l.facts.repaired.is_some() {
         eprintln!(
             "warning: {}: {}",
             path.display(),
@@ -501,7 +512,10 @@ fn annotate_cmd(a: AnnotateArgs) -> Result<()> {
         }
         AnnotateAction::Edit(edit) => edit,
     };
-    let r = apply(&a.recording, &edit)?;
+    let r = apply(&a.recording, &edit, a.repair)?;
+    if let (Some(d), Some(b)) = (&r.repaired, &r.backup) {
+        eprintln!("repaired: {d}; the original is kept as {b}");
+    }
     for id in &r.removed {
         eprintln!("removed window #{id}");
     }
@@ -561,7 +575,7 @@ async fn replay_cmd(a: ReplayArgs) -> Result<()> {
         to: a.to,
         prefix,
         with_annotations: a.with_annotations,
-        max_passes: a.passes,
+        max_passes: a.passes.map(u64::from),
     };
     let s = ground::replay::replay(&session, &opts, stop).await?;
     if let Some(d) = &s.damage {

@@ -2,11 +2,13 @@
 //! GPS-outage and link-loss windows, streams to Rerun and prints a live status line.
 
 use crate::viz::{ViewerTarget, Viz, VizError};
-use shared::keys::{VehicleKeys, alive_subscription, parse_key, subscription};
+use shared::keys::{VehicleKeys, alive_subscription, parse_alive, parse_key, subscription};
 use shared::mcap_out::{McapOut, McapOutError};
 use shared::messages::{
-    AnnotationKind, AnnotationMsg, EventMsg, GpsMsg, Header, ReferenceMsg, StateMsg, Topic,
+    AnnotationKind, AnnotationMsg, Decoded, EventKind, EventMsg, RejectedMsg, Severity, Topic,
+    base64,
 };
+use shared::stats::LatencyHistogram;
 use std::collections::{BTreeMap, HashMap};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -32,24 +34,35 @@ pub struct RecordOptions {
     pub viewer: ViewerTarget,
     /// Print the live status line.
     pub status: bool,
+    /// Overwrite an existing file (otherwise refused).
+    pub force: bool,
 }
 
-/// Per-vehicle tracking: GPS windows, link loss, sequence numbers, latency.
+/// Per-run tracking: GPS windows, link loss, sequence numbers. A run is one `onboard run` of
+/// one vehicle id; the first is recorded under the vehicle id, later ones (a restart, or a
+/// second onboard publishing under the same id) as `<vehicle>~2`, `~3`, ….
 #[derive(Debug, Default)]
 struct Track {
+    run_id: u64,
     gps_valid: Option<bool>,
     outage_start_ns: Option<u64>,
     link_lost_at_ns: Option<u64>,
     last_stamp_ns: u64,
     last_seq: HashMap<Topic, u64>,
     annotation_seq: u64,
+    recorder_seq: u64,
+    rejected_seq: u64,
     estimator: Option<String>,
     gps_status: String,
     dropped: u64,
     config_written: bool,
     utc_written: bool,
+    /// Its liveliness token is there.
+    alive: bool,
     /// The vehicle announced the end of its run: losing its liveliness then is not link loss.
     finished: bool,
+    /// Messages that came after a later one of their key (reordered or recovered).
+    late: u64,
 }
 
 /// Counts and figures at the end of a recording.
@@ -61,6 +74,12 @@ pub struct RecordSummary {
     pub latency_p99_ms: Option<f64>,
     pub sequence_gaps: u64,
     pub onboard_dropped: u64,
+    /// Payloads refused (written to the `rejected` channels instead).
+    pub rejected: u64,
+    /// Messages that came after a later one of their key.
+    pub late: u64,
+    /// Recorded runs per vehicle id (`car1`, `car1~2`, …).
+    pub runs: BTreeMap<String, Vec<String>>,
     pub duration_s: f64,
 }
 
@@ -69,11 +88,15 @@ pub struct Recorder {
     prefix: String,
     mcap: McapOut,
     viz: Option<Viz>,
+    /// Recorded run name → its tracking.
     tracks: HashMap<String, Track>,
-    latencies_ms: Vec<f64>,
+    /// Vehicle id → its runs (run id, recorded name), in order of appearance.
+    runs: HashMap<String, Vec<(u64, String)>>,
+    latency: LatencyHistogram,
     /// (vehicle, window).
     annotations: Vec<(String, AnnotationMsg)>,
     sequence_gaps: u64,
+    rejected: u64,
     next_annotation_id: u64,
     started: Instant,
     last_status: Instant,
@@ -86,9 +109,18 @@ fn unix_ns() -> u64 {
     onboard::telemetry::unix_ns()
 }
 
+/// A sequence number further ahead than this within one run is not a link loss.
+const MAX_SEQ_JUMP: u64 = 1_000_000;
+/// A stamp further ahead of the run's last than this is not a time the run could reach.
+const MAX_STAMP_JUMP_NS: u64 = 3_600_000_000_000;
+
 impl Recorder {
     pub fn new(opts: &RecordOptions) -> Result<Self, RecordError> {
-        let mut mcap = McapOut::create(&opts.mcap, crate::WRITER)?;
+        let mut mcap = if opts.force {
+            McapOut::create(&opts.mcap, crate::WRITER)?
+        } else {
+            McapOut::create_new(&opts.mcap, crate::WRITER)?
+        };
         let mut meta = BTreeMap::new();
         meta.insert("software_version".into(), env!("CARGO_PKG_VERSION").into());
         meta.insert("start_unix_ns".into(), unix_ns().to_string());
@@ -105,9 +137,11 @@ impl Recorder {
             mcap,
             viz,
             tracks: HashMap::new(),
-            latencies_ms: Vec::new(),
+            runs: HashMap::new(),
+            latency: LatencyHistogram::default(),
             annotations: Vec::new(),
             sequence_gaps: 0,
+            rejected: 0,
             next_annotation_id: 1,
             started: Instant::now(),
             last_status: Instant::now(),
@@ -124,6 +158,116 @@ impl Recorder {
         })
     }
 
+    /// The recorded name of a vehicle's run (a new run gets the next `~N`, and an event says
+    /// whether it is a restart or a second publisher).
+    fn run_of(&mut self, vehicle: &str, run_id: u64) -> Result<String, RecordError> {
+        let runs = self.runs.entry(vehicle.to_string()).or_default();
+        if let Some((_, name)) = runs.iter().find(|(r, _)| *r == run_id) {
+            return Ok(name.clone());
+        }
+        let n = runs.len() + 1;
+        let name = if n == 1 {
+            vehicle.to_string()
+        } else {
+            format!("{vehicle}~{n}")
+        };
+        let previous = runs.last().cloned();
+        runs.push((run_id, name.clone()));
+        self.tracks.entry(name.clone()).or_default().run_id = run_id;
+        if let Some((prev_run, prev_name)) = previous {
+            let live = self
+                .tracks
+                .get(&prev_name)
+                .is_some_and(|t| t.alive && !t.finished);
+            let (kind, severity, text) = if live {
+                (
+                    EventKind::SecondPublisher,
+                    Severity::Error,
+                    format!(
+                        "a second publisher of vehicle id {vehicle:?} (run {run_id:016x}) while run \
+                         {prev_run:016x} is live: recorded apart as {name}"
+                    ),
+                )
+            } else {
+                (
+                    EventKind::NewRun,
+                    Severity::Info,
+                    format!("{vehicle} started a new run {run_id:016x}: recorded as {name}"),
+                )
+            };
+            self.recorder_event(&name, kind, severity, text.clone())?;
+            self.recorder_event(&prev_name, kind, severity, text)?;
+        }
+        Ok(name)
+    }
+
+    /// Writes what the recorder noticed to `<prefix>/<run>/recorder` (and the viewer's log).
+    fn recorder_event(
+        &mut self,
+        run: &str,
+        kind: EventKind,
+        severity: Severity,
+        text: String,
+    ) -> Result<(), RecordError> {
+        let track = self.tracks.entry(run.to_string()).or_default();
+        let m = EventMsg {
+            stamp_ns: track.last_stamp_ns,
+            seq: track.recorder_seq,
+            run_id: track.run_id,
+            kind,
+            severity,
+            text,
+        };
+        track.recorder_seq += 1;
+        let key = VehicleKeys::new(&self.prefix, run).topic(Topic::Recorder);
+        let data = serde_json::to_vec(&m).unwrap_or_default();
+        self.mcap
+            .write(&key, Topic::Recorder, m.seq, unix_ns(), m.stamp_ns, &data)?;
+        if let Some(viz) = self.viz.as_mut() {
+            viz.event(run, &m, unix_ns())?;
+        }
+        Ok(())
+    }
+
+    /// A payload that cannot be taken: to `<prefix>/<run>/rejected` with the reason; nothing
+    /// else (no channel of its type, no window, no sequence tracking).
+    fn reject(
+        &mut self,
+        run: &str,
+        key: &str,
+        payload: &[u8],
+        reason: String,
+    ) -> Result<(), RecordError> {
+        self.rejected += 1;
+        let track = self.tracks.entry(run.to_string()).or_default();
+        let m = RejectedMsg {
+            stamp_ns: track.last_stamp_ns,
+            seq: track.rejected_seq,
+            run_id: track.run_id,
+            key: key.to_string(),
+            reason: reason.clone(),
+            payload_base64: base64(payload),
+            bytes: payload.len() as u64,
+        };
+        let first = track.rejected_seq == 0;
+        track.rejected_seq += 1;
+        let out = VehicleKeys::new(&self.prefix, run).topic(Topic::Rejected);
+        let data = serde_json::to_vec(&m).unwrap_or_default();
+        self.mcap
+            .write(&out, Topic::Rejected, m.seq, unix_ns(), m.stamp_ns, &data)?;
+        if first {
+            self.recorder_event(
+                run,
+                EventKind::PayloadRejected,
+                Severity::Warn,
+                format!(
+                    "payload on {key} refused: {reason} (this and later ones: the rejected channel)"
+                ),
+            )?;
+        }
+        Ok(())
+    }
+
     fn annotate(
         &mut self,
         vehicle: &str,
@@ -136,6 +280,7 @@ impl Recorder {
         let a = AnnotationMsg {
             stamp_ns: end_ns,
             seq: track.annotation_seq,
+            run_id: track.run_id,
             id: self.next_annotation_id,
             start_ns,
             end_ns,
@@ -156,11 +301,18 @@ impl Recorder {
         Ok(())
     }
 
-    /// Liveliness of a vehicle changed. A loss opens a link-loss window that the vehicle's
-    /// return closes (messages still queued from before the loss do not); a loss after the
-    /// vehicle announced the end of its run is no link loss.
-    pub fn liveliness(&mut self, vehicle: &str, alive: bool) -> Result<(), RecordError> {
-        let track = self.tracks.entry(vehicle.to_string()).or_default();
+    /// Liveliness of a vehicle's run changed (a token `<prefix>/<vehicle>/alive/<run>`). A
+    /// loss opens a link-loss window that the run's return closes (messages still queued from
+    /// before the loss do not); a loss after the run announced its end is no link loss.
+    pub fn liveliness(
+        &mut self,
+        vehicle: &str,
+        run_id: u64,
+        alive: bool,
+    ) -> Result<(), RecordError> {
+        let run = self.run_of(vehicle, run_id)?;
+        let track = self.tracks.entry(run.clone()).or_default();
+        track.alive = alive;
         if !alive {
             if track.link_lost_at_ns.is_none() && !track.finished {
                 track.link_lost_at_ns = Some(track.last_stamp_ns);
@@ -168,7 +320,7 @@ impl Recorder {
         } else if let Some(start) = track.link_lost_at_ns.take() {
             let end = track.last_stamp_ns.max(start);
             self.annotate(
-                vehicle,
+                &run,
                 AnnotationKind::LinkLoss,
                 start,
                 end,
@@ -178,7 +330,8 @@ impl Recorder {
         Ok(())
     }
 
-    /// One message from the network.
+    /// One message from the network. It is decoded and checked before anything else: what
+    /// fails goes to the `rejected` channel; the rest is recorded under its run.
     pub fn message(
         &mut self,
         key: &str,
@@ -188,120 +341,150 @@ impl Recorder {
         let Some((vehicle, topic_name)) = parse_key(&self.prefix, key) else {
             return Ok(());
         };
-        let Some(topic) = Topic::from_name(topic_name) else {
-            return Ok(());
-        };
         let vehicle = vehicle.to_string();
-        let header: Option<Header> = serde_json::from_slice(payload).ok();
-        let (stamp, seq) = header.map(|h| (h.stamp_ns, h.seq)).unwrap_or((0, 0));
-        self.mcap
-            .write(key, topic, seq, receive_unix_ns, stamp, payload)?;
-        self.status_count += 1;
-        // The end of a run also ends the vehicle's liveliness: that is no link loss, whichever
-        // of the two arrives first.
-        let event = if topic == Topic::Event {
-            serde_json::from_slice::<EventMsg>(payload).ok()
-        } else {
-            None
+        let decoded = match Topic::from_name(topic_name) {
+            None => Err(format!("no topic {topic_name:?}")),
+            Some(t) if !t.from_network() => {
+                Err(format!("only the ground station writes {topic_name}"))
+            }
+            Some(t) => Decoded::from_json(t, payload).map(|d| (t, d)),
         };
-        let finished = event
-            .as_ref()
-            .is_some_and(|m| m.kind == shared::messages::EventKind::Finished);
+        let (topic, decoded) = match decoded {
+            Ok(d) => d,
+            // Which run it claims is unknown: it goes under the vehicle id it came on.
+            Err(reason) => return self.reject(&vehicle.clone(), key, payload, reason),
+        };
+        let header = decoded.header();
+        let run = self.run_of(&vehicle, header.run_id)?;
+        let (stamp, seq) = (header.stamp_ns, header.seq);
+        // What its schema cannot say: a jump no run makes.
+        {
+            let track = self.tracks.entry(run.clone()).or_default();
+            let implausible = if track.last_stamp_ns > 0
+                && stamp > track.last_stamp_ns.saturating_add(MAX_STAMP_JUMP_NS)
+            {
+                Some(format!(
+                    "stamp_ns {stamp} is {:.0} s after the run's last {}",
+                    (stamp - track.last_stamp_ns) as f64 * 1e-9,
+                    track.last_stamp_ns
+                ))
+            } else if topic != Topic::Annotation
+                && let Some(&last) = track.last_seq.get(&topic)
+                && seq > last.saturating_add(MAX_SEQ_JUMP)
+            {
+                Some(format!("seq jumps from {last} to {seq}"))
+            } else {
+                None
+            };
+            if let Some(reason) = implausible {
+                return self.reject(&run, key, payload, reason);
+            }
+        }
+        let out_key = if run == vehicle {
+            key.to_string()
+        } else {
+            VehicleKeys::new(&self.prefix, &run).topic(topic)
+        };
+        self.mcap
+            .write(&out_key, topic, seq, receive_unix_ns, stamp, payload)?;
+        self.status_count += 1;
         // Sequence gaps are link loss (never a GPS outage).
         let mut gap = None;
         {
-            let track = self.tracks.entry(vehicle.clone()).or_default();
-            if finished {
+            let track = self.tracks.entry(run.clone()).or_default();
+            if let Decoded::Event(m) = &decoded
+                && m.kind == EventKind::Finished
+            {
+                // The end of a run also ends its liveliness: that is no link loss, whichever of
+                // the two arrives first.
                 track.finished = true;
                 track.link_lost_at_ns = None;
             }
-            if let Some(last) = track.last_seq.insert(topic, seq)
-                && seq > last + 1
-            {
-                gap = Some((track.last_stamp_ns, stamp, seq - last - 1));
+            if topic != Topic::Annotation {
+                match track.last_seq.get(&topic).copied() {
+                    Some(last) if seq <= last => track.late += 1,
+                    last => {
+                        if let Some(last) = last
+                            && seq > last.saturating_add(1)
+                        {
+                            gap = Some((track.last_stamp_ns, stamp, seq - last - 1));
+                        }
+                        track.last_seq.insert(topic, seq);
+                    }
+                }
             }
             track.last_stamp_ns = track.last_stamp_ns.max(stamp);
         }
         if let Some((start, end, lost)) = gap {
             self.sequence_gaps += lost;
             self.annotate(
-                &vehicle,
+                &run,
                 AnnotationKind::LinkLoss,
                 start,
-                end,
+                end.max(start),
                 format!("{lost} {topic_name} messages lost"),
             )?;
         }
-        match topic {
-            Topic::State => {
-                if let Ok(m) = serde_json::from_slice::<StateMsg>(payload) {
-                    if m.acquired_unix_ns > 0 && receive_unix_ns >= m.acquired_unix_ns {
-                        self.latencies_ms
-                            .push((receive_unix_ns - m.acquired_unix_ns) as f64 * 1e-6);
-                    }
-                    let track = self.tracks.entry(vehicle.clone()).or_default();
-                    track.estimator = Some(m.estimator.clone());
-                    track.dropped = m.dropped;
-                    track.gps_status = format!("{:?}", m.gps).to_lowercase();
-                    if let Some(viz) = self.viz.as_mut() {
-                        viz.state(&vehicle, &m, receive_unix_ns)?;
-                    }
+        match decoded {
+            Decoded::State(m) => {
+                if m.acquired_unix_ns > 0 && receive_unix_ns >= m.acquired_unix_ns {
+                    self.latency.add(receive_unix_ns - m.acquired_unix_ns);
+                }
+                let track = self.tracks.entry(run.clone()).or_default();
+                track.estimator = Some(m.estimator.clone());
+                track.dropped = m.dropped;
+                track.gps_status = format!("{:?}", m.gps).to_lowercase();
+                if let Some(viz) = self.viz.as_mut() {
+                    viz.state(&run, &m, receive_unix_ns)?;
                 }
             }
-            Topic::Reference => {
-                if let Ok(m) = serde_json::from_slice::<ReferenceMsg>(payload)
-                    && let Some(viz) = self.viz.as_mut()
-                {
-                    viz.reference(&vehicle, &m, receive_unix_ns)?;
+            Decoded::Reference(m) => {
+                if let Some(viz) = self.viz.as_mut() {
+                    viz.reference(&run, &m, receive_unix_ns)?;
                 }
             }
-            Topic::Gps => {
-                if let Ok(m) = serde_json::from_slice::<GpsMsg>(payload) {
-                    let track = self.tracks.entry(vehicle.clone()).or_default();
-                    let was = track.gps_valid.replace(m.valid);
-                    match (was, m.valid) {
-                        (Some(true), false) => track.outage_start_ns = Some(m.stamp_ns),
-                        (_, true) => {
-                            if let Some(start) = track.outage_start_ns.take() {
-                                self.annotate(
-                                    &vehicle,
-                                    AnnotationKind::GpsOutage,
-                                    start,
-                                    m.stamp_ns,
-                                    "GPS outage".into(),
-                                )?;
-                            }
+            Decoded::Gps(m) => {
+                let track = self.tracks.entry(run.clone()).or_default();
+                let was = track.gps_valid.replace(m.valid);
+                match (was, m.valid) {
+                    (Some(true), false) => track.outage_start_ns = Some(m.stamp_ns),
+                    (_, true) => {
+                        if let Some(start) = track.outage_start_ns.take() {
+                            self.annotate(
+                                &run,
+                                AnnotationKind::GpsOutage,
+                                start,
+                                m.stamp_ns.max(start),
+                                "GPS outage".into(),
+                            )?;
                         }
-                        _ => {}
                     }
+                    _ => {}
                 }
             }
-            Topic::Event => {
-                if let (Some(m), Some(viz)) = (event.as_ref(), self.viz.as_mut()) {
-                    viz.event(&vehicle, m, receive_unix_ns)?;
+            Decoded::Event(m) => {
+                if let Some(viz) = self.viz.as_mut() {
+                    viz.event(&run, &m, receive_unix_ns)?;
                 }
             }
-            Topic::Config => {
-                let track = self.tracks.entry(vehicle.clone()).or_default();
-                let config = serde_json::from_slice::<shared::messages::ConfigMsg>(payload).ok();
+            Decoded::Config(m) => {
+                let track = self.tracks.entry(run.clone()).or_default();
                 // UTC of the vehicle's clock, once GPS time gave it.
-                if let Some(utc) = config.as_ref().and_then(|c| c.utc_at_stamp0_unix_ns)
+                if let Some(utc) = m.utc_at_stamp0_unix_ns
                     && !track.utc_written
                 {
                     track.utc_written = true;
                     let mut meta = BTreeMap::new();
                     meta.insert("utc_at_stamp0_unix_ns".into(), utc.to_string());
                     meta.insert("utc_at_stamp0".into(), shared::time::format_utc(utc));
-                    self.mcap
-                        .metadata(&format!("vehicle/{vehicle}/utc"), meta)?;
+                    self.mcap.metadata(&format!("vehicle/{run}/utc"), meta)?;
                 }
-                let track = self.tracks.entry(vehicle.clone()).or_default();
-                if !track.config_written
-                    && let Some(m) = config
-                {
+                let track = self.tracks.entry(run.clone()).or_default();
+                if !track.config_written {
                     track.config_written = true;
                     let mut meta = BTreeMap::new();
                     meta.insert("vehicle".into(), m.vehicle.clone());
+                    meta.insert("run_id".into(), format!("{:016x}", m.run_id));
                     meta.insert("estimator".into(), m.estimator.clone());
                     meta.insert("source".into(), m.source.clone());
                     meta.insert(
@@ -309,10 +492,13 @@ impl Recorder {
                         m.software_version.clone(),
                     );
                     meta.insert("estimator_config_toml".into(), m.config_toml.clone());
-                    self.mcap.metadata(&format!("vehicle/{vehicle}"), meta)?;
+                    self.mcap.metadata(&format!("vehicle/{run}"), meta)?;
                 }
             }
-            Topic::Imu | Topic::Annotation => {}
+            Decoded::Imu(_)
+            | Decoded::Annotation(_)
+            | Decoded::Rejected(_)
+            | Decoded::Recorder(_) => {}
         }
         if self.status && self.last_status.elapsed() >= self.status_every {
             self.print_status();
@@ -321,13 +507,8 @@ impl Recorder {
     }
 
     fn latency_percentiles(&self) -> (Option<f64>, Option<f64>) {
-        if self.latencies_ms.is_empty() {
-            return (None, None);
-        }
-        let mut v = self.latencies_ms.clone();
-        v.sort_by(f64::total_cmp);
-        let p = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
-        (Some(p(0.5)), Some(p(0.99)))
+        let ms = |q| self.latency.quantile_ns(q).map(|ns| ns as f64 * 1e-6);
+        (ms(0.5), ms(0.99))
     }
 
     fn print_status(&mut self) {
@@ -410,6 +591,7 @@ impl Recorder {
         }
         let (p50, p99) = self.latency_percentiles();
         let onboard_dropped = self.tracks.values().map(|t| t.dropped).sum();
+        let late = self.tracks.values().map(|t| t.late).sum();
         if let Some(viz) = self.viz.as_mut() {
             viz.flush()?;
         }
@@ -421,6 +603,13 @@ impl Recorder {
             latency_p99_ms: p99,
             sequence_gaps: self.sequence_gaps,
             onboard_dropped,
+            rejected: self.rejected,
+            late,
+            runs: self
+                .runs
+                .into_iter()
+                .map(|(v, r)| (v, r.into_iter().map(|(_, n)| n).collect()))
+                .collect(),
             duration_s: self.started.elapsed().as_secs_f64(),
         })
     }
@@ -457,9 +646,9 @@ pub async fn record(
             }
             s = alive.recv_async() => {
                 let Ok(sample) = s else { break };
-                if let Some((vehicle, _)) = parse_key(&opts.prefix, sample.key_expr().as_str()) {
+                if let Some((vehicle, run)) = parse_alive(&opts.prefix, sample.key_expr().as_str()) {
                     let is_alive = sample.kind() == zenoh::sample::SampleKind::Put;
-                    recorder.liveliness(vehicle, is_alive)?;
+                    recorder.liveliness(vehicle, run, is_alive)?;
                 }
             }
             _ = flush.tick() => recorder.mcap.flush()?,

@@ -91,20 +91,25 @@ pub async fn replay(
             .map_err(ReplayError::Input)?;
         ranges.insert(vid.clone(), window);
     }
-    let prefixes: Vec<(String, String)> = loaded
+    let prefixes: Vec<(String, (String, u64))> = loaded
         .vehicles
         .iter()
-        .map(|(v, d)| (v.clone(), opts.prefix.clone().unwrap_or(d.prefix.clone())))
+        .map(|(v, d)| {
+            (
+                v.clone(),
+                (opts.prefix.clone().unwrap_or(d.prefix.clone()), d.run_id()),
+            )
+        })
         .collect();
     let damage = loaded.facts.damage.clone();
     drop(loaded);
     let zerr = |e: zenoh::Error| ReplayError::Zenoh(e.to_string());
     let mut tokens = Vec::new();
-    for (v, p) in &prefixes {
+    for (v, (p, run)) in &prefixes {
         tokens.push(
             session
                 .liveliness()
-                .declare_token(shared::keys::VehicleKeys::new(p, v).alive())
+                .declare_token(shared::keys::VehicleKeys::new(p, v).alive(*run))
                 .await
                 .map_err(zerr)?,
         );
@@ -190,27 +195,26 @@ fn scan_pass(
     stop: &AtomicBool,
     mut send: impl FnMut(u64, String, Topic, &[u8]) -> bool,
 ) -> Result<(), RecordingError> {
-    let mut open = true;
     scan_bytes(name, bytes, &mut |m| {
-        if !open || stop.load(Ordering::Relaxed) {
-            open = false;
-            return;
+        if stop.load(Ordering::Relaxed) {
+            return false;
         }
         let Some((prefix, vehicle, topic)) = split_key(m.key) else {
-            return;
+            return true;
         };
-        if topic == Topic::Annotation && !opts.with_annotations {
-            return;
+        // What the recorder wrote about the link is not the vehicle's to publish again.
+        if !topic.from_network() || (topic == Topic::Annotation && !opts.with_annotations) {
+            return true;
         }
         let (from, to) = ranges.get(vehicle).copied().unwrap_or((0, u64::MAX));
         if m.publish_time_ns < from || m.publish_time_ns > to {
-            return;
+            return true;
         }
         let key = match &opts.prefix {
             Some(p) => shared::keys::VehicleKeys::new(p, vehicle).topic(topic),
             None => format!("{prefix}/{vehicle}/{}", topic.name()),
         };
-        open = send(m.log_time_ns, key, topic, m.data);
+        send(m.log_time_ns, key, topic, m.data)
     })?;
     Ok(())
 }

@@ -723,7 +723,7 @@ img{{max-width:100%;border:1px solid #ddd}}pre{{background:#f7f7f7;padding:6px}}
             esc(&r.vehicle),
             esc(&r.estimator),
             esc(&r.source),
-            if r.file_state.starts_with("TRUNC") {
+            if r.file_state != "closed cleanly" {
                 " style='color:#b00'"
             } else {
                 ""

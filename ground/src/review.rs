@@ -278,7 +278,10 @@ pub fn info(l: &Loaded) -> Info {
 /// The file's state in one line (shared by info and view).
 pub fn file_state(l: &Loaded) -> String {
     if l.facts.closed_cleanly {
-        "closed cleanly".into()
+        match &l.facts.repaired {
+            Some(d) => format!("closed cleanly; REPAIRED from a damaged recording ({d})"),
+            None => "closed cleanly".into(),
+        }
     } else {
         format!(
             "TRUNCATED — not closed by the recorder (killed or crashed?); {}",

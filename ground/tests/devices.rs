@@ -702,8 +702,16 @@ fn garbage_and_a_device_that_disappears_for_2_s() {
         s["bytes_discarded"].as_u64().unwrap() >= sent["garbage_bytes"].as_u64().unwrap(),
         "{summary}"
     );
-    assert_eq!(s["opened"], 2, "opened, then reopened: {summary}");
+    // Opened, then reopened after the drop (the player's going away at the end of its file
+    // may add one more).
+    assert!(s["opened"].as_u64().unwrap() >= 2, "{summary}");
     assert!(s["closed"].as_u64().unwrap() >= 1);
+    assert!(
+        events(&l, "dev")
+            .iter()
+            .any(|(k, t)| k == "device-opened" && t.contains("reopened after")),
+        "{err}"
+    );
     let kinds: Vec<String> = events(&l, "dev").into_iter().map(|e| e.0).collect();
     for k in [
         "device-closed",

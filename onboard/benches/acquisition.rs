@@ -121,6 +121,7 @@ fn main() {
             .unwrap();
         tokio::time::sleep(Duration::from_millis(500)).await;
         let opts = RunOptions {
+            run_id: shared::keys::new_run_id(onboard::telemetry::unix_ns()),
             sources,
             imu_rate_hz: None,
             max_seconds: Some(SECONDS),

@@ -69,6 +69,7 @@ fn main() {
             .unwrap();
         tokio::time::sleep(Duration::from_millis(500)).await;
         let opts = RunOptions {
+            run_id: shared::keys::new_run_id(onboard::telemetry::unix_ns()),
             sources: vec![
                 onboard::source::spec::parse(&format!("sim:{}:1", scenario.display())).unwrap(),
             ],

@@ -1049,6 +1049,15 @@ impl<C: FilterCore<AttState, 6, 6>> AttitudeFilter<C> {
         self.prev_gyr_rad_s = s.gyr_body_rad_s;
     }
 
+    fn estimate_is_finite(&self) -> bool {
+        let e = &self.estimate;
+        let q = e.q_ned_from_body.quaternion();
+        [q.w, q.i, q.j, q.k].iter().all(|v| v.is_finite())
+            && e.gyro_bias_rad_s.iter().all(|v| v.is_finite())
+            && e.p_diag.iter().all(|v| v.is_finite())
+            && self.core.covariance().iter().all(|v| v.is_finite())
+    }
+
     fn fill_estimate(&mut self, stamp_ns: u64, pending: Option<(Vec3, f64)>) {
         let x = *self.core.state();
         let mut q = x.q_ned_from_body;
@@ -1068,12 +1077,9 @@ impl<C: FilterCore<AttState, 6, 6>> AttitudeFilter<C> {
     }
 }
 
-impl<C: FilterCore<AttState, 6, 6> + Send> Estimator for AttitudeFilter<C> {
-    fn name(&self) -> &'static str {
-        self.variant.name()
-    }
-
-    fn step(&mut self, sample: &SensorSample) -> Result<&Estimate, RejectReason> {
+impl<C: FilterCore<AttState, 6, 6> + Send> AttitudeFilter<C> {
+    /// One sample; see [`Estimator::step`] (which guards it).
+    fn step_unguarded(&mut self, sample: &SensorSample) -> Result<(), RejectReason> {
         let s = match self.frontend.accept(sample) {
             Ok(s) => s,
             Err(RejectReason::Gap) => {
@@ -1095,7 +1101,7 @@ impl<C: FilterCore<AttState, 6, 6> + Send> Estimator for AttitudeFilter<C> {
             self.update_gps(&s);
             self.integrator.push(&s.gyr_body_rad_s, 0.0);
             self.fill_estimate(s.stamp_ns, None);
-            return Ok(&self.estimate);
+            return Ok(());
         }
         self.now_ns = s.stamp_ns;
         self.estimate.measurement = MeasurementKind::None;
@@ -1183,6 +1189,29 @@ impl<C: FilterCore<AttState, 6, 6> + Send> Estimator for AttitudeFilter<C> {
         }
         self.prev_gyr_rad_s = w;
         self.fill_estimate(s.stamp_ns, pending);
+        Ok(())
+    }
+}
+
+impl<C: FilterCore<AttState, 6, 6> + Send> Estimator for AttitudeFilter<C> {
+    fn name(&self) -> &'static str {
+        self.variant.name()
+    }
+
+    /// Guarded: a step that left the state non-finite (which no accepted sample should do)
+    /// is undone — state, covariance and estimate as before it — and counted.
+    fn step(&mut self, sample: &SensorSample) -> Result<&Estimate, RejectReason> {
+        let state = *self.core.state();
+        let covariance = *self.core.covariance();
+        let estimate = self.estimate;
+        self.step_unguarded(sample)?;
+        if !self.estimate_is_finite() {
+            self.core.set_state(state);
+            self.core.set_covariance(covariance);
+            self.estimate = estimate;
+            self.stats.numeric_failures += 1;
+            return Err(RejectReason::NumericFailure);
+        }
         Ok(&self.estimate)
     }
 
@@ -1208,6 +1237,7 @@ pub fn merge(input: EstimatorStats, filter: EstimatorStats) -> EstimatorStats {
         rejected_non_finite: input.rejected_non_finite,
         rejected_time: input.rejected_time,
         rejected_gap: input.rejected_gap,
+        rejected_implausible: input.rejected_implausible,
         ..filter
     }
 }

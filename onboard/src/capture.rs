@@ -125,6 +125,7 @@ pub fn capture(
     mut on_event: impl FnMut(String),
 ) -> Result<CaptureSummary, CaptureError> {
     let name = opts.out.display().to_string();
+    let run_id = shared::keys::new_run_id(unix_ns());
     if opts.out.exists() && !opts.force {
         return Err(CaptureError::Exists(name));
     }
@@ -178,6 +179,7 @@ pub fn capture(
             let cfg = ConfigMsg {
                 stamp_ns: 0,
                 seq: Writer::next_seq(&mut seqs, Topic::Config),
+                run_id,
                 vehicle: opts.vehicle.clone(),
                 estimator: "none".into(),
                 source: source_text.clone(),
@@ -235,6 +237,7 @@ pub fn capture(
                             let m = ImuMsg {
                                 stamp_ns: s.imu.stamp_ns,
                                 seq: Writer::next_seq(seqs, Topic::Imu),
+                                run_id,
                                 acquired_unix_ns: rx_unix_ns,
                                 gyr_body_rad_s: s.imu.gyr_body_rad_s,
                                 acc_body_m_s2: s.imu.acc_body_m_s2,
@@ -245,6 +248,7 @@ pub fn capture(
                             if let Some(e) = &s.gps {
                                 let g = gps_msg(
                                     s.imu.stamp_ns,
+                                    run_id,
                                     Writer::next_seq(seqs, Topic::Gps),
                                     e,
                                     receiver.as_deref(),
@@ -266,6 +270,7 @@ pub fn capture(
                         let m = EventMsg {
                             stamp_ns,
                             seq: Writer::next_seq(seqs, Topic::Event),
+                            run_id,
                             kind,
                             severity,
                             text,

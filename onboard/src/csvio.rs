@@ -17,6 +17,13 @@ pub enum CsvError {
     },
     #[error("{path}: line 1: missing required column {column:?}")]
     MissingColumn { path: String, column: &'static str },
+    #[error("{path}: line 1: column {column:?} appears twice (columns {first} and {second})")]
+    DuplicateColumn {
+        path: String,
+        column: String,
+        first: usize,
+        second: usize,
+    },
     #[error("{path}: line {line}, column {column:?}: {message}")]
     Cell {
         path: String,
@@ -58,8 +65,6 @@ pub struct Recording {
     pub ref_frame: Option<RefFrame>,
     pub has_gps_valid: bool,
     pub has_movement: bool,
-    /// `t_s` of the first row (stamps count from it).
-    pub t0_s: f64,
 }
 
 struct Columns {
@@ -81,7 +86,13 @@ fn cell_err(path: &str, line: usize, column: &str, message: String) -> CsvError 
     }
 }
 
-/// A number, or `None` for a blank or `nan` cell.
+/// Whether `nan` in a column means "unknown" (the reference columns, where optical markers
+/// can be lost); anywhere else a NaN is an error.
+fn nan_is_blank(name: &str) -> bool {
+    name.starts_with("ref_")
+}
+
+/// A finite number, or `None` for a blank cell (or `nan` in a reference column).
 fn parse_opt(
     cells: &[&str],
     idx: Option<usize>,
@@ -91,12 +102,24 @@ fn parse_opt(
 ) -> Result<Option<f64>, CsvError> {
     let Some(i) = idx else { return Ok(None) };
     let text = cells.get(i).map(|c| c.trim()).unwrap_or("");
-    if text.is_empty() || text.eq_ignore_ascii_case("nan") {
+    if text.is_empty() || (nan_is_blank(name) && text.eq_ignore_ascii_case("nan")) {
         return Ok(None);
     }
-    text.parse::<f64>()
-        .map(Some)
-        .map_err(|_| cell_err(path, line, name, format!("expected a number, got {text:?}")))
+    match text.parse::<f64>() {
+        Ok(v) if v.is_finite() => Ok(Some(v)),
+        Ok(_) => Err(cell_err(
+            path,
+            line,
+            name,
+            format!("expected a finite number, got {text:?}"),
+        )),
+        Err(_) => Err(cell_err(
+            path,
+            line,
+            name,
+            format!("expected a number, got {text:?}"),
+        )),
+    }
 }
 
 fn parse_req(
@@ -107,13 +130,7 @@ fn parse_req(
     name: &str,
 ) -> Result<f64, CsvError> {
     match parse_opt(cells, Some(idx), path, line, name)? {
-        Some(v) if v.is_finite() => Ok(v),
-        Some(v) => Err(cell_err(
-            path,
-            line,
-            name,
-            format!("expected a finite number, got {v}"),
-        )),
+        Some(v) => Ok(v),
         None => Err(cell_err(
             path,
             line,
@@ -147,6 +164,41 @@ const VEL: [&str; 3] = ["gps_vel_n_m_s", "gps_vel_e_m_s", "gps_vel_d_m_s"];
 const REF_NED: [&str; 4] = ["ref_q_ned_w", "ref_q_ned_x", "ref_q_ned_y", "ref_q_ned_z"];
 const REF_ENU: [&str; 4] = ["ref_q_enu_w", "ref_q_enu_x", "ref_q_enu_y", "ref_q_enu_z"];
 const REF_GYR: [&str; 3] = ["ref_gyr_x_rad_s", "ref_gyr_y_rad_s", "ref_gyr_z_rad_s"];
+/// Every column this reader takes.
+const KNOWN: [&str; 30] = [
+    "t_s",
+    GYR[0],
+    GYR[1],
+    GYR[2],
+    ACC[0],
+    ACC[1],
+    ACC[2],
+    MAG[0],
+    MAG[1],
+    MAG[2],
+    POS[0],
+    POS[1],
+    POS[2],
+    VEL[0],
+    VEL[1],
+    VEL[2],
+    "gps_valid",
+    REF_NED[0],
+    REF_NED[1],
+    REF_NED[2],
+    REF_NED[3],
+    REF_ENU[0],
+    REF_ENU[1],
+    REF_ENU[2],
+    REF_ENU[3],
+    REF_GYR[0],
+    REF_GYR[1],
+    REF_GYR[2],
+    "movement",
+    "",
+];
+/// Times count from the first row; beyond this (about 115 days) a `t_s` is a typo.
+const MAX_RUN_S: f64 = 1e7;
 
 /// What a whole file says about itself (known from its header).
 #[derive(Debug, Clone, PartialEq)]
@@ -188,19 +240,29 @@ pub struct LineParser {
     info: RecordingInfo,
     q_ned_enu: Quat,
     t0_s: Option<f64>,
+    /// The last good row's `t_s`.
+    last_t_s: Option<f64>,
     gps_state: Option<bool>,
 }
 
 impl LineParser {
     /// From the header line.
     pub fn new(path: &str, header: &str) -> Result<Self, CsvError> {
-        let cols = Columns {
-            index: header
-                .split(',')
-                .enumerate()
-                .map(|(i, h)| (h.trim().to_string(), i))
-                .collect(),
-        };
+        let mut index = HashMap::new();
+        for (i, h) in header.split(',').enumerate() {
+            let name = h.trim().to_string();
+            if let Some(first) = index.insert(name.clone(), i)
+                && KNOWN.contains(&name.as_str())
+            {
+                return Err(CsvError::DuplicateColumn {
+                    path: path.into(),
+                    column: name,
+                    first: first + 1,
+                    second: i + 1,
+                });
+            }
+        }
+        let cols = Columns { index };
         let req = |name: &'static str| {
             cols.get(name).ok_or(CsvError::MissingColumn {
                 path: path.into(),
@@ -244,17 +306,13 @@ impl LineParser {
             },
             q_ned_enu: q_ned_from_enu(),
             t0_s: None,
+            last_t_s: None,
             gps_state: None,
         })
     }
 
     pub fn info(&self) -> &RecordingInfo {
         &self.info
-    }
-
-    /// `t_s` of the first row parsed (stamps count from it).
-    pub fn t0_s(&self) -> Option<f64> {
-        self.t0_s
     }
 
     /// One data line (`line` is its 1-based number in the file); `None` for a blank line.
@@ -265,7 +323,28 @@ impl LineParser {
         let path = self.path.as_str();
         let cells: Vec<&str> = raw.split(',').collect();
         let t_s = parse_req(&cells, self.t_idx, path, line, "t_s")?;
+        if let Some(last) = self.last_t_s
+            && t_s <= last
+        {
+            return Err(cell_err(
+                path,
+                line,
+                "t_s",
+                format!("time {t_s} is not after the previous row's {last}"),
+            ));
+        }
         let t0 = *self.t0_s.get_or_insert(t_s);
+        if t_s - t0 > MAX_RUN_S {
+            return Err(cell_err(
+                path,
+                line,
+                "t_s",
+                format!(
+                    "time {t_s} is {:.3e} s after the first row's {t0} (more than {MAX_RUN_S:.0e} s)",
+                    t_s - t0
+                ),
+            ));
+        }
         let mut g = [0.0; 3];
         let mut a = [0.0; 3];
         for i in 0..3 {
@@ -336,6 +415,10 @@ impl LineParser {
             }
             _ => None,
         };
+        if let Some(v) = valid {
+            self.gps_state = Some(v);
+        }
+        self.last_t_s = Some(t_s);
         Ok(Some(Row {
             sample: SensorSample {
                 imu: ImuSample {
@@ -360,6 +443,34 @@ pub struct CsvReader<R> {
     parser: LineParser,
     line: usize,
     buf: String,
+    /// With `--skip-bad-rows`: the rows skipped so far.
+    skipped: Option<Skipped>,
+}
+
+/// Rows skipped by `--skip-bad-rows`: how many, and the first few errors.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Skipped {
+    pub count: u64,
+    pub first: Vec<String>,
+}
+
+impl Skipped {
+    const KEEP: usize = 5;
+
+    /// `skipped 3 bad rows; the first: …`.
+    pub fn describe(&self) -> String {
+        format!(
+            "skipped {} bad row{} (--skip-bad-rows); {}: {}",
+            self.count,
+            if self.count == 1 { "" } else { "s" },
+            if self.count as usize > self.first.len() {
+                "the first"
+            } else {
+                "they are"
+            },
+            self.first.join("; ")
+        )
+    }
 }
 
 impl CsvReader<std::io::BufReader<std::fs::File>> {
@@ -393,15 +504,23 @@ impl<R: std::io::BufRead> CsvReader<R> {
             parser: LineParser::new(path, &header)?,
             line: 1,
             buf: String::new(),
+            skipped: None,
         })
+    }
+
+    /// Skips rows with bad cells (counting them) instead of stopping at the first.
+    pub fn skip_bad_rows(mut self) -> Self {
+        self.skipped = Some(Skipped::default());
+        self
+    }
+
+    /// What `skip_bad_rows` skipped.
+    pub fn skipped(&self) -> Option<&Skipped> {
+        self.skipped.as_ref().filter(|s| s.count > 0)
     }
 
     pub fn info(&self) -> &RecordingInfo {
         self.parser.info()
-    }
-
-    pub fn t0_s(&self) -> Option<f64> {
-        self.parser.t0_s()
     }
 
     /// The next row, `None` at the end of the file.
@@ -420,8 +539,16 @@ impl<R: std::io::BufRead> CsvReader<R> {
             }
             self.line += 1;
             let text = self.buf.trim_end_matches(['\r', '\n']);
-            if let Some(row) = self.parser.parse(self.line, text)? {
-                return Ok(Some(row));
+            match (self.parser.parse(self.line, text), self.skipped.as_mut()) {
+                (Ok(Some(row)), _) => return Ok(Some(row)),
+                (Ok(None), _) => {}
+                (Err(e @ CsvError::Cell { .. }), Some(skipped)) => {
+                    skipped.count += 1;
+                    if skipped.first.len() < Skipped::KEEP {
+                        skipped.first.push(e.to_string());
+                    }
+                }
+                (Err(e), _) => return Err(e),
             }
         }
     }
@@ -442,7 +569,6 @@ impl<R: std::io::BufRead> CsvReader<R> {
             ref_frame: info.ref_frame,
             has_gps_valid: info.has_gps_valid,
             has_movement: info.has_movement,
-            t0_s: self.parser.t0_s().unwrap_or(0.0),
         })
     }
 }
@@ -594,6 +720,118 @@ mod tests {
     fn missing_column_is_named() {
         let err = parse_csv("x.csv", "t_s,gyr_x_rad_s\n0,0\n").expect_err("missing");
         assert!(err.to_string().contains("gyr_y_rad_s"), "{err}");
+    }
+
+    const HEAD: &str = "t_s,gyr_x_rad_s,gyr_y_rad_s,gyr_z_rad_s,acc_x_m_s2,acc_y_m_s2,acc_z_m_s2";
+
+    #[test]
+    fn a_duplicated_column_is_refused() {
+        let text = format!("{HEAD},gyr_y_rad_s\n0,0,0,0,0,0,-9.8,1\n");
+        let err = parse_csv("d.csv", &text).expect_err("duplicate");
+        assert_eq!(
+            err.to_string(),
+            "d.csv: line 1: column \"gyr_y_rad_s\" appears twice (columns 3 and 8)"
+        );
+        // A column we do not read may repeat.
+        assert!(
+            parse_csv(
+                "d.csv",
+                &format!("{HEAD},note,note\n0,0,0,0,0,0,-9.8,a,b\n")
+            )
+            .is_ok()
+        );
+    }
+
+    #[test]
+    fn nan_and_infinity_are_errors_except_in_reference_columns() {
+        for (cell, says) in [
+            ("NaN", "got \"NaN\""),
+            ("inf", "got \"inf\""),
+            ("1e999", "got \"1e999\""),
+        ] {
+            let text = format!(
+                "{HEAD},mag_x_uT,mag_y_uT,mag_z_uT\n0,0,0,0,0,0,-9.8,1,2,3\n0.01,0,{cell},0,0,0,-9.8,1,2,3\n"
+            );
+            let err = parse_csv("n.csv", &text).expect_err(cell).to_string();
+            assert!(
+                err.contains("line 3, column \"gyr_y_rad_s\": expected a finite number")
+                    && err.contains(says),
+                "{err}"
+            );
+            let text = format!("{HEAD},mag_x_uT,mag_y_uT,mag_z_uT\n0,0,0,0,0,0,-9.8,1,{cell},3\n");
+            let err = parse_csv("n.csv", &text).expect_err(cell).to_string();
+            assert!(err.contains("column \"mag_y_uT\""), "{err}");
+        }
+        let text = format!(
+            "{HEAD},ref_q_ned_w,ref_q_ned_x,ref_q_ned_y,ref_q_ned_z\n0,0,0,0,0,0,-9.8,nan,nan,nan,nan\n"
+        );
+        let rec = parse_csv("r.csv", &text).expect("nan = unknown reference");
+        assert!(rec.rows[0].ref_q_ned_from_body.is_none());
+    }
+
+    #[test]
+    fn times_must_increase_and_stay_in_range() {
+        let err = parse_csv(
+            "t.csv",
+            &format!("{HEAD}\n0,0,0,0,0,0,-9.8\n0.02,0,0,0,0,0,-9.8\n0.01,0,0,0,0,0,-9.8\n"),
+        )
+        .expect_err("backwards")
+        .to_string();
+        assert_eq!(
+            err,
+            "t.csv: line 4, column \"t_s\": time 0.01 is not after the previous row's 0.02"
+        );
+        let err = parse_csv(
+            "t.csv",
+            &format!("{HEAD}\n5,0,0,0,0,0,-9.8\n5,0,0,0,0,0,-9.8\n"),
+        )
+        .expect_err("repeated")
+        .to_string();
+        assert!(err.contains("line 3") && err.contains("not after"), "{err}");
+        let err = parse_csv(
+            "t.csv",
+            &format!("{HEAD}\n0,0,0,0,0,0,-9.8\n1e300,0,0,0,0,0,-9.8\n"),
+        )
+        .expect_err("overflow")
+        .to_string();
+        assert!(
+            err.contains("line 3") && err.contains("more than 1e7 s"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn skip_bad_rows_counts_and_names_the_first() {
+        let mut text = format!("{HEAD}\n");
+        for k in 0..20 {
+            let bad = k % 4 == 1;
+            text += &format!(
+                "{},0,{},0,0,0,-9.8\n",
+                k as f64 * 0.01,
+                if bad { "x" } else { "0" }
+            );
+        }
+        text += "0.05,0,0,0,0,0,-9.8\n"; // back in time
+        let mut r = CsvReader::new("s.csv", text.as_bytes())
+            .unwrap()
+            .skip_bad_rows();
+        let mut n = 0;
+        while r.next_row().unwrap().is_some() {
+            n += 1;
+        }
+        assert_eq!(n, 15);
+        let s = r.skipped().expect("skipped");
+        assert_eq!(s.count, 6);
+        assert_eq!(s.first.len(), 5);
+        assert!(
+            s.first[0].contains("line 3, column \"gyr_y_rad_s\""),
+            "{s:?}"
+        );
+        assert!(
+            s.describe().starts_with("skipped 6 bad rows"),
+            "{}",
+            s.describe()
+        );
     }
 
     #[test]

@@ -19,6 +19,12 @@ pub enum RejectReason {
     TimeNotIncreasing,
     #[error("gap larger than the configured limit; not integrated over")]
     Gap,
+    /// A value no sensor of this kind gives: |ω| > 100 rad/s, |f| > 2000 m/s², |B| > 10 mT.
+    #[error("physically impossible {0}")]
+    Implausible(&'static str),
+    /// The step would have left the state non-finite; it was undone.
+    #[error("numeric failure: the step was undone")]
+    NumericFailure,
 }
 
 /// Low- or high-dynamic mode (Section 3.3).
@@ -119,6 +125,9 @@ pub struct EstimatorStats {
     pub rejected_non_finite: u64,
     pub rejected_time: u64,
     pub rejected_gap: u64,
+    pub rejected_implausible: u64,
+    /// Steps undone because they left the state non-finite.
+    pub numeric_failures: u64,
     pub cholesky_repairs: u64,
     pub covariance_resets: u64,
     pub skipped_updates: u64,
@@ -131,7 +140,11 @@ pub struct EstimatorStats {
 
 impl EstimatorStats {
     pub fn rejected(&self) -> u64 {
-        self.rejected_non_finite + self.rejected_time + self.rejected_gap
+        self.rejected_non_finite
+            + self.rejected_time
+            + self.rejected_gap
+            + self.rejected_implausible
+            + self.numeric_failures
     }
 }
 
@@ -209,10 +222,43 @@ impl Frontend {
         Ok(())
     }
 
+    /// Values no sensor of these kinds gives (an order of magnitude beyond the fastest
+    /// spinning projectile and the hardest shock a MEMS part survives).
+    pub const MAX_RATE_RAD_S: f64 = 100.0;
+    pub const MAX_SPECIFIC_FORCE_M_S2: f64 = 2000.0;
+    pub const MAX_FIELD_UT: f64 = 10_000.0;
+
+    fn plausible(sample: &SensorSample) -> Result<(), RejectReason> {
+        let norm = |v: &[f64; 3]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+        let imu = &sample.imu;
+        if norm(&imu.gyr_body_rad_s) > Self::MAX_RATE_RAD_S {
+            return Err(RejectReason::Implausible("gyr_body_rad_s"));
+        }
+        if norm(&imu.acc_body_m_s2) > Self::MAX_SPECIFIC_FORCE_M_S2 {
+            return Err(RejectReason::Implausible("acc_body_m_s2"));
+        }
+        if imu
+            .mag_body_ut
+            .is_some_and(|m| norm(&m) > Self::MAX_FIELD_UT)
+        {
+            return Err(RejectReason::Implausible("mag_body_ut"));
+        }
+        if let Some(GpsEpoch::Fix(f)) = &sample.gps
+            && (f.lat_deg.abs() > 90.0 || f.lon_deg.abs() > 360.0 || norm(&f.vel_ned_m_s) > 3000.0)
+        {
+            return Err(RejectReason::Implausible("gps"));
+        }
+        Ok(())
+    }
+
     /// Checks and calibrates one sample.
     pub fn accept(&mut self, sample: &SensorSample) -> Result<Accepted, RejectReason> {
         if let Err(e) = Self::check(sample) {
             self.stats.rejected_non_finite += 1;
+            return Err(e);
+        }
+        if let Err(e) = Self::plausible(sample) {
+            self.stats.rejected_implausible += 1;
             return Err(e);
         }
         let stamp_ns = sample.imu.stamp_ns;
@@ -230,17 +276,27 @@ impl Frontend {
             }
             Some(last) => (stamp_ns - last) as f64 * 1e-9,
         };
-        self.last_stamp_ns = Some(stamp_ns);
-        self.stats.accepted += 1;
         let imu = &sample.imu;
-        Ok(Accepted {
+        let accepted = Accepted {
             stamp_ns,
             dt_s,
             gyr_body_rad_s: self.calibrator.gyro(&Vec3::from(imu.gyr_body_rad_s)),
             acc_body_m_s2: self.calibrator.accel(&Vec3::from(imu.acc_body_m_s2)),
             mag_body_ut: imu.mag_body_ut.map(|m| self.calibrator.mag(&Vec3::from(m))),
             gps: sample.gps,
-        })
+        };
+        if !(accepted.gyr_body_rad_s.iter().all(|v| v.is_finite())
+            && accepted.acc_body_m_s2.iter().all(|v| v.is_finite())
+            && accepted
+                .mag_body_ut
+                .is_none_or(|m| m.iter().all(|v| v.is_finite())))
+        {
+            self.stats.rejected_non_finite += 1;
+            return Err(RejectReason::NonFinite("calibrated sample"));
+        }
+        self.last_stamp_ns = Some(stamp_ns);
+        self.stats.accepted += 1;
+        Ok(accepted)
     }
 }
 

@@ -44,39 +44,47 @@ fn parse_source(text: &str) -> Result<SourceSpec, String> {
     onboard::source::spec::parse(text).map_err(|e| e.to_string())
 }
 
-/// Seconds: finite and positive.
-fn positive_seconds(text: &str) -> Result<f64, String> {
-    match text.parse::<f64>() {
-        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
-        _ => Err(format!("{text:?} is not a positive number of seconds")),
-    }
-}
-
-/// A speed factor: finite and positive.
-fn positive_factor(text: &str) -> Result<f64, String> {
-    match text.parse::<f64>() {
-        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
-        _ => Err(format!("{text:?} is not a positive number")),
-    }
-}
-
 /// An input file of eval and calibrate: `sim:`, `csv:`, `mcap:`, or a plain CSV path.
-fn input_spec(input: &str) -> Result<SourceSpec> {
-    if ["sim:", "csv:", "mcap:"]
+fn input_spec(input: &str, skip_bad_rows: bool) -> Result<SourceSpec> {
+    let spec = if ["sim:", "csv:", "mcap:"]
         .iter()
         .any(|p| input.starts_with(p))
     {
-        Ok(onboard::source::spec::parse(input)?)
+        onboard::source::spec::parse(input)?
     } else {
-        Ok(SourceSpec::Csv {
+        SourceSpec::Csv {
             path: PathBuf::from(input),
-        })
+            skip_bad_rows: false,
+        }
+    };
+    Ok(with_skip(spec, skip_bad_rows))
+}
+
+/// `--skip-bad-rows` on a CSV source.
+fn with_skip(spec: SourceSpec, skip: bool) -> SourceSpec {
+    match spec {
+        SourceSpec::Csv { path, .. } => SourceSpec::Csv {
+            path,
+            skip_bad_rows: skip,
+        },
+        other => other,
     }
+}
+
+/// The flag every command that reads CSV files has.
+#[derive(Debug, Clone, Copy, Args)]
+struct SkipArgs {
+    /// CSV: skip rows with bad cells (counted; the first are named) instead of stopping at
+    /// the first.
+    #[arg(long)]
+    skip_bad_rows: bool,
 }
 
 #[derive(Debug, Args)]
 #[command(after_help = onboard::source::FORMS)]
 struct CaptureArgs {
+    #[command(flatten)]
+    skip: SkipArgs,
     /// A source (repeatable); the forms are listed by `onboard run --help`.
     #[arg(long = "source", required = true, value_parser = parse_source)]
     sources: Vec<SourceSpec>,
@@ -84,7 +92,7 @@ struct CaptureArgs {
     #[arg(long)]
     out: PathBuf,
     /// Stop after this much sample time (default: until Ctrl-C).
-    #[arg(long, value_parser = positive_seconds)]
+    #[arg(long, value_parser = shared::cli::positive_seconds)]
     seconds: Option<f64>,
     /// Vehicle id of the MCAP channels.
     #[arg(long, default_value = "capture")]
@@ -113,6 +121,8 @@ enum CalibrationKind {
 
 #[derive(Debug, Args)]
 struct CalibrateArgs {
+    #[command(flatten)]
+    skip: SkipArgs,
     kind: CalibrationKind,
     /// Sensor CSV file (or mcap:REC.mcap[@VEHICLE]).
     input: String,
@@ -120,7 +130,7 @@ struct CalibrateArgs {
     #[arg(long)]
     out: PathBuf,
     /// mag: the field magnitude, µT (default: World Magnetic Model at the first GPS fix).
-    #[arg(long)]
+    #[arg(long, value_parser = shared::cli::positive)]
     field_ut: Option<f64>,
     /// mag: the date for the World Magnetic Model (YYYY-MM-DD; default: today).
     #[arg(long)]
@@ -136,6 +146,8 @@ struct CalibrateArgs {
 #[derive(Debug, Args)]
 #[command(after_help = onboard::source::FORMS)]
 struct RunArgs {
+    #[command(flatten)]
+    skip: SkipArgs,
     /// Where samples come from (repeatable): sim:, csv:, mcap:, mavlink:serial|udpin|tcp:,
     /// ubx:, nmea:, iio: — `onboard sources` lists the forms.
     #[arg(long = "source", required = true, value_parser = parse_source)]
@@ -146,22 +158,22 @@ struct RunArgs {
     #[arg(long, default_value = onboard::DEFAULT_ESTIMATOR, value_parser = clap::builder::PossibleValuesParser::new(ESTIMATOR_NAMES))]
     estimator: String,
     /// Replayed sources: real time × this factor.
-    #[arg(long, default_value_t = 1.0, conflicts_with = "as_fast_as_possible", value_parser = positive_factor)]
+    #[arg(long, default_value_t = 1.0, conflicts_with = "as_fast_as_possible", value_parser = shared::cli::positive_factor)]
     speed: f64,
     /// No pacing.
     #[arg(long)]
     as_fast_as_possible: bool,
     /// IMU rate of a simulated source, Hz.
-    #[arg(long)]
+    #[arg(long, value_parser = shared::cli::rate_hz)]
     imu_rate_hz: Option<f64>,
     /// Stop after this much sample time, s.
-    #[arg(long, value_parser = positive_seconds)]
+    #[arg(long, value_parser = shared::cli::positive_seconds)]
     max_seconds: Option<f64>,
     /// Publish every n-th IMU sample.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = shared::cli::count)]
     imu_decimation: u32,
     /// Publish every n-th state.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = shared::cli::count)]
     state_decimation: u32,
     #[arg(long)]
     config: Option<PathBuf>,
@@ -183,7 +195,7 @@ struct SimulateArgs {
     #[arg(long, default_value_t = 1)]
     seed: u64,
     /// IMU rate, Hz (10 to 2000).
-    #[arg(long)]
+    #[arg(long, value_parser = shared::cli::rate_hz)]
     imu_rate_hz: Option<f64>,
     /// Apply the raw errors of Table 1 instead of post-calibration residuals.
     #[arg(long)]
@@ -198,6 +210,8 @@ struct SimulateArgs {
 
 #[derive(Debug, Args)]
 struct EvalArgs {
+    #[command(flatten)]
+    skip: SkipArgs,
     /// CSV file, `sim:high-dynamic[:SEED]` / `sim:low-dynamic[:SEED]` to simulate in memory, or
     /// `mcap:REC.mcap[@VEHICLE]` for the raw samples of a recording.
     input: String,
@@ -211,7 +225,7 @@ struct EvalArgs {
     #[arg(long)]
     calibration: Option<PathBuf>,
     /// Magnetic declination, °; default: World Magnetic Model at the first GPS fix, else 0.
-    #[arg(long, allow_hyphen_values = true)]
+    #[arg(long, allow_hyphen_values = true, value_parser = shared::cli::degrees)]
     declination_deg: Option<f64>,
     /// Print exactly one JSON object on stdout.
     #[arg(long)]
@@ -271,8 +285,8 @@ fn simulate_cmd(a: &SimulateArgs) -> Result<()> {
     Ok(())
 }
 
-fn load_input(input: &str) -> Result<Recording> {
-    let spec = input_spec(input)?;
+fn load_input(input: &str, skip_bad_rows: bool) -> Result<Recording> {
+    let spec = input_spec(input, skip_bad_rows)?;
     let pb = progress(1, "reading");
     let rec = onboard::source::collect_rows(&spec, None)?;
     pb.finish_and_clear();
@@ -305,7 +319,7 @@ fn eval_cmd(a: &EvalArgs) -> Result<()> {
         cfg.input.declination_deg = Some(d);
     }
     let calibrator = calibrator_for(a.calibration.as_deref(), &mut cfg)?;
-    let mut rows = onboard::source::open_rows(&input_spec(&a.input)?, None)?;
+    let mut rows = onboard::source::open_rows(&input_spec(&a.input, a.skip.skip_bad_rows)?, None)?;
     let info = rows.info().clone();
     if info.ref_frame.is_none() {
         eprintln!(
@@ -414,7 +428,12 @@ fn run_cmd(a: &RunArgs) -> Result<()> {
     };
     let calibrator = calibrator_for(a.calibration.as_deref(), &mut cfg)?;
     let opts = onboard::telemetry::RunOptions {
-        sources: a.sources.clone(),
+        run_id: shared::keys::new_run_id(onboard::telemetry::unix_ns()),
+        sources: a
+            .sources
+            .iter()
+            .map(|s| with_skip(s.clone(), a.skip.skip_bad_rows))
+            .collect(),
         imu_rate_hz: a.imu_rate_hz,
         max_seconds: a.max_seconds,
         vehicle: a.vehicle.clone(),
@@ -445,10 +464,11 @@ fn run_cmd(a: &RunArgs) -> Result<()> {
             }
         });
         eprintln!(
-            "onboard: {} → {}/{}/*",
+            "onboard: {} → {}/{}/* (run {:016x})",
             opts.source_text(),
             a.zenoh.prefix,
-            a.vehicle
+            a.vehicle,
+            opts.run_id
         );
         let summary = onboard::telemetry::run_onboard(&session, &a.zenoh.prefix, opts, stop).await?;
         // Give subscribers a moment to receive the last messages before the session closes.
@@ -500,7 +520,11 @@ fn capture_cmd(a: &CaptureArgs) -> Result<()> {
         }
     });
     let opts = onboard::capture::CaptureOptions {
-        sources: a.sources.clone(),
+        sources: a
+            .sources
+            .iter()
+            .map(|s| with_skip(s.clone(), a.skip.skip_bad_rows))
+            .collect(),
         out: a.out.clone(),
         seconds: a.seconds,
         vehicle: a.vehicle.clone(),
@@ -574,7 +598,7 @@ fn today() -> (i32, u16) {
 
 fn calibrate_cmd(a: &CalibrateArgs) -> Result<()> {
     use onboard::calibrate;
-    let rec = load_input(&a.input)?;
+    let rec = load_input(&a.input, a.skip.skip_bad_rows)?;
     let mut cal = Calibration::load_or_default(&a.out)?;
     let (section, quality, json) = match a.kind {
         CalibrationKind::Gyro => {

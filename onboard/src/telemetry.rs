@@ -52,6 +52,8 @@ pub fn unix_ns() -> u64 {
 /// What `onboard run` does.
 #[derive(Debug, Clone)]
 pub struct RunOptions {
+    /// This run's id (in every message and the liveliness token): `shared::keys::new_run_id`.
+    pub run_id: u64,
     pub sources: Vec<SourceSpec>,
     /// IMU rate of a simulated source, Hz.
     pub imu_rate_hz: Option<f64>,
@@ -85,6 +87,7 @@ impl RunOptions {
 /// Counts at the end of a run.
 #[derive(Debug, Clone, Default, serde::Serialize)]
 pub struct RunSummary {
+    pub run_id: u64,
     pub samples: u64,
     pub published: std::collections::BTreeMap<String, u64>,
     pub dropped: u64,
@@ -169,6 +172,7 @@ fn q_array(q: &crate::math::Quat) -> [f64; 4] {
 /// Builds the `state` message of an estimate.
 pub fn state_msg(
     e: &Estimate,
+    run_id: u64,
     seq: u64,
     acquired_unix_ns: u64,
     estimator: &str,
@@ -179,6 +183,7 @@ pub fn state_msg(
     StateMsg {
         stamp_ns: e.stamp_ns,
         seq,
+        run_id,
         acquired_unix_ns,
         estimator: estimator.to_string(),
         q_ned_from_body: q_array(&e.q_ned_from_body),
@@ -211,7 +216,7 @@ pub fn state_msg(
 
 /// Per-topic sequence counters.
 #[derive(Debug, Default)]
-struct Seqs([u64; 7]);
+struct Seqs([u64; 9]);
 
 impl Seqs {
     fn next(&mut self, t: Topic) -> u64 {
@@ -262,6 +267,7 @@ impl Stage {
         out.push(Outgoing::Event(EventMsg {
             stamp_ns,
             seq: self.seqs.next(Topic::Event),
+            run_id: self.opts.run_id,
             kind,
             severity,
             text,
@@ -273,6 +279,7 @@ impl Stage {
         Outgoing::Config(Box::new(ConfigMsg {
             stamp_ns,
             seq: self.seqs.next(Topic::Config),
+            run_id: self.opts.run_id,
             vehicle: self.opts.vehicle.clone(),
             estimator: self.opts.estimator.clone(),
             source: self.source_text.clone(),
@@ -306,8 +313,15 @@ impl Stage {
                 if let Some(e) = self.last {
                     let seq = self.seqs.next(Topic::State);
                     let (dropped, rejected) = self.last_counts;
-                    let mut m =
-                        state_msg(&e, seq, unix_ns(), &self.opts.estimator, dropped, rejected);
+                    let mut m = state_msg(
+                        &e,
+                        self.opts.run_id,
+                        seq,
+                        unix_ns(),
+                        &self.opts.estimator,
+                        dropped,
+                        rejected,
+                    );
                     m.stamp_ns = stamp_ns.max(e.stamp_ns);
                     m.stale = true;
                     out.push(Outgoing::State(Box::new(m), 0));
@@ -346,6 +360,7 @@ impl Stage {
             out.push(Outgoing::Imu(ImuMsg {
                 stamp_ns: stamp,
                 seq: self.seqs.next(Topic::Imu),
+                run_id: self.opts.run_id,
                 acquired_unix_ns,
                 gyr_body_rad_s: s.imu.gyr_body_rad_s,
                 acc_body_m_s2: s.imu.acc_body_m_s2,
@@ -356,6 +371,7 @@ impl Stage {
         if let Some(epoch) = &s.gps {
             out.push(Outgoing::Gps(gps_msg(
                 stamp,
+                self.opts.run_id,
                 self.seqs.next(Topic::Gps),
                 epoch,
                 receiver,
@@ -368,6 +384,7 @@ impl Stage {
             out.push(Outgoing::Reference(ReferenceMsg {
                 stamp_ns: stamp,
                 seq: self.seqs.next(Topic::Reference),
+                run_id: self.opts.run_id,
                 q_ned_from_body: q_array(q),
                 roll_deg: d.x,
                 pitch_deg: d.y,
@@ -437,6 +454,7 @@ impl Stage {
                     out.push(Outgoing::State(
                         Box::new(state_msg(
                             &e,
+                            self.opts.run_id,
                             seq,
                             acquired_unix_ns,
                             &self.opts.estimator,
@@ -457,6 +475,7 @@ impl Stage {
 /// The `gps` message of an epoch.
 pub fn gps_msg(
     stamp_ns: u64,
+    run_id: u64,
     seq: u64,
     epoch: &GpsEpoch,
     receiver: Option<&GpsReceiverMsg>,
@@ -468,6 +487,7 @@ pub fn gps_msg(
     GpsMsg {
         stamp_ns,
         seq,
+        run_id,
         valid,
         lat_deg: fix.map(|f| f.lat_deg),
         lon_deg: fix.map(|f| f.lon_deg),
@@ -566,11 +586,11 @@ pub async fn run_onboard(
     let zerr = |e: zenoh::Error| RunError::Zenoh(e.to_string());
     let _token = session
         .liveliness()
-        .declare_token(keys.alive())
+        .declare_token(keys.alive(opts.run_id))
         .await
         .map_err(zerr)?;
     let mut publishers = Vec::new();
-    for t in Topic::ALL {
+    for t in Topic::ONBOARD {
         let p = session
             .declare_publisher(keys.topic(t))
             .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
@@ -668,7 +688,10 @@ pub async fn run_onboard(
     // Publishing.
     let mut latency = LatencyHistogram::default();
     while let Some(m) = rx_out.recv().await {
-        let i = Topic::ALL.iter().position(|t| *t == m.topic()).unwrap_or(0);
+        let i = Topic::ONBOARD
+            .iter()
+            .position(|t| *t == m.topic())
+            .unwrap_or(0);
         publishers[i].put(m.to_json()).await.map_err(zerr)?;
         if let Outgoing::State(_, rx) = &m
             && *rx > 0
@@ -681,6 +704,7 @@ pub async fn run_onboard(
         .map_err(|_| RunError::Thread("estimator panicked".into()))?;
     let (acquisition, sources) = acquisition.finish(&stop);
     Ok(RunSummary {
+        run_id: opts.run_id,
         samples,
         published,
         dropped: dropped.load(Ordering::Relaxed),

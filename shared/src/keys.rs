@@ -1,5 +1,6 @@
 //! Key expressions, in one place: `<prefix>/<vehicle>/<topic>` and the liveliness token
-//! `<prefix>/<vehicle>/alive`.
+//! `<prefix>/<vehicle>/alive/<run_id>` (16 hex digits; recordings made before runs had ids
+//! used `<prefix>/<vehicle>/alive`).
 
 use crate::messages::Topic;
 
@@ -23,8 +24,9 @@ impl VehicleKeys {
     pub fn topic(&self, topic: Topic) -> String {
         format!("{}/{}/{}", self.prefix, self.vehicle, topic.name())
     }
-    pub fn alive(&self) -> String {
-        format!("{}/{}/alive", self.prefix, self.vehicle)
+    /// The liveliness token of one run.
+    pub fn alive(&self, run_id: u64) -> String {
+        format!("{}/{}/alive/{run_id:016x}", self.prefix, self.vehicle)
     }
 }
 
@@ -37,13 +39,26 @@ pub fn subscription(prefix: &str, vehicle: Option<&str>) -> String {
     )
 }
 
-/// Liveliness tokens of one vehicle or all.
+/// Liveliness tokens of one vehicle or all (every run; `**` also matches the old token).
 pub fn alive_subscription(prefix: &str, vehicle: Option<&str>) -> String {
     format!(
-        "{}/{}/alive",
+        "{}/{}/alive/**",
         prefix.trim_end_matches('/'),
         vehicle.unwrap_or("*")
     )
+}
+
+/// `(vehicle, run_id)` of a liveliness token under `prefix` (run 0: the old token).
+pub fn parse_alive<'a>(prefix: &str, key: &'a str) -> Option<(&'a str, u64)> {
+    let rest = key
+        .strip_prefix(prefix.trim_end_matches('/'))?
+        .strip_prefix('/')?;
+    let (vehicle, tail) = rest.split_once('/')?;
+    let run = match tail {
+        "alive" => 0,
+        t => u64::from_str_radix(t.strip_prefix("alive/")?, 16).ok()?,
+    };
+    (!vehicle.is_empty()).then_some((vehicle, run))
 }
 
 /// `(vehicle, topic name)` of a key under `prefix`.
@@ -58,9 +73,19 @@ pub fn parse_key<'a>(prefix: &str, key: &'a str) -> Option<(&'a str, &'a str)> {
     Some((vehicle, topic))
 }
 
-/// A vehicle id must be one key chunk: no `/`, `*`, `$`, `?`, `#`, and not empty.
+/// A vehicle id must be one key chunk: no `/`, `*`, `$`, `?`, `#`, `@`, not empty; and no `~`
+/// (a recorder names a vehicle's later runs `<vehicle>~2`, `~3`, …).
 pub fn valid_vehicle_id(id: &str) -> bool {
-    !id.is_empty() && !id.contains(['/', '*', '$', '?', '#']) && id != "alive"
+    !id.is_empty() && !id.contains(['/', '*', '$', '?', '#', '@', '~']) && id != "alive"
+}
+
+/// A fresh run id: random enough that two runs never share one (the time and the process).
+pub fn new_run_id(unix_ns: u64) -> u64 {
+    let mut z = unix_ns ^ ((std::process::id() as u64) << 40);
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    (z ^ (z >> 31)).max(1)
 }
 
 #[cfg(test)]
@@ -71,7 +96,18 @@ mod tests {
     fn keys_round_trip() {
         let k = VehicleKeys::new("spinatt/", "table-1");
         assert_eq!(k.topic(Topic::State), "spinatt/table-1/state");
-        assert_eq!(k.alive(), "spinatt/table-1/alive");
+        assert_eq!(k.alive(0xab), "spinatt/table-1/alive/00000000000000ab");
+        assert_eq!(
+            parse_alive("spinatt", &k.alive(0xab)),
+            Some(("table-1", 0xab))
+        );
+        assert_eq!(
+            parse_alive("spinatt", "spinatt/table-1/alive"),
+            Some(("table-1", 0))
+        );
+        assert_eq!(parse_alive("spinatt", "spinatt/table-1/state"), None);
+        assert!(!valid_vehicle_id("car~2") && !valid_vehicle_id("a@b"));
+        assert_ne!(new_run_id(1), new_run_id(2));
         assert_eq!(
             parse_key("spinatt", &k.topic(Topic::Gps)),
             Some(("table-1", "gps"))

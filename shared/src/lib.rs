@@ -4,6 +4,7 @@
 //! rad/s, `q_ned_from_body` rotates body vectors into NED (`v_ned = q ⊗ v_body ⊗ q*`), `stamp_ns`
 //! is a sample time in integer nanoseconds since the start of the run.
 
+pub mod cli;
 pub mod keys;
 pub mod mcap_out;
 pub mod messages;

@@ -10,6 +10,10 @@ use std::time::{Duration, Instant};
 
 #[derive(Debug, thiserror::Error)]
 pub enum McapOutError {
+    #[error("{path} exists; give --force to overwrite it")]
+    Exists { path: String },
+    #[error("{path} is being written by another process (it holds the file's lock)")]
+    Locked { path: String },
     #[error("cannot create {path}: {source}")]
     Create {
         path: String,
@@ -34,8 +38,19 @@ pub struct McapOut {
 }
 
 impl McapOut {
-    /// Creates `path` (and its directory); `library` names the writer in the file header
-    /// (`spinatt-ground 0.1.0`).
+    /// Creates `path`, refusing one that exists (a recording is never overwritten by accident).
+    pub fn create_new(path: &Path, library: &str) -> Result<Self, McapOutError> {
+        if path.exists() {
+            return Err(McapOutError::Exists {
+                path: path.display().to_string(),
+            });
+        }
+        Self::create(path, library)
+    }
+
+    /// Creates `path` (and its directory), replacing a file there; `library` names the writer
+    /// in the file header (`spinatt-ground 0.1.0`). The file is locked (advisory, exclusive)
+    /// while it is written: a tool that would rewrite it sees that and refuses.
     pub fn create(path: &Path, library: &str) -> Result<Self, McapOutError> {
         if let Some(dir) = path.parent()
             && !dir.as_os_str().is_empty()
@@ -48,6 +63,9 @@ impl McapOut {
         let file = File::create(path).map_err(|source| McapOutError::Create {
             path: path.display().to_string(),
             source,
+        })?;
+        file.try_lock().map_err(|_| McapOutError::Locked {
+            path: path.display().to_string(),
         })?;
         let writer = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))

@@ -12,6 +12,10 @@ pub struct Header {
     pub stamp_ns: u64,
     /// Sequence number on this key, from 0.
     pub seq: u64,
+    /// The onboard run this message belongs to (random per `onboard run`; 0 in recordings
+    /// made before runs had ids).
+    #[serde(default)]
+    pub run_id: u64,
 }
 
 /// Low- or high-dynamic mode.
@@ -48,6 +52,10 @@ pub struct RbfStatusMsg {
 pub struct StateMsg {
     pub stamp_ns: u64,
     pub seq: u64,
+    /// The onboard run this message belongs to (random per `onboard run`; 0 in recordings
+    /// made before runs had ids).
+    #[serde(default)]
+    pub run_id: u64,
     /// Wall clock when the sample was acquired, ns since the UNIX epoch (for latency).
     pub acquired_unix_ns: u64,
     pub estimator: String,
@@ -88,6 +96,10 @@ pub struct StateMsg {
 pub struct ImuMsg {
     pub stamp_ns: u64,
     pub seq: u64,
+    /// The onboard run this message belongs to (random per `onboard run`; 0 in recordings
+    /// made before runs had ids).
+    #[serde(default)]
+    pub run_id: u64,
     /// Wall clock when the sample was acquired, ns since the UNIX epoch (for latency).
     pub acquired_unix_ns: u64,
     pub gyr_body_rad_s: [f64; 3],
@@ -101,6 +113,10 @@ pub struct ImuMsg {
 pub struct GpsMsg {
     pub stamp_ns: u64,
     pub seq: u64,
+    /// The onboard run this message belongs to (random per `onboard run`; 0 in recordings
+    /// made before runs had ids).
+    #[serde(default)]
+    pub run_id: u64,
     /// A fix (true) or a no-fix epoch (false).
     pub valid: bool,
     pub lat_deg: Option<f64>,
@@ -141,6 +157,10 @@ pub struct GpsReceiverMsg {
 pub struct ReferenceMsg {
     pub stamp_ns: u64,
     pub seq: u64,
+    /// The onboard run this message belongs to (random per `onboard run`; 0 in recordings
+    /// made before runs had ids).
+    #[serde(default)]
+    pub run_id: u64,
     pub q_ned_from_body: [f64; 4],
     pub roll_deg: f64,
     pub pitch_deg: f64,
@@ -179,6 +199,14 @@ pub enum EventKind {
     UtcKnown,
     /// A source's own message (receiver configured, IMU selected, …).
     Source,
+    /// (recorder) Another onboard publishes under the same vehicle id: recorded apart.
+    SecondPublisher,
+    /// (recorder) The vehicle started a new run (a restarted onboard): recorded apart.
+    NewRun,
+    /// (recorder) A payload on one of the vehicle's keys was refused (see `rejected`).
+    PayloadRejected,
+    /// (recorder) Messages missed during a link loss were recovered from the publisher's cache.
+    LinkRecovered,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
@@ -194,6 +222,10 @@ pub enum Severity {
 pub struct EventMsg {
     pub stamp_ns: u64,
     pub seq: u64,
+    /// The onboard run this message belongs to (random per `onboard run`; 0 in recordings
+    /// made before runs had ids).
+    #[serde(default)]
+    pub run_id: u64,
     pub kind: EventKind,
     pub severity: Severity,
     pub text: String,
@@ -213,6 +245,10 @@ pub struct AnnotationMsg {
     /// When the window was closed (onboard time), ns.
     pub stamp_ns: u64,
     pub seq: u64,
+    /// The onboard run this message belongs to (random per `onboard run`; 0 in recordings
+    /// made before runs had ids).
+    #[serde(default)]
+    pub run_id: u64,
     /// Unique within a recording; `ground annotate remove` names windows by it.
     #[serde(default)]
     pub id: u64,
@@ -229,6 +265,10 @@ pub struct AnnotationMsg {
 pub struct ConfigMsg {
     pub stamp_ns: u64,
     pub seq: u64,
+    /// The onboard run this message belongs to (random per `onboard run`; 0 in recordings
+    /// made before runs had ids).
+    #[serde(default)]
+    pub run_id: u64,
     pub vehicle: String,
     pub estimator: String,
     pub source: String,
@@ -238,6 +278,24 @@ pub struct ConfigMsg {
     /// `utc = utc_at_stamp0_unix_ns + stamp_ns`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub utc_at_stamp0_unix_ns: Option<i64>,
+}
+
+/// `<prefix>/<vehicle>/rejected` (written by the ground station): a payload that arrived on
+/// one of our keys and could not be taken as its message — undecodable, schema-violating or
+/// implausible — kept with the reason, never in the typed channels.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct RejectedMsg {
+    /// The vehicle's last good onboard stamp when it came (0 before any).
+    pub stamp_ns: u64,
+    pub seq: u64,
+    #[serde(default)]
+    pub run_id: u64,
+    /// The key it came on.
+    pub key: String,
+    pub reason: String,
+    /// Its bytes, base64 (RFC 4648).
+    pub payload_base64: String,
+    pub bytes: u64,
 }
 
 /// The topics under a vehicle and their message types.
@@ -250,10 +308,15 @@ pub enum Topic {
     Event,
     Annotation,
     Config,
+    /// Written by the ground station: payloads refused, with the reason.
+    Rejected,
+    /// Written by the ground station: what it noticed about the vehicle's runs (a second
+    /// publisher, a new run, messages recovered after a link loss).
+    Recorder,
 }
 
 impl Topic {
-    pub const ALL: [Topic; 7] = [
+    pub const ALL: [Topic; 9] = [
         Topic::State,
         Topic::Imu,
         Topic::Gps,
@@ -261,7 +324,25 @@ impl Topic {
         Topic::Event,
         Topic::Annotation,
         Topic::Config,
+        Topic::Rejected,
+        Topic::Recorder,
     ];
+
+    /// What an onboard publishes.
+    pub const ONBOARD: [Topic; 6] = [
+        Topic::State,
+        Topic::Imu,
+        Topic::Gps,
+        Topic::Reference,
+        Topic::Event,
+        Topic::Config,
+    ];
+
+    /// What may arrive from the network (the onboard's topics, and annotations from
+    /// `ground mark`/`replay`); `rejected` and `recorder` only the recorder writes.
+    pub fn from_network(self) -> bool {
+        !matches!(self, Topic::Rejected | Topic::Recorder)
+    }
 
     pub fn name(self) -> &'static str {
         match self {
@@ -272,6 +353,8 @@ impl Topic {
             Topic::Event => "event",
             Topic::Annotation => "annotation",
             Topic::Config => "config",
+            Topic::Rejected => "rejected",
+            Topic::Recorder => "recorder",
         }
     }
 
@@ -289,6 +372,8 @@ impl Topic {
             Topic::Event => "spinatt.Event",
             Topic::Annotation => "spinatt.Annotation",
             Topic::Config => "spinatt.Config",
+            Topic::Rejected => "spinatt.Rejected",
+            Topic::Recorder => "spinatt.Event",
         }
     }
 
@@ -302,9 +387,147 @@ impl Topic {
             Topic::Event => schemars::schema_for!(EventMsg),
             Topic::Annotation => schemars::schema_for!(AnnotationMsg),
             Topic::Config => schemars::schema_for!(ConfigMsg),
+            Topic::Rejected => schemars::schema_for!(RejectedMsg),
+            Topic::Recorder => schemars::schema_for!(EventMsg),
         };
         serde_json::to_string(&schema).unwrap_or_default()
     }
+}
+
+/// A message of any topic, decoded and checked.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Decoded {
+    State(Box<StateMsg>),
+    Imu(ImuMsg),
+    Gps(GpsMsg),
+    Reference(ReferenceMsg),
+    Event(EventMsg),
+    Annotation(AnnotationMsg),
+    Config(Box<ConfigMsg>),
+    Rejected(RejectedMsg),
+    Recorder(EventMsg),
+}
+
+fn norm(v: &[f64]) -> f64 {
+    v.iter().map(|x| x * x).sum::<f64>().sqrt()
+}
+
+fn check(ok: bool, what: &str) -> Result<(), String> {
+    if ok { Ok(()) } else { Err(what.to_string()) }
+}
+
+impl Decoded {
+    /// Decodes a payload as `topic`'s message and checks what its schema cannot say: an
+    /// attitude is a unit quaternion, values are within what sensors give, windows are ordered.
+    pub fn from_json(topic: Topic, payload: &[u8]) -> Result<Self, String> {
+        fn de<T: serde::de::DeserializeOwned>(p: &[u8]) -> Result<T, String> {
+            serde_json::from_slice(p).map_err(|e| format!("does not decode: {e}"))
+        }
+        let d = match topic {
+            Topic::State => Decoded::State(Box::new(de(payload)?)),
+            Topic::Imu => Decoded::Imu(de(payload)?),
+            Topic::Gps => Decoded::Gps(de(payload)?),
+            Topic::Reference => Decoded::Reference(de(payload)?),
+            Topic::Event => Decoded::Event(de(payload)?),
+            Topic::Annotation => Decoded::Annotation(de(payload)?),
+            Topic::Config => Decoded::Config(Box::new(de(payload)?)),
+            Topic::Rejected => Decoded::Rejected(de(payload)?),
+            Topic::Recorder => Decoded::Recorder(de(payload)?),
+        };
+        d.validate()?;
+        Ok(d)
+    }
+
+    pub fn header(&self) -> Header {
+        let (stamp_ns, seq, run_id) = match self {
+            Decoded::State(m) => (m.stamp_ns, m.seq, m.run_id),
+            Decoded::Imu(m) => (m.stamp_ns, m.seq, m.run_id),
+            Decoded::Gps(m) => (m.stamp_ns, m.seq, m.run_id),
+            Decoded::Reference(m) => (m.stamp_ns, m.seq, m.run_id),
+            Decoded::Event(m) | Decoded::Recorder(m) => (m.stamp_ns, m.seq, m.run_id),
+            Decoded::Annotation(m) => (m.stamp_ns, m.seq, m.run_id),
+            Decoded::Config(m) => (m.stamp_ns, m.seq, m.run_id),
+            Decoded::Rejected(m) => (m.stamp_ns, m.seq, m.run_id),
+        };
+        Header {
+            stamp_ns,
+            seq,
+            run_id,
+        }
+    }
+
+    fn validate(&self) -> Result<(), String> {
+        let unit = |q: &[f64; 4], what: &str| {
+            check(
+                (norm(q) - 1.0).abs() < 1e-3,
+                &format!("{what} is not a unit quaternion (norm {:.6})", norm(q)),
+            )
+        };
+        match self {
+            Decoded::State(m) => {
+                unit(&m.q_ned_from_body, "q_ned_from_body")?;
+                check(
+                    m.p_diag.iter().all(|p| *p >= 0.0),
+                    "a variance of p_diag is negative",
+                )?;
+                check(m.mu > 0.0, "mu is not positive")
+            }
+            Decoded::Imu(m) => {
+                check(
+                    norm(&m.gyr_body_rad_s) <= 100.0,
+                    "|gyr_body_rad_s| > 100 rad/s",
+                )?;
+                check(
+                    norm(&m.acc_body_m_s2) <= 2000.0,
+                    "|acc_body_m_s2| > 2000 m/s²",
+                )?;
+                check(
+                    m.mag_body_ut.is_none_or(|b| norm(&b) <= 10_000.0),
+                    "|mag_body_ut| > 10 mT",
+                )?;
+                check(m.decimation >= 1, "decimation 0")
+            }
+            Decoded::Gps(m) => {
+                check(
+                    m.lat_deg.is_none_or(|v| v.abs() <= 90.0)
+                        && m.lon_deg.is_none_or(|v| v.abs() <= 360.0),
+                    "latitude or longitude out of range",
+                )?;
+                check(
+                    m.vel_ned_m_s.is_none_or(|v| norm(&v) <= 3000.0),
+                    "|vel_ned_m_s| > 3000 m/s",
+                )?;
+                check(
+                    !m.valid || (m.lat_deg.is_some() && m.vel_ned_m_s.is_some()),
+                    "valid without a position or velocity",
+                )
+            }
+            Decoded::Reference(m) => unit(&m.q_ned_from_body, "q_ned_from_body"),
+            Decoded::Annotation(m) => check(m.start_ns <= m.end_ns, "window ends before it starts"),
+            Decoded::Event(_)
+            | Decoded::Config(_)
+            | Decoded::Rejected(_)
+            | Decoded::Recorder(_) => Ok(()),
+        }
+    }
+}
+
+/// Base64 (RFC 4648, with padding) of bytes, for payloads kept as text.
+pub fn base64(bytes: &[u8]) -> String {
+    const A: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+    let mut out = String::with_capacity(bytes.len().div_ceil(3) * 4);
+    for c in bytes.chunks(3) {
+        let b = [c[0], *c.get(1).unwrap_or(&0), *c.get(2).unwrap_or(&0)];
+        let n = (b[0] as u32) << 16 | (b[1] as u32) << 8 | b[2] as u32;
+        for (i, shift) in [18, 12, 6, 0].into_iter().enumerate() {
+            if i <= c.len() {
+                out.push(A[(n >> shift & 63) as usize] as char);
+            } else {
+                out.push('=');
+            }
+        }
+    }
+    out
 }
 
 #[cfg(test)]
@@ -334,6 +557,7 @@ mod tests {
         round_trip(&StateMsg {
             stamp_ns: 1_000_000,
             seq: 7,
+            run_id: 9,
             acquired_unix_ns: 1_700_000_000_000_000_000,
             estimator: "aukf-rbf".into(),
             q_ned_from_body: [1.0, 0.0, 0.0, 0.0],
@@ -357,6 +581,7 @@ mod tests {
         round_trip(&ImuMsg {
             stamp_ns: 2,
             seq: 1,
+            run_id: 9,
             acquired_unix_ns: 5,
             gyr_body_rad_s: [18.8, 0.1, 0.0],
             acc_body_m_s2: [0.0, 0.1, -9.8],
@@ -366,6 +591,7 @@ mod tests {
         round_trip(&GpsMsg {
             stamp_ns: 3,
             seq: 2,
+            run_id: 9,
             valid: false,
             lat_deg: None,
             lon_deg: None,
@@ -376,6 +602,7 @@ mod tests {
         round_trip(&GpsMsg {
             stamp_ns: 4,
             seq: 3,
+            run_id: 9,
             valid: true,
             lat_deg: Some(41.7),
             lon_deg: Some(123.4),
@@ -394,6 +621,7 @@ mod tests {
         round_trip(&ReferenceMsg {
             stamp_ns: 5,
             seq: 4,
+            run_id: 9,
             q_ned_from_body: [0.0, 1.0, 0.0, 0.0],
             roll_deg: 180.0,
             pitch_deg: 0.0,
@@ -402,6 +630,7 @@ mod tests {
         round_trip(&EventMsg {
             stamp_ns: 6,
             seq: 5,
+            run_id: 9,
             kind: EventKind::GpsLost,
             severity: Severity::Warn,
             text: "GPS lost".into(),
@@ -409,6 +638,7 @@ mod tests {
         round_trip(&AnnotationMsg {
             stamp_ns: 7,
             seq: 6,
+            run_id: 9,
             id: 3,
             start_ns: 40_000_000_000,
             end_ns: 50_000_000_000,
@@ -419,6 +649,7 @@ mod tests {
         round_trip(&ConfigMsg {
             stamp_ns: 8,
             seq: 7,
+            run_id: 9,
             vehicle: "v1".into(),
             estimator: "aukf-rbf".into(),
             source: "sim:high-dynamic".into(),
@@ -426,6 +657,39 @@ mod tests {
             config_toml: "[ukf]\n".into(),
             utc_at_stamp0_unix_ns: Some(1_797_000_000_000_000_000),
         });
+    }
+
+    #[test]
+    fn payloads_are_decoded_and_checked() {
+        let ok = br#"{"stamp_ns":1,"seq":0,"acquired_unix_ns":0,"gyr_body_rad_s":[1,0,0],"acc_body_m_s2":[0,0,-9.8],"mag_body_ut":null,"decimation":1}"#;
+        let d = Decoded::from_json(Topic::Imu, ok).expect("an imu message");
+        assert_eq!(
+            d.header(),
+            Header {
+                stamp_ns: 1,
+                seq: 0,
+                run_id: 0
+            }
+        );
+        let e = Decoded::from_json(Topic::Imu, br#"{"stamp_ns":1}"#).unwrap_err();
+        assert!(e.starts_with("does not decode: missing field"), "{e}");
+        let e = Decoded::from_json(Topic::State, b"\xff\x00").unwrap_err();
+        assert!(e.starts_with("does not decode"), "{e}");
+        let fast = String::from_utf8_lossy(ok).replace("[1,0,0]", "[1e300,0,0]");
+        assert_eq!(
+            Decoded::from_json(Topic::Imu, fast.as_bytes()).unwrap_err(),
+            "|gyr_body_rad_s| > 100 rad/s"
+        );
+        let r = br#"{"stamp_ns":1,"seq":0,"q_ned_from_body":[0,0,0,0],"roll_deg":0,"pitch_deg":0,"yaw_deg":0}"#;
+        assert!(
+            Decoded::from_json(Topic::Reference, r)
+                .unwrap_err()
+                .contains("not a unit quaternion")
+        );
+        assert_eq!(base64(b"Man"), "TWFu");
+        assert_eq!(base64(b"Ma"), "TWE=");
+        assert_eq!(base64(b"M"), "TQ==");
+        assert_eq!(base64(b""), "");
     }
 
     #[test]

@@ -7,7 +7,7 @@
 //! re-estimation).
 
 use crate::messages::{
-    AnnotationMsg, ConfigMsg, EventMsg, GpsMsg, ImuMsg, ReferenceMsg, StateMsg, Topic,
+    AnnotationMsg, ConfigMsg, EventMsg, GpsMsg, ImuMsg, ReferenceMsg, RejectedMsg, StateMsg, Topic,
 };
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
@@ -49,8 +49,14 @@ pub struct FileFacts {
     pub bytes: u64,
     /// The summary, footer and end magic were read: the recorder closed the file.
     pub closed_cleanly: bool,
-    /// Why reading stopped early (a killed recorder leaves a cut-off last chunk).
+    /// What is wrong with the file, in one sentence (a killed recorder leaves a cut-off last
+    /// chunk; a bad disk an unreadable chunk in the middle).
     pub damage: Option<String>,
+    /// Each damaged place.
+    pub damages: Vec<Damage>,
+    /// The damage of the file this one was repaired from (`ground annotate --repair`), kept in
+    /// its metadata so that no later tool forgets it.
+    pub repaired: Option<String>,
     /// The MCAP library that wrote it.
     pub library: String,
     pub messages: u64,
@@ -79,112 +85,259 @@ pub fn read_file(path: &Path) -> Result<Vec<u8>, RecordingError> {
 
 /// Walks every record of the file in order, calling `on_message` for each message (which
 /// returns false to stop early); metadata and the file's state end up in the returned facts.
-/// Stops at the first damaged record and says where in [`FileFacts::damage`]. Reads the file
-/// as a stream: one chunk in memory at a time, whatever the file's size.
+/// Reads the file as a stream (one record in memory at a time, whatever the file's size). A
+/// damaged record does not end the walk: an unreadable chunk is skipped (its messages counted
+/// as lost from the message indexes after it), a record whose length makes no sense is skipped
+/// to the next chunk that reads; everything is said in [`FileFacts::damages`].
 pub fn scan(
     path: &Path,
     mut on_message: impl FnMut(&RawMessage<'_>) -> bool,
 ) -> Result<FileFacts, RecordingError> {
-    use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
-    use std::io::Read as _;
     let name = path.display().to_string();
     let io_err = |source| RecordingError::Io {
         path: name.clone(),
         source,
     };
-    let mut file = std::fs::File::open(path).map_err(io_err)?;
-    let bytes = file.metadata().map_err(io_err)?.len();
-    let mut magic = [0u8; 8];
-    let got = read_up_to(&mut file, &mut magic).map_err(io_err)?;
-    if got < 8 || magic != mcap::MAGIC {
-        return Err(RecordingError::NotMcap {
-            path: name,
-            message: "the file does not start with the MCAP magic".into(),
-        });
-    }
-    let mut scanner = Scanner::new(&name, bytes);
-    let go_on = std::cell::Cell::new(true);
-    let mut on_message = |m: &RawMessage<'_>| {
-        if go_on.get() {
-            go_on.set(on_message(m));
-        }
-    };
-    // Every chunk is checked whole before its messages are given out: a chunk cut off by a
-    // killed recorder yields nothing (as the independent readers do).
-    let mut reader = LinearReader::new_with_options(
-        LinearReaderOptions::default()
-            .with_skip_start_magic(true)
-            .with_prevalidate_chunk_crcs(true),
-    );
-    while let Some(event) = reader.next_event() {
-        match event {
-            Ok(LinearReadEvent::ReadRequest(need)) => {
-                let n = file.read(reader.insert(need)).map_err(io_err)?;
-                reader.notify_read(n);
-            }
-            Ok(LinearReadEvent::Record { opcode, data }) => {
-                match mcap::parse_record(opcode, data) {
-                    Ok(record) => {
-                        if !scanner.record(record, &mut on_message) || !go_on.get() {
-                            break;
-                        }
-                    }
-                    Err(e) => {
-                        scanner.damaged(e);
-                        break;
-                    }
-                }
-            }
-            Err(e) => {
-                scanner.damaged(e);
-                break;
-            }
-        }
-    }
-    Ok(scanner.finish())
-}
-
-fn read_up_to(file: &mut std::fs::File, buf: &mut [u8]) -> std::io::Result<usize> {
-    use std::io::Read as _;
-    let mut got = 0;
-    while got < buf.len() {
-        match file.read(&mut buf[got..])? {
-            0 => break,
-            n => got += n,
-        }
-    }
-    Ok(got)
+    let file = std::fs::File::open(path).map_err(io_err)?;
+    let len = file.metadata().map_err(io_err)?.len();
+    walk(
+        &name,
+        std::io::BufReader::with_capacity(1 << 16, file),
+        len,
+        &mut on_message,
+    )
 }
 
 /// [`scan`] over bytes already in memory.
 pub fn scan_bytes(
     path: &str,
     buf: &[u8],
-    on_message: &mut dyn FnMut(&RawMessage<'_>),
+    on_message: &mut dyn FnMut(&RawMessage<'_>) -> bool,
 ) -> Result<FileFacts, RecordingError> {
-    if buf.len() < 8 || &buf[..8] != mcap::MAGIC {
-        return Err(RecordingError::NotMcap {
-            path: path.into(),
-            message: "the file does not start with the MCAP magic".into(),
-        });
+    walk(
+        path,
+        std::io::Cursor::new(buf),
+        buf.len() as u64,
+        on_message,
+    )
+}
+
+/// Damage found in a recording.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
+pub struct Damage {
+    /// Byte offset of the damaged record.
+    pub offset: u64,
+    pub what: String,
+    /// Messages lost with it, when the file says (a chunk's message indexes).
+    pub messages_lost: Option<u64>,
+}
+
+/// The longest record we believe (a chunk is about 1 MB; metadata holds a configuration).
+const MAX_RECORD: u64 = 256 << 20;
+
+fn read_exact_at<R: std::io::Read + std::io::Seek>(
+    r: &mut R,
+    at: u64,
+    buf: &mut [u8],
+) -> std::io::Result<()> {
+    use std::io::SeekFrom;
+    r.seek(SeekFrom::Start(at))?;
+    r.read_exact(buf)
+}
+
+/// A chunk record at `at`, checked whole (CRC included): its inner records, or why not.
+fn read_chunk<R: std::io::Read + std::io::Seek>(
+    r: &mut R,
+    at: u64,
+    len: u64,
+) -> Result<Vec<mcap::records::Record<'static>>, String> {
+    let mut body = vec![0u8; len as usize];
+    read_exact_at(r, at + 9, &mut body).map_err(|e| e.to_string())?;
+    let record = mcap::parse_record(mcap::records::op::CHUNK, &body).map_err(|e| e.to_string())?;
+    let mcap::records::Record::Chunk { header, data } = record else {
+        return Err("not a chunk".into());
+    };
+    let reader = mcap::read::ChunkReader::new(header, &data).map_err(|e| e.to_string())?;
+    let mut records = Vec::new();
+    for rec in reader {
+        records.push(rec.map_err(|e| e.to_string())?.into_owned());
     }
-    let reader = mcap::read::ChunkFlattener::new(buf).map_err(|e| RecordingError::NotMcap {
+    Ok(records)
+}
+
+/// Whether a chunk could start at `at`: its opcode, a length within the file, and a chunk
+/// header consistent with that length (cheap to check before reading the body).
+fn plausible_chunk<R: std::io::Read + std::io::Seek>(
+    r: &mut R,
+    at: u64,
+    file_len: u64,
+) -> Option<u64> {
+    let mut head = [0u8; 9 + 36 + 16];
+    if at + head.len() as u64 > file_len || read_exact_at(r, at, &mut head).is_err() {
+        return None;
+    }
+    if head[0] != mcap::records::op::CHUNK {
+        return None;
+    }
+    let len = u64::from_le_bytes(head[1..9].try_into().ok()?);
+    if len > MAX_RECORD || at + 9 + len > file_len {
+        return None;
+    }
+    let clen = u32::from_le_bytes(head[9 + 28..9 + 32].try_into().ok()?) as usize;
+    if clen > 16 {
+        return None;
+    }
+    let compression = &head[9 + 32..9 + 32 + clen];
+    if !matches!(compression, b"" | b"zstd" | b"lz4") {
+        return None;
+    }
+    let at_size = 9 + 32 + clen;
+    let compressed: u64 = u64::from_le_bytes(head.get(at_size..at_size + 8)?.try_into().ok()?);
+    (compressed == len.checked_sub(32 + clen as u64 + 8)?).then_some(len)
+}
+
+/// The next offset after `from` where a chunk reads whole, if any.
+fn resync<R: std::io::Read + std::io::Seek>(r: &mut R, from: u64, file_len: u64) -> Option<u64> {
+    let mut block = vec![0u8; 1 << 16];
+    let mut base = from;
+    while base < file_len {
+        let n = ((file_len - base) as usize).min(block.len());
+        if read_exact_at(r, base, &mut block[..n]).is_err() {
+            return None;
+        }
+        let candidates: Vec<u64> = block[..n]
+            .iter()
+            .enumerate()
+            .filter(|(_, b)| **b == mcap::records::op::CHUNK)
+            .map(|(i, _)| base + i as u64)
+            .collect();
+        for at in candidates {
+            if let Some(len) = plausible_chunk(r, at, file_len)
+                && read_chunk(r, at, len).is_ok()
+            {
+                return Some(at);
+            }
+        }
+        base += n as u64;
+    }
+    None
+}
+
+fn walk<R: std::io::Read + std::io::Seek>(
+    path: &str,
+    mut r: R,
+    file_len: u64,
+    on_message: &mut dyn FnMut(&RawMessage<'_>) -> bool,
+) -> Result<FileFacts, RecordingError> {
+    use mcap::records::op;
+    let not_mcap = |message: &str| RecordingError::NotMcap {
         path: path.into(),
-        message: e.to_string(),
-    })?;
-    let mut scanner = Scanner::new(path, buf.len() as u64);
-    for record in reader {
-        match record {
-            Ok(r) => {
-                if !scanner.record(r, on_message) {
+        message: message.into(),
+    };
+    let mut magic = [0u8; 8];
+    if file_len < 8 || read_exact_at(&mut r, 0, &mut magic).is_err() || magic != mcap::MAGIC {
+        return Err(not_mcap("the file does not start with the MCAP magic"));
+    }
+    let mut scanner = Scanner::new(path, file_len);
+    let mut pos = 8u64;
+    // Messages of a chunk that did not read: counted from the message indexes after it.
+    let mut lost_chunk: Option<usize> = None;
+    let mut stopped = false;
+    while pos < file_len && !stopped {
+        let mut head = [0u8; 9];
+        if file_len - pos < 9 {
+            scanner.damage(
+                pos,
+                format!(
+                    "the file ends inside a record header ({} bytes)",
+                    file_len - pos
+                ),
+            );
+            break;
+        }
+        if read_exact_at(&mut r, pos, &mut head).is_err() {
+            scanner.damage(pos, "cannot read a record header".into());
+            break;
+        }
+        let opcode = head[0];
+        let len = u64::from_le_bytes([
+            head[1], head[2], head[3], head[4], head[5], head[6], head[7], head[8],
+        ]);
+        let fits = len <= MAX_RECORD && len <= file_len - pos - 9;
+        if !fits {
+            // A cut-off last record (a killed recorder), or a length that is damage.
+            match resync(&mut r, pos + 1, file_len) {
+                Some(next) => {
+                    scanner.damage(
+                        pos,
+                        format!("unreadable bytes {pos}–{next} (a record claims {len} bytes); reading on from the next chunk"),
+                    );
+                    pos = next;
+                    continue;
+                }
+                None => {
+                    scanner.damage(
+                        pos,
+                        format!(
+                            "the file ends inside a record ({} of {len} bytes there): cut off",
+                            file_len - pos - 9
+                        ),
+                    );
                     break;
                 }
             }
-            Err(e) => {
-                scanner.damaged(e);
-                break;
+        }
+        match opcode {
+            op::CHUNK => match read_chunk(&mut r, pos, len) {
+                Ok(records) => {
+                    lost_chunk = None;
+                    for rec in records {
+                        if !scanner.record(rec, on_message) {
+                            stopped = true;
+                            break;
+                        }
+                    }
+                }
+                Err(e) => {
+                    scanner.damage(pos, format!("chunk at byte {pos} is unreadable: {e}"));
+                    lost_chunk = Some(scanner.damages.len() - 1);
+                }
+            },
+            op::MESSAGE_INDEX => {
+                if let Some(i) = lost_chunk {
+                    let mut body = vec![0u8; len as usize];
+                    if read_exact_at(&mut r, pos + 9, &mut body).is_ok() && body.len() >= 6 {
+                        let entries =
+                            u32::from_le_bytes([body[2], body[3], body[4], body[5]]) as u64 / 16;
+                        let d = &mut scanner.damages[i];
+                        d.messages_lost = Some(d.messages_lost.unwrap_or(0) + entries);
+                    }
+                }
+            }
+            _ => {
+                lost_chunk = None;
+                let mut body = vec![0u8; len as usize];
+                match read_exact_at(&mut r, pos + 9, &mut body) {
+                    Ok(()) => match mcap::parse_record(opcode, &body) {
+                        Ok(record) => {
+                            if !scanner.record(record, on_message) {
+                                stopped = true;
+                            }
+                        }
+                        Err(e) => {
+                            scanner.damage(pos, format!("record at byte {pos} is unreadable: {e}"))
+                        }
+                    },
+                    Err(e) => {
+                        scanner.damage(pos, format!("cannot read the record at byte {pos}: {e}"))
+                    }
+                }
+                if opcode == op::FOOTER {
+                    break;
+                }
             }
         }
+        pos += 9 + len;
     }
     Ok(scanner.finish())
 }
@@ -192,6 +345,7 @@ pub fn scan_bytes(
 /// The state of a walk over records: channels and schemas seen, the file's facts.
 struct Scanner {
     facts: FileFacts,
+    damages: Vec<Damage>,
     /// channel id → (key, encoding, schema id); schema id → name.
     channels: HashMap<u16, (String, String, u16)>,
     schemas: HashMap<u16, String>,
@@ -206,24 +360,26 @@ impl Scanner {
                 bytes,
                 ..Default::default()
             },
+            damages: Vec::new(),
             channels: HashMap::new(),
             schemas: HashMap::new(),
             footer: false,
         }
     }
 
-    fn damaged(&mut self, e: mcap::McapError) {
-        self.facts.damage = Some(format!(
-            "reading stopped after {} messages: {e}",
-            self.facts.messages
-        ));
+    fn damage(&mut self, offset: u64, what: String) {
+        self.damages.push(Damage {
+            offset,
+            what,
+            messages_lost: None,
+        });
     }
 
-    /// One record; false when reading must stop (the damage is recorded).
+    /// One record; false when reading must stop (the caller asked to).
     fn record(
         &mut self,
         record: mcap::records::Record<'_>,
-        on_message: &mut dyn FnMut(&RawMessage<'_>),
+        on_message: &mut dyn FnMut(&RawMessage<'_>) -> bool,
     ) -> bool {
         use mcap::records::Record;
         match record {
@@ -237,14 +393,18 @@ impl Scanner {
             }
             Record::Message { header, data } => {
                 let Some((key, encoding, schema)) = self.channels.get(&header.channel_id) else {
-                    self.facts.damage = Some(format!(
-                        "message {} names channel {} that was never defined",
-                        self.facts.messages, header.channel_id
-                    ));
-                    return false;
+                    let n = self.facts.messages;
+                    self.damage(
+                        0,
+                        format!(
+                            "message {n} names channel {} that was never defined",
+                            header.channel_id
+                        ),
+                    );
+                    return true;
                 };
                 self.facts.messages += 1;
-                on_message(&RawMessage {
+                return on_message(&RawMessage {
                     key,
                     encoding,
                     schema_name: self.schemas.get(schema).map_or("", String::as_str),
@@ -262,10 +422,38 @@ impl Scanner {
     }
 
     fn finish(mut self) -> FileFacts {
-        self.facts.closed_cleanly = self.footer && self.facts.damage.is_none();
-        if !self.footer && self.facts.damage.is_none() {
-            self.facts.damage = Some("the file ends without a footer".into());
+        if !self.footer {
+            let ends = "the file ends without a footer (not closed by its writer)";
+            if !self
+                .damages
+                .iter()
+                .any(|d| d.what.contains("cut off") || d.what.contains("record header"))
+            {
+                self.damage(self.facts.bytes, ends.into());
+            }
         }
+        self.facts.closed_cleanly = self.footer && self.damages.is_empty();
+        if !self.damages.is_empty() {
+            let lost: u64 = self.damages.iter().filter_map(|d| d.messages_lost).sum();
+            let mut text = self
+                .damages
+                .iter()
+                .map(|d| d.what.clone())
+                .collect::<Vec<_>>()
+                .join("; ");
+            if lost > 0 {
+                text.push_str(&format!(" ({lost} messages lost)"));
+            }
+            self.facts.damage = Some(format!("{text}; {} messages read", self.facts.messages));
+        }
+        self.facts.repaired = self
+            .facts
+            .metadata
+            .iter()
+            .rev()
+            .find(|(n, _)| n == "repair")
+            .and_then(|(_, m)| m.get("damage").cloned());
+        self.facts.damages = self.damages;
         self.facts
     }
 }
@@ -288,6 +476,10 @@ pub struct VehicleData {
     pub events: Vec<Received<EventMsg>>,
     pub annotations: Vec<Received<AnnotationMsg>>,
     pub configs: Vec<Received<ConfigMsg>>,
+    /// Payloads the recorder refused, with the reasons.
+    pub rejected: Vec<Received<RejectedMsg>>,
+    /// What the recorder noticed (a second publisher, a new run, recovered messages).
+    pub recorder: Vec<Received<EventMsg>>,
 }
 
 impl VehicleData {
@@ -307,6 +499,15 @@ impl VehicleData {
         self.references.iter().for_each(|m| see(m.msg.stamp_ns));
         self.events.iter().for_each(|m| see(m.msg.stamp_ns));
         any.then_some((lo, hi))
+    }
+
+    /// The run these messages belong to (0 for recordings made before runs had ids).
+    pub fn run_id(&self) -> u64 {
+        self.configs
+            .first()
+            .map(|c| c.msg.run_id)
+            .or_else(|| self.states.first().map(|s| s.msg.run_id))
+            .unwrap_or(0)
     }
 
     /// The estimator named by the state messages or the configuration.
@@ -475,7 +676,7 @@ pub fn load_bytes(path: &str, buf: &[u8]) -> Result<Loaded, RecordingError> {
         let Some((prefix, vehicle, topic)) = split_key(m.key).filter(|_| m.encoding == "json")
         else {
             loaded.foreign_messages += 1;
-            return;
+            return true;
         };
         if !loaded.vehicles.contains_key(vehicle) {
             loaded.vehicles.insert(
@@ -496,8 +697,11 @@ pub fn load_bytes(path: &str, buf: &[u8]) -> Result<Loaded, RecordingError> {
                 Topic::Event => v.events.extend(decode(m, index, p)),
                 Topic::Annotation => v.annotations.extend(decode(m, index, p)),
                 Topic::Config => v.configs.extend(decode(m, index, p)),
+                Topic::Rejected => v.rejected.extend(decode(m, index, p)),
+                Topic::Recorder => v.recorder.extend(decode(m, index, p)),
             }
         }
+        true
     })?;
     if facts.messages == 0 && facts.damage.is_some() {
         return Err(RecordingError::Empty {
@@ -601,7 +805,7 @@ mod tests {
 
     #[test]
     fn not_an_mcap_file_is_a_clear_error() {
-        let e = scan_bytes("x.mcap", b"hello world, not mcap", &mut |_| {}).unwrap_err();
+        let e = scan_bytes("x.mcap", b"hello world, not mcap", &mut |_| true).unwrap_err();
         assert!(e.to_string().contains("x.mcap: not an MCAP file"), "{e}");
     }
 }

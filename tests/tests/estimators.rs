@@ -132,6 +132,10 @@ fn bad_samples_are_rejected_counted_and_leave_the_state_finite() {
                 50 => s.imu.gyr_body_rad_s[1] = f64::NAN,
                 60 => s.imu.acc_body_m_s2[2] = f64::INFINITY,
                 70 => s.imu.stamp_ns = rec.rows[60].sample.imu.stamp_ns, // time going backwards
+                // Finite but no sensor's: a 1e300 rate cell, a 5000 m/s² shock, a 20 mT field.
+                80 => s.imu.gyr_body_rad_s[0] = 1e300,
+                90 => s.imu.acc_body_m_s2[0] = 5000.0,
+                100 => s.imu.mag_body_ut = Some([20_000.0, 0.0, 0.0]),
                 _ => {}
             }
             if i == 150 {
@@ -151,15 +155,22 @@ fn bad_samples_are_rejected_counted_and_leave_the_state_finite() {
             );
         }
         let stats = est.stats();
-        assert_eq!(rejected, 4, "{name}: {stats:?}");
+        assert_eq!(rejected, 7, "{name}: {stats:?}");
         assert_eq!(
             (
                 stats.rejected_non_finite,
                 stats.rejected_time,
-                stats.rejected_gap
+                stats.rejected_gap,
+                stats.rejected_implausible,
+                stats.numeric_failures
             ),
-            (2, 1, 1),
+            (2, 1, 1, 3, 0),
             "{name}"
+        );
+        let e = est.estimate();
+        assert!(
+            e.gyro_bias_rad_s.iter().all(|v| v.is_finite())
+                && e.p_diag.iter().all(|v| v.is_finite())
         );
     }
 }

@@ -8,12 +8,20 @@ use std::path::Path;
 
 pub struct CsvRows {
     reader: CsvReader<BufReader<File>>,
+    told: bool,
 }
 
 impl CsvRows {
-    pub fn open(path: &Path) -> Result<Self, SourceError> {
+    /// `skip_bad_rows`: count rows with bad cells (and say so at the end) instead of stopping.
+    pub fn open(path: &Path, skip_bad_rows: bool) -> Result<Self, SourceError> {
+        let reader = CsvReader::open(path)?;
         Ok(Self {
-            reader: CsvReader::open(path)?,
+            reader: if skip_bad_rows {
+                reader.skip_bad_rows()
+            } else {
+                reader
+            },
+            told: false,
         })
     }
 }
@@ -24,6 +32,14 @@ impl RowSource for CsvRows {
     }
 
     fn next_row(&mut self) -> Result<Option<Row>, SourceError> {
-        Ok(self.reader.next_row()?)
+        let row = self.reader.next_row()?;
+        if row.is_none()
+            && !self.told
+            && let Some(s) = self.reader.skipped()
+        {
+            self.told = true;
+            eprintln!("warning: {}: {}", self.reader.info().path, s.describe());
+        }
+        Ok(row)
     }
 }

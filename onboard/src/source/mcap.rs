@@ -107,6 +107,12 @@ impl McapRows {
             }
             true
         })?;
+        if let Some(d) = &facts.damage {
+            eprintln!("warning: {name} is damaged: {d}; re-estimating what could be read");
+        }
+        if let Some(d) = &facts.repaired {
+            eprintln!("warning: {name} was repaired from a damaged recording: {d}");
+        }
         let list = || vehicles.keys().cloned().collect::<Vec<_>>().join(", ");
         let vid = match vehicle {
             Some(v) => {
@@ -153,11 +159,6 @@ impl McapRows {
                 "{missing} imu sequence numbers missing (samples lost on the link); \
                  re-estimation needs every sample"
             )));
-        }
-        if let Some(d) = &facts.damage
-            && !facts.closed_cleanly
-        {
-            eprintln!("note: {name}: {d}; re-estimating what precedes it");
         }
         let info = RecordingInfo {
             path: name.clone(),

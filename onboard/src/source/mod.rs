@@ -233,7 +233,10 @@ pub fn open_rows(
         SourceSpec::Sim { scenario, seed } => {
             Box::new(sim::SimRows::open(scenario, *seed, imu_rate_hz)?)
         }
-        SourceSpec::Csv { path } => Box::new(csv::CsvRows::open(path)?),
+        SourceSpec::Csv {
+            path,
+            skip_bad_rows,
+        } => Box::new(csv::CsvRows::open(path, *skip_bad_rows)?),
         SourceSpec::Mcap { path, vehicle } => {
             Box::new(mcap::McapRows::open(path, vehicle.as_deref())?)
         }
@@ -265,7 +268,6 @@ pub fn collect_rows(
         ref_frame: info.ref_frame,
         has_gps_valid: info.has_gps_valid,
         has_movement: info.has_movement,
-        t0_s: 0.0,
     })
 }
 

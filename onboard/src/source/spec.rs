@@ -51,6 +51,8 @@ pub enum SourceSpec {
     },
     Csv {
         path: PathBuf,
+        /// Skip rows with bad cells, counted (`--skip-bad-rows`), instead of stopping.
+        skip_bad_rows: bool,
     },
     Mcap {
         path: PathBuf,
@@ -123,7 +125,7 @@ impl std::fmt::Display for SourceSpec {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             SourceSpec::Sim { scenario, seed } => write!(f, "sim:{scenario}:{seed}"),
-            SourceSpec::Csv { path } => write!(f, "csv:{}", path.display()),
+            SourceSpec::Csv { path, .. } => write!(f, "csv:{}", path.display()),
             SourceSpec::Mcap { path, vehicle } => match vehicle {
                 Some(v) => write!(f, "mcap:{}@{v}", path.display()),
                 None => write!(f, "mcap:{}", path.display()),
@@ -291,6 +293,7 @@ fn parse_inner(spec: &str) -> Result<SourceSpec, String> {
             }
             Ok(SourceSpec::Csv {
                 path: PathBuf::from(rest),
+                skip_bad_rows: false,
             })
         }
         "mcap" => {
