@@ -3,6 +3,7 @@
 //! recordings (info, view, annotate, report, replay).
 
 pub mod annotate;
+pub mod certs;
 pub use onboard::plot;
 
 pub mod record;

@@ -41,6 +41,31 @@ enum Command {
     Report(ReportArgs),
     /// Publish a recording back onto zenoh with its original timing.
     Replay(ReplayArgs),
+    /// Write a CA, the router's certificate, credentials and the zenoh configurations of a
+    /// secured link (router, vehicles, ground, viewer).
+    Certs(CertsArgs),
+}
+
+#[derive(Debug, Args)]
+struct CertsArgs {
+    /// The directory to write to.
+    #[arg(long)]
+    out: PathBuf,
+    /// A name or address the router is reached by (repeatable; the first is what clients
+    /// connect to).
+    #[arg(long = "host", required = true)]
+    hosts: Vec<String>,
+    /// A vehicle id (repeatable): each gets its own credentials and may publish only under
+    /// its own keys.
+    #[arg(long = "vehicle", default_value = "car1")]
+    vehicles: Vec<String>,
+    #[arg(long, default_value = shared::keys::DEFAULT_PREFIX)]
+    prefix: String,
+    #[arg(long, default_value_t = 7447)]
+    port: u16,
+    /// Replace files already in --out.
+    #[arg(long)]
+    force: bool,
 }
 
 #[derive(Debug, Args)]
@@ -137,9 +162,14 @@ struct ReplayArgs {
 
 #[derive(Debug, Args)]
 struct RouterArgs {
-    /// Endpoints to listen on.
-    #[arg(long, default_value = "tcp/0.0.0.0:7447")]
-    listen: Vec<String>,
+    /// Listen without TLS and authentication on an address other hosts reach (refused
+    /// otherwise).
+    #[arg(long)]
+    insecure: bool,
+    /// Listen on --listen (default: tcp/127.0.0.1:7447 without a configuration file), with
+    /// --zenoh-config's TLS, credentials and access control.
+    #[command(flatten)]
+    zenoh: ZenohArgs,
     /// Stop after this many seconds (default: at Ctrl-C / SIGTERM).
     #[arg(long, value_parser = shared::cli::positive_seconds)]
     duration_s: Option<f64>,
@@ -302,14 +332,57 @@ async fn record_cmd(a: RecordArgs) -> Result<()> {
     Ok(())
 }
 
+fn certs_cmd(a: CertsArgs) -> Result<()> {
+    let w = ground::certs::write(&ground::certs::CertsOptions {
+        out: a.out,
+        hosts: a.hosts,
+        vehicles: a.vehicles,
+        prefix: a.prefix,
+        port: a.port,
+        force: a.force,
+    })?;
+    for f in &w.files {
+        println!("{f}");
+    }
+    eprintln!(
+        "wrote the CA, the router's certificate, {} users and their configurations to {}:\n  \
+         ground router --zenoh-config {dir}/router.json5\n  \
+         onboard run ... --vehicle ID --zenoh-config {dir}/vehicle-ID.json5\n  \
+         ground record ... --zenoh-config {dir}/ground.json5\n  \
+         (a viewer: {dir}/viewer.json5). Keep ca-key.pem, router-key.pem, users.txt and the \
+         client files private.",
+        w.users.len(),
+        w.dir,
+        dir = w.dir
+    );
+    Ok(())
+}
+
 async fn router_cmd(a: RouterArgs) -> Result<()> {
-    let mut args = ZenohArgs::listening_on("tcp/127.0.0.1:7447");
-    args.mode = shared::net::ZenohMode::Router;
-    args.listen = a.listen.clone();
-    let session = zenoh::open(args.to_config()?)
+    let mut args = a.zenoh.clone();
+    if args.listen.is_empty() && args.config.is_none() {
+        args.listen = vec!["tcp/127.0.0.1:7447".into()];
+    }
+    let cfg = args.to_config_as(shared::net::ZenohMode::Router)?;
+    let exposed = shared::net::exposed_listeners(&cfg);
+    if !exposed.is_empty() {
+        let list = exposed.join("\n  ");
+        if a.insecure {
+            eprintln!("warning: --insecure: listening without TLS and authentication on\n  {list}");
+        } else {
+            bail!(
+                "refusing to listen where other hosts reach it without TLS and authentication:\n  {list}\n\
+                 Give a configuration with both (`ground certs --out DIR --host NAME` writes one: \
+                 `ground router --zenoh-config DIR/router.json5`), listen on loopback only, or \
+                 accept the risk with --insecure."
+            );
+        }
+    }
+    let listening = cfg.get_json("listen/endpoints").unwrap_or_default();
+    let session = zenoh::open(cfg)
         .await
         .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
-    eprintln!("router listening on {:?}", a.listen);
+    eprintln!("router listening on {listening}");
     match a.duration_s {
         Some(d) => {
             tokio::select! { _ = tokio::time::sleep(std::time::Duration::from_secs_f64(d)) => {}, _ = shutdown_signal() => {} }
@@ -616,6 +689,7 @@ fn main() -> ExitCode {
             Command::Annotate(a) => annotate_cmd(a),
             Command::Report(a) => report_cmd(a),
             Command::Replay(a) => replay_cmd(a).await,
+            Command::Certs(a) => certs_cmd(a),
         }
     });
     match result {

@@ -32,8 +32,19 @@ def main():
         out["open_error"] = str(e)
         print(json.dumps(out), flush=True)
         return
+    keys = set()
+
+    def on_sample(s):  # a callback, not a FIFO: a full FIFO would stall the session's close
+        out["received"] += 1
+        keys.add(str(s.key_expr))
+
     with session:
-        sub = session.declare_subscriber(a.read) if a.read else None
+        # Remote only: what comes through the router, not its own puts looped back locally.
+        sub = (
+            session.declare_subscriber(a.read, on_sample, allowed_origin=zenoh.Locality.REMOTE)
+            if a.read
+            else None
+        )
         time.sleep(0.5)
         for key, payload in a.put:
             try:
@@ -42,19 +53,10 @@ def main():
             except Exception as e:
                 out["put_errors"].append(str(e))
             time.sleep(0.05)
+        time.sleep(a.seconds if sub is not None else 0.5)
         if sub is not None:
-            deadline = time.time() + a.seconds
-            keys = set()
-            while time.time() < deadline:
-                s = sub.try_recv()
-                if s is None:
-                    time.sleep(0.01)
-                    continue
-                out["received"] += 1
-                keys.add(str(s.key_expr))
-            out["received_keys"] = sorted(keys)
-        else:
-            time.sleep(0.5)
+            sub.undeclare()
+        out["received_keys"] = sorted(keys)
     print(json.dumps(out), flush=True)
 
 
