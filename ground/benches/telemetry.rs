@@ -76,6 +76,8 @@ fn main() {
             imu_decimation: 1,
             state_decimation: 10,
             queue: 65_536,
+            link: Default::default(),
+            black_box: None,
         };
         let summary = run_onboard(&o, "spinatt", run, Arc::new(AtomicBool::new(false))).await.unwrap();
         tokio::time::sleep(std::time::Duration::from_millis(300)).await;

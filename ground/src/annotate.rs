@@ -496,7 +496,7 @@ fn rewrite(
     let mut queue = pending.iter().peekable();
     let mut written = 0u64;
     let mut failure: Option<McapOutError> = None;
-    let write_annotation = |out: &mut McapOut, p: &Pending| -> Result<(), McapOutError> {
+    let write_annotation = |out: &mut McapOut, p: &Pending| -> Result<bool, McapOutError> {
         let prefix = prefixes
             .get(p.vehicle.as_str())
             .copied()
@@ -536,7 +536,7 @@ fn rewrite(
             m.publish_time_ns,
             m.data,
         ) {
-            Ok(()) => {
+            Ok(_) => {
                 written += 1;
                 true
             }

@@ -4,6 +4,7 @@
 
 pub mod annotate;
 pub mod certs;
+pub mod merge;
 pub use onboard::plot;
 
 pub mod record;

@@ -44,6 +44,26 @@ enum Command {
     /// Write a CA, the router's certificate, credentials and the zenoh configurations of a
     /// secured link (router, vehicles, ground, viewer).
     Certs(CertsArgs),
+    /// Fill what the link lost in a recording from onboard black box files (`onboard run
+    /// --log`): nothing duplicated, the link-loss windows they fill say "backfilled".
+    Merge(MergeArgs),
+}
+
+#[derive(Debug, Args)]
+struct MergeArgs {
+    /// The ground recording.
+    recording: PathBuf,
+    /// The onboard's black box files of the same runs (any order; rotated parts too).
+    #[arg(required = true)]
+    black_boxes: Vec<PathBuf>,
+    #[arg(long)]
+    out: PathBuf,
+    /// Replace --out if it exists.
+    #[arg(long)]
+    force: bool,
+    /// One JSON object on stdout.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Debug, Args)]
@@ -266,11 +286,13 @@ fn print_summary(
         eprintln!("  {k:<32} {n:>8} messages");
     }
     eprintln!(
-        "  latency p50 {} ms, p99 {} ms; sequence gaps {}; dropped onboard {}",
+        "  latency p50 {} ms, p99 {} ms; sequence gaps {}; dropped onboard {}; recovered after link loss {}, unrecoverable {}",
         s.latency_p50_ms.map_or("-".into(), |v| format!("{v:.2}")),
         s.latency_p99_ms.map_or("-".into(), |v| format!("{v:.2}")),
         s.sequence_gaps,
-        s.onboard_dropped
+        s.onboard_dropped,
+        s.recovered,
+        s.unrecovered
     );
     for a in &s.annotations {
         eprintln!(
@@ -329,6 +351,25 @@ async fn record_cmd(a: RecordArgs) -> Result<()> {
         .close()
         .await
         .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+    Ok(())
+}
+
+fn merge_cmd(a: MergeArgs) -> Result<()> {
+    let s = ground::merge::merge(&a.recording, &a.black_boxes, &a.out, a.force)?;
+    for d in &s.damages {
+        eprintln!("damaged input (its intact chunks were read): {d}");
+    }
+    let filled: u64 = s.backfilled.values().flat_map(|t| t.values()).sum();
+    eprintln!(
+        "merged {}: {} recorded + {} backfilled ({} already recorded); {} link-loss windows backfilled",
+        s.out, s.recorded, filled, s.duplicates, s.windows_backfilled
+    );
+    for (run, topics) in &s.backfilled {
+        eprintln!("  {run}: {topics:?}");
+    }
+    if a.json {
+        println!("{}", serde_json::to_string(&s)?);
+    }
     Ok(())
 }
 
@@ -463,6 +504,8 @@ async fn demo_cmd(a: DemoArgs) -> Result<()> {
         imu_decimation: 1,
         state_decimation: 1,
         queue: 65_536,
+        link: Default::default(),
+        black_box: None,
     };
     let stop = Arc::new(AtomicBool::new(false));
     let summary = run_onboard(&onboard_session, &opts.prefix, run, stop).await?;
@@ -690,6 +733,7 @@ fn main() -> ExitCode {
             Command::Report(a) => report_cmd(a),
             Command::Replay(a) => replay_cmd(a).await,
             Command::Certs(a) => certs_cmd(a),
+            Command::Merge(a) => merge_cmd(a),
         }
     });
     match result {

@@ -49,6 +49,8 @@ struct Track {
     link_lost_at_ns: Option<u64>,
     last_stamp_ns: u64,
     last_seq: HashMap<Topic, u64>,
+    /// The stamp of each topic's latest message (where a gap in that topic starts).
+    last_topic_stamp: HashMap<Topic, u64>,
     annotation_seq: u64,
     recorder_seq: u64,
     rejected_seq: u64,
@@ -63,6 +65,41 @@ struct Track {
     finished: bool,
     /// Messages that came after a later one of their key (reordered or recovered).
     late: u64,
+    /// Recorder wall time the link was lost at.
+    lost_wall_ns: u64,
+    /// The link is back; messages of the time it was down are being recovered.
+    recovering: Option<Recovery>,
+    /// (onboard acquisition wall time, stamp) of the run's first and latest state: how fast
+    /// its stamps advance against wall time (a replay may run faster than real time).
+    first_state: Option<(u64, u64)>,
+    latest_state: Option<(u64, u64)>,
+}
+
+/// A link-loss window whose link is back: the messages stamped within it are counted as they
+/// are recovered (zenoh-ext's subscriber queries the publishers' caches), then it is closed.
+#[derive(Debug, Clone, Copy)]
+struct Recovery {
+    start_ns: u64,
+    end_ns: u64,
+    down_ns: u64,
+    back_wall_ns: u64,
+    recovered: u64,
+    lost: u64,
+}
+
+/// A recovering window closes on a live message this long after the link came back.
+const RECOVERY_SETTLE_NS: u64 = 3_000_000_000;
+
+impl Track {
+    /// Stamp nanoseconds per wall nanosecond (1 for a real-time run).
+    fn stamp_rate(&self) -> f64 {
+        match (self.first_state, self.latest_state) {
+            (Some((w0, s0)), Some((w1, s1))) if w1 > w0 + 1_000_000_000 && s1 > s0 => {
+                ((s1 - s0) as f64 / (w1 - w0) as f64).clamp(1e-3, 1e6)
+            }
+            _ => 1.0,
+        }
+    }
 }
 
 /// Counts and figures at the end of a recording.
@@ -78,6 +115,10 @@ pub struct RecordSummary {
     pub rejected: u64,
     /// Messages that came after a later one of their key.
     pub late: u64,
+    /// Messages of link-loss windows recovered from the publishers' caches.
+    pub recovered: u64,
+    /// Samples zenoh-ext reported as missed and not recoverable.
+    pub unrecovered: u64,
     /// Recorded runs per vehicle id (`car1`, `car1~2`, …).
     pub runs: BTreeMap<String, Vec<String>>,
     pub duration_s: f64,
@@ -97,6 +138,9 @@ pub struct Recorder {
     annotations: Vec<(String, AnnotationMsg)>,
     sequence_gaps: u64,
     rejected: u64,
+    recovered: u64,
+    /// Shared with the sample-miss listener.
+    pub unrecovered: std::sync::Arc<std::sync::atomic::AtomicU64>,
     next_annotation_id: u64,
     started: Instant,
     last_status: Instant,
@@ -142,6 +186,8 @@ impl Recorder {
             annotations: Vec::new(),
             sequence_gaps: 0,
             rejected: 0,
+            recovered: 0,
+            unrecovered: Default::default(),
             next_annotation_id: 1,
             started: Instant::now(),
             last_status: Instant::now(),
@@ -302,8 +348,9 @@ impl Recorder {
     }
 
     /// Liveliness of a vehicle's run changed (a token `<prefix>/<vehicle>/alive/<run>`). A
-    /// loss opens a link-loss window that the run's return closes (messages still queued from
-    /// before the loss do not); a loss after the run announced its end is no link loss.
+    /// loss opens a link-loss window; the run's return starts the recovery of what it sent
+    /// meanwhile, and the window closes once that has come (see [`Recovery`]). A loss after
+    /// the run announced its end is no link loss.
     pub fn liveliness(
         &mut self,
         vehicle: &str,
@@ -311,23 +358,49 @@ impl Recorder {
         alive: bool,
     ) -> Result<(), RecordError> {
         let run = self.run_of(vehicle, run_id)?;
+        let now = unix_ns();
         let track = self.tracks.entry(run.clone()).or_default();
         track.alive = alive;
         if !alive {
             if track.link_lost_at_ns.is_none() && !track.finished {
                 track.link_lost_at_ns = Some(track.last_stamp_ns);
+                track.lost_wall_ns = now;
+                // Lost again before the last recovery settled: close that one first.
+                if track.recovering.is_some() {
+                    self.close_recovery(&run)?;
+                }
             }
-        } else if let Some(start) = track.link_lost_at_ns.take() {
-            let end = track.last_stamp_ns.max(start);
-            self.annotate(
-                &run,
-                AnnotationKind::LinkLoss,
-                start,
-                end,
-                "liveliness lost".into(),
-            )?;
+        } else {
+            let track = self.tracks.entry(run.clone()).or_default();
+            if let Some(start) = track.link_lost_at_ns.take() {
+                let down_ns = now.saturating_sub(track.lost_wall_ns);
+                let span = (down_ns as f64 * track.stamp_rate()) as u64;
+                track.recovering = Some(Recovery {
+                    start_ns: start,
+                    end_ns: start.saturating_add(span),
+                    down_ns,
+                    back_wall_ns: now,
+                    recovered: 0,
+                    lost: 0,
+                });
+            }
         }
         Ok(())
+    }
+
+    /// Writes a recovering window with what came of it.
+    fn close_recovery(&mut self, run: &str) -> Result<(), RecordError> {
+        let Some(r) = self.tracks.get_mut(run).and_then(|t| t.recovering.take()) else {
+            return Ok(());
+        };
+        self.recovered += r.recovered;
+        let label = format!(
+            "link down {:.1} s: {} messages recovered, {} lost",
+            r.down_ns as f64 * 1e-9,
+            r.recovered,
+            r.lost
+        );
+        self.annotate(run, AnnotationKind::LinkLoss, r.start_ns, r.end_ns, label)
     }
 
     /// One message from the network. It is decoded and checked before anything else: what
@@ -407,13 +480,36 @@ impl Recorder {
                         if let Some(last) = last
                             && seq > last.saturating_add(1)
                         {
-                            gap = Some((track.last_stamp_ns, stamp, seq - last - 1));
+                            let from = track.last_topic_stamp.get(&topic).copied();
+                            gap =
+                                Some((from.unwrap_or(track.last_stamp_ns), stamp, seq - last - 1));
                         }
                         track.last_seq.insert(topic, seq);
+                        track.last_topic_stamp.insert(topic, stamp);
                     }
                 }
             }
             track.last_stamp_ns = track.last_stamp_ns.max(stamp);
+        }
+        // A window whose link is back: count what it recovers; a live message after the
+        // recovery settled closes it.
+        let mut close = false;
+        if let Some(track) = self.tracks.get_mut(&run)
+            && let Some(r) = track.recovering.as_mut()
+        {
+            if stamp > r.start_ns && stamp <= r.end_ns {
+                r.recovered += 1;
+            } else if stamp > r.end_ns
+                && receive_unix_ns >= r.back_wall_ns.saturating_add(RECOVERY_SETTLE_NS)
+            {
+                close = true;
+            }
+            if let Some((_, _, lost)) = gap {
+                r.lost += lost;
+            }
+        }
+        if close {
+            self.close_recovery(&run)?;
         }
         if let Some((start, end, lost)) = gap {
             self.sequence_gaps += lost;
@@ -431,6 +527,11 @@ impl Recorder {
                     self.latency.add(receive_unix_ns - m.acquired_unix_ns);
                 }
                 let track = self.tracks.entry(run.clone()).or_default();
+                if m.acquired_unix_ns > 0 {
+                    let at = (m.acquired_unix_ns, m.stamp_ns);
+                    track.first_state.get_or_insert(at);
+                    track.latest_state = Some(at);
+                }
                 track.estimator = Some(m.estimator.clone());
                 track.dropped = m.dropped;
                 track.gps_status = format!("{:?}", m.gps).to_lowercase();
@@ -563,6 +664,15 @@ impl Recorder {
                 )
             })
             .collect();
+        let recovering: Vec<String> = self
+            .tracks
+            .iter()
+            .filter(|(_, t)| t.recovering.is_some())
+            .map(|(v, _)| v.clone())
+            .collect();
+        for v in recovering {
+            self.close_recovery(&v)?;
+        }
         for (v, outage, link, last) in open {
             if let Some(start) = outage {
                 self.annotate(
@@ -605,6 +715,8 @@ impl Recorder {
             onboard_dropped,
             rejected: self.rejected,
             late,
+            recovered: self.recovered,
+            unrecovered: self.unrecovered.load(std::sync::atomic::Ordering::Relaxed),
             runs: self
                 .runs
                 .into_iter()
@@ -624,8 +736,26 @@ pub async fn record(
 ) -> Result<RecordSummary, RecordError> {
     let zerr = |e: zenoh::Error| RecordError::Zenoh(e.to_string());
     let mut recorder = recorder;
-    let data = session
-        .declare_subscriber(subscription(&opts.prefix, opts.vehicle.as_deref()))
+    // zenoh-ext's subscriber: the history of publishers it finds (a late start still gets
+    // the last seconds), recovery of what a link drop lost from the publishers' caches
+    // (sequence gaps and heartbeats), and its own liveliness for the publishers to see.
+    let data = {
+        use zenoh_ext::AdvancedSubscriberBuilderExt as _;
+        session
+            .declare_subscriber(subscription(&opts.prefix, opts.vehicle.as_deref()))
+            .history(zenoh_ext::HistoryConfig::default().detect_late_publishers())
+            .recovery(zenoh_ext::RecoveryConfig::default().heartbeat())
+            .query_timeout(Duration::from_secs(20))
+            .subscriber_detection()
+            .await
+            .map_err(zerr)?
+    };
+    let unrecovered = recorder.unrecovered.clone();
+    data.sample_miss_listener()
+        .callback(move |m| {
+            unrecovered.fetch_add(u64::from(m.nb()), std::sync::atomic::Ordering::Relaxed);
+        })
+        .background()
         .await
         .map_err(zerr)?;
     let alive = session

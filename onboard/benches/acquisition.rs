@@ -133,6 +133,8 @@ fn main() {
             imu_decimation: 1,
             state_decimation: 1,
             queue: 65_536,
+            link: Default::default(),
+            black_box: None,
         };
         let stop = Arc::new(AtomicBool::new(false));
         let sending = Arc::new(AtomicBool::new(true));

@@ -83,6 +83,8 @@ fn main() {
             imu_decimation: 1,
             state_decimation: 10,
             queue: 65_536,
+            link: Default::default(),
+            black_box: None,
         };
         let start_rss = rss_mb();
         let done = Arc::new(AtomicBool::new(false));

@@ -112,7 +112,8 @@ impl Writer {
         msg: &T,
     ) -> Result<(), McapOutError> {
         let data = serde_json::to_vec(msg).unwrap_or_default();
-        out.write(&keys.topic(topic), topic, seq, unix_ns(), stamp_ns, &data)
+        out.write(&keys.topic(topic), topic, seq, unix_ns(), stamp_ns, &data)?;
+        Ok(())
     }
 }
 

@@ -73,3 +73,6 @@ pub mod eval;
 pub mod sim;
 pub mod source;
 pub mod telemetry;
+
+/// The writer named in the files the onboard writes (MCAP header `library`).
+pub const WRITER: &str = concat!("spinatt-onboard ", env!("CARGO_PKG_VERSION"));

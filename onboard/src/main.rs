@@ -182,6 +182,21 @@ struct RunArgs {
     /// Print the run summary as JSON on stdout at the end.
     #[arg(long)]
     json: bool,
+    /// The black box: also write everything published to this MCAP file (the recorder's
+    /// channels and schemas, chunks closed every second); refuses an existing file.
+    #[arg(long, value_name = "FILE.mcap")]
+    log: Option<PathBuf>,
+    /// Start a new black box file (FILE.1.mcap, FILE.2.mcap, …) once one reaches this size.
+    #[arg(long, requires = "log", value_parser = shared::cli::positive)]
+    log_max_mb: Option<f64>,
+    /// Seconds of every key kept for the ground to recover after a link drop (zenoh-ext
+    /// AdvancedPublisher cache; sized at the IMU rate, 2 kHz when a device does not say).
+    #[arg(long, default_value_t = 15.0, value_parser = shared::cli::positive_seconds)]
+    link_cache_s: f64,
+    /// At the end, wait up to this long for a ground station that is not connected, so that
+    /// it can recover the end of the run.
+    #[arg(long, default_value_t = 5.0, value_parser = shared::cli::non_negative_seconds)]
+    linger_s: f64,
     #[command(flatten)]
     zenoh: shared::net::ZenohArgs,
 }
@@ -448,6 +463,18 @@ fn run_cmd(a: &RunArgs) -> Result<()> {
         imu_decimation: a.imu_decimation,
         state_decimation: a.state_decimation,
         queue: 65_536,
+        link: onboard::telemetry::LinkOptions {
+            cache_s: a.link_cache_s,
+            linger_s: a.linger_s,
+            ..Default::default()
+        },
+        black_box: a
+            .log
+            .as_ref()
+            .map(|path| onboard::telemetry::BlackBoxOptions {
+                path: path.clone(),
+                max_bytes: a.log_max_mb.map(|mb| (mb * 1e6) as u64),
+            }),
     };
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
@@ -473,6 +500,18 @@ fn run_cmd(a: &RunArgs) -> Result<()> {
         let summary = onboard::telemetry::run_onboard(&session, &a.zenoh.prefix, opts, stop).await?;
         // Give subscribers a moment to receive the last messages before the session closes.
         tokio::time::sleep(std::time::Duration::from_millis(300)).await;
+        let unmatched: u64 = summary.unmatched.values().sum();
+        if unmatched > 0 {
+            eprintln!(
+                "onboard: {unmatched} messages were put while no subscriber matched ({:?}): \
+                 a ground station that came back recovered what its cache still held{}",
+                summary.unmatched,
+                if summary.black_box.is_empty() { "" } else { "; all are in the black box" }
+            );
+        }
+        if !summary.black_box.is_empty() {
+            eprintln!("onboard: black box {}", summary.black_box.join(", "));
+        }
         session
             .close()
             .await

@@ -39,6 +39,8 @@ pub enum RunError {
     Zenoh(String),
     #[error("a pipeline thread failed: {0}")]
     Thread(String),
+    #[error("black box: {0}")]
+    BlackBox(String),
 }
 
 /// Wall-clock time, ns since the UNIX epoch.
@@ -71,6 +73,59 @@ pub struct RunOptions {
     pub state_decimation: u32,
     /// Capacity of the estimator → publisher queue (messages).
     pub queue: usize,
+    /// Recovery across link drops.
+    pub link: LinkOptions,
+    /// The onboard black box: everything published, also written to MCAP here.
+    pub black_box: Option<BlackBoxOptions>,
+}
+
+/// How the publishers bridge a link drop: each keeps its last `cache_s` seconds of messages
+/// (zenoh-ext `AdvancedPublisher` cache) for the ground's `AdvancedSubscriber` to recover,
+/// and announces its last sequence number every `heartbeat` so a loss at the end is seen too.
+#[derive(Debug, Clone)]
+pub struct LinkOptions {
+    /// Seconds of each key's messages kept for recovery.
+    pub cache_s: f64,
+    /// The IMU rate the IMU and state caches are sized for when the source does not say
+    /// (a device): messages per second before decimation.
+    pub nominal_imu_rate_hz: f64,
+    pub heartbeat: std::time::Duration,
+    /// At the end, wait up to this long for a subscriber to match again (a link still down),
+    /// so that it can recover the end of the run from the cache.
+    pub linger_s: f64,
+}
+
+impl Default for LinkOptions {
+    fn default() -> Self {
+        Self {
+            cache_s: 15.0,
+            nominal_imu_rate_hz: 2000.0,
+            heartbeat: std::time::Duration::from_millis(500),
+            linger_s: 5.0,
+        }
+    }
+}
+
+/// `onboard run --log FILE.mcap [--log-max-mb N]`.
+#[derive(Debug, Clone)]
+pub struct BlackBoxOptions {
+    pub path: std::path::PathBuf,
+    /// Start a new file (`FILE.1.mcap`, `FILE.2.mcap`, …) once one reaches this size.
+    pub max_bytes: Option<u64>,
+}
+
+impl LinkOptions {
+    /// Messages kept per key: `cache_s` × the key's rate (at least 64).
+    pub fn cache_samples(&self, topic: Topic, opts: &RunOptions) -> usize {
+        let imu_hz = opts.imu_rate_hz.unwrap_or(self.nominal_imu_rate_hz);
+        let rate_hz = match topic {
+            Topic::Imu => imu_hz / f64::from(opts.imu_decimation.max(1)),
+            Topic::State | Topic::Reference => imu_hz / f64::from(opts.state_decimation.max(1)),
+            Topic::Gps => 20.0,
+            _ => 10.0,
+        };
+        ((rate_hz * self.cache_s).ceil() as usize).max(64)
+    }
 }
 
 impl RunOptions {
@@ -100,6 +155,13 @@ pub struct RunSummary {
     pub publish_latency: LatencySummary,
     /// States republished as stale while the IMU was silent.
     pub stale_states: u64,
+    /// Per topic: messages put while no subscriber matched (nobody acknowledged them; they
+    /// stay in the recovery cache, and in the black box).
+    pub unmatched: std::collections::BTreeMap<String, u64>,
+    /// Per topic: the recovery cache's size, messages.
+    pub link_cache: std::collections::BTreeMap<String, usize>,
+    /// The black box files written, in order.
+    pub black_box: Vec<String>,
 }
 
 /// One message on its way to the network.
@@ -123,6 +185,17 @@ impl Outgoing {
             Outgoing::Reference(_) => Topic::Reference,
             Outgoing::Event(_) => Topic::Event,
             Outgoing::Config(_) => Topic::Config,
+        }
+    }
+    /// (stamp_ns, seq).
+    pub fn stamp_seq(&self) -> (u64, u64) {
+        match self {
+            Outgoing::State(m, _) => (m.stamp_ns, m.seq),
+            Outgoing::Imu(m) => (m.stamp_ns, m.seq),
+            Outgoing::Gps(m) => (m.stamp_ns, m.seq),
+            Outgoing::Reference(m) => (m.stamp_ns, m.seq),
+            Outgoing::Event(m) => (m.stamp_ns, m.seq),
+            Outgoing::Config(m) => (m.stamp_ns, m.seq),
         }
     }
     pub fn to_json(&self) -> Vec<u8> {
@@ -590,15 +663,39 @@ pub async fn run_onboard(
         .await
         .map_err(zerr)?;
     let mut publishers = Vec::new();
+    let mut matched = Vec::new();
+    let mut link_cache = std::collections::BTreeMap::new();
     for t in Topic::ONBOARD {
+        use zenoh_ext::AdvancedPublisherBuilderExt as _;
+        let samples = opts.link.cache_samples(t, &opts);
+        link_cache.insert(t.name().to_string(), samples);
         let p = session
             .declare_publisher(keys.topic(t))
             .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
             .congestion_control(zenoh::qos::CongestionControl::Block)
+            .cache(zenoh_ext::CacheConfig::default().max_samples(samples))
+            .sample_miss_detection(
+                zenoh_ext::MissDetectionConfig::default().heartbeat(opts.link.heartbeat),
+            )
+            .publisher_detection()
             .await
             .map_err(zerr)?;
+        let m = Arc::new(std::sync::atomic::AtomicBool::new(
+            p.matching_status().await.map_err(zerr)?.matching(),
+        ));
+        let flag = m.clone();
+        p.matching_listener()
+            .callback(move |s| flag.store(s.matching(), Ordering::Relaxed))
+            .background()
+            .await
+            .map_err(zerr)?;
+        matched.push(m);
         publishers.push(p);
     }
+    let mut black_box = match &opts.black_box {
+        Some(b) => Some(BlackBox::create(b.clone())?),
+        None => None,
+    };
     let mut estimator = crate::build_estimator(&opts.estimator, &opts.cfg, opts.calibrator)?;
     let (acquisition, rx_acquired) = start_acquisition(
         &opts.sources,
@@ -685,20 +782,44 @@ pub async fn run_onboard(
         })
         .map_err(|e| RunError::Thread(e.to_string()))?;
 
-    // Publishing.
+    // Publishing (and the black box: I/O stays on this side of the queue).
     let mut latency = LatencyHistogram::default();
+    let mut unmatched = std::collections::BTreeMap::<String, u64>::new();
     while let Some(m) = rx_out.recv().await {
-        let i = Topic::ONBOARD
-            .iter()
-            .position(|t| *t == m.topic())
-            .unwrap_or(0);
-        publishers[i].put(m.to_json()).await.map_err(zerr)?;
+        let topic = m.topic();
+        let i = Topic::ONBOARD.iter().position(|t| *t == topic).unwrap_or(0);
+        let json = m.to_json();
+        if let Some(b) = black_box.as_mut() {
+            let (stamp_ns, seq) = m.stamp_seq();
+            b.write(&keys.topic(topic), topic, seq, unix_ns(), stamp_ns, &json)?;
+        }
+        publishers[i].put(json).await.map_err(zerr)?;
+        if !matched[i].load(Ordering::Relaxed) {
+            *unmatched.entry(topic.name().to_string()).or_insert(0) += 1;
+        }
         if let Outgoing::State(_, rx) = &m
             && *rx > 0
         {
             latency.add(crate::source::mono_ns().saturating_sub(*rx));
         }
     }
+    // A link still down at the end: wait a while for the ground to come back and recover the
+    // end of the run from the caches (the heartbeat tells it what it missed).
+    let linger_until =
+        std::time::Instant::now() + std::time::Duration::from_secs_f64(opts.link.linger_s.max(0.0));
+    while matched.iter().any(|m| !m.load(Ordering::Relaxed))
+        && std::time::Instant::now() < linger_until
+    {
+        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+    }
+    if !unmatched.is_empty() {
+        // Time for the recovery queries the heartbeat triggers.
+        tokio::time::sleep(opts.link.heartbeat * 3).await;
+    }
+    let black_box = match black_box {
+        Some(b) => b.finish()?,
+        None => Vec::new(),
+    };
     let (samples, rejected, published, stale_states) = estimation
         .join()
         .map_err(|_| RunError::Thread("estimator panicked".into()))?;
@@ -713,5 +834,84 @@ pub async fn run_onboard(
         acquisition,
         publish_latency: latency.summary(),
         stale_states,
+        unmatched,
+        link_cache,
+        black_box,
     })
+}
+
+/// The onboard black box: what is published, to MCAP (the recorder's channels and schemas,
+/// chunks closed every second), in files of at most `max_bytes`.
+struct BlackBox {
+    opts: BlackBoxOptions,
+    out: Option<shared::mcap_out::McapOut>,
+    files: Vec<String>,
+}
+
+impl BlackBox {
+    fn path(&self, n: usize) -> std::path::PathBuf {
+        if n == 0 {
+            return self.opts.path.clone();
+        }
+        let p = &self.opts.path;
+        let stem = p
+            .file_stem()
+            .map(|s| s.to_string_lossy().to_string())
+            .unwrap_or_default();
+        p.with_file_name(format!("{stem}.{n}.mcap"))
+    }
+
+    fn create(opts: BlackBoxOptions) -> Result<Self, RunError> {
+        let mut b = Self {
+            opts,
+            out: None,
+            files: Vec::new(),
+        };
+        b.open_next()?;
+        Ok(b)
+    }
+
+    fn open_next(&mut self) -> Result<(), RunError> {
+        let path = self.path(self.files.len());
+        let out = shared::mcap_out::McapOut::create_new(&path, crate::WRITER)
+            .map_err(|e| RunError::BlackBox(e.to_string()))?;
+        self.files.push(path.display().to_string());
+        self.out = Some(out);
+        Ok(())
+    }
+
+    fn write(
+        &mut self,
+        key: &str,
+        topic: Topic,
+        seq: u64,
+        log_time_ns: u64,
+        stamp_ns: u64,
+        data: &[u8],
+    ) -> Result<(), RunError> {
+        let err = |e: shared::mcap_out::McapOutError| RunError::BlackBox(e.to_string());
+        let Some(out) = self.out.as_mut() else {
+            return Ok(());
+        };
+        let flushed = out
+            .write(key, topic, seq, log_time_ns, stamp_ns, data)
+            .map_err(err)?;
+        if flushed
+            && let Some(max) = self.opts.max_bytes
+            && out.bytes_on_disk() >= max
+            && let Some(full) = self.out.take()
+        {
+            full.finish().map_err(err)?;
+            self.open_next()?;
+        }
+        Ok(())
+    }
+
+    fn finish(mut self) -> Result<Vec<String>, RunError> {
+        if let Some(out) = self.out.take() {
+            out.finish()
+                .map_err(|e| RunError::BlackBox(e.to_string()))?;
+        }
+        Ok(self.files)
+    }
 }

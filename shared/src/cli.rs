@@ -17,6 +17,16 @@ pub fn positive_seconds(text: &str) -> Result<f64, String> {
     }
 }
 
+/// Seconds that may be zero: finite, ≥ 0 and at most a year.
+pub fn non_negative_seconds(text: &str) -> Result<f64, String> {
+    match number(text)? {
+        v if v.is_finite() && (0.0..=3.2e7).contains(&v) => Ok(v),
+        _ => Err(format!(
+            "{text:?} is not a number of seconds from 0 to a year"
+        )),
+    }
+}
+
 /// A factor (speed, rate × real time): finite, > 0, at most 10⁶.
 pub fn positive_factor(text: &str) -> Result<f64, String> {
     match number(text)? {
@@ -77,6 +87,8 @@ mod tests {
         assert_eq!(count("3"), Ok(3));
         assert!(count("0").is_err() && count("-2").is_err());
         assert!(degrees("-8.5").is_ok() && degrees("nan").is_err());
+        assert_eq!(non_negative_seconds("0"), Ok(0.0));
+        assert!(non_negative_seconds("-0.1").is_err() && non_negative_seconds("nan").is_err());
         assert!(rate_hz("1000").is_ok() && rate_hz("-5").is_err());
     }
 }

@@ -126,7 +126,7 @@ impl McapOut {
     }
 
     /// Writes one message: `log_time` is the receive time, `publish_time` the onboard sample
-    /// time (both ns).
+    /// time (both ns). True when this write closed a chunk (at least once a second).
     pub fn write(
         &mut self,
         key: &str,
@@ -135,7 +135,7 @@ impl McapOut {
         log_time_ns: u64,
         publish_time_ns: u64,
         data: &[u8],
-    ) -> Result<(), McapOutError> {
+    ) -> Result<bool, McapOutError> {
         let channel_id = self.channel(key, topic)?;
         let header = mcap::records::MessageHeader {
             channel_id,
@@ -149,8 +149,14 @@ impl McapOut {
         *self.counts.entry(key.to_string()).or_insert(0) += 1;
         if self.last_flush.elapsed() >= self.flush_every {
             self.flush()?;
+            return Ok(true);
         }
-        Ok(())
+        Ok(false)
+    }
+
+    /// The file's size on disk (what the closed chunks take).
+    pub fn bytes_on_disk(&self) -> u64 {
+        std::fs::metadata(&self.path).map(|m| m.len()).unwrap_or(0)
     }
 
     /// Closes the current chunk and pushes it to the file.

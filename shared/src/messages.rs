@@ -338,6 +338,11 @@ impl Topic {
         Topic::Config,
     ];
 
+    /// What the onboard publishes (and its black box records).
+    pub fn from_onboard(self) -> bool {
+        Self::ONBOARD.contains(&self)
+    }
+
     /// What may arrive from the network (the onboard's topics, and annotations from
     /// `ground mark`/`replay`); `rejected` and `recorder` only the recorder writes.
     pub fn from_network(self) -> bool {

@@ -1,0 +1,279 @@
+//! Link drops with real parts: a `ground router` killed and restarted between an onboard and a
+//! recorder (zenoh clients over loopback TCP). A drop the publishers' caches cover is recovered
+//! whole by the recorder; a longer one is filled from the onboard black box by `ground merge`.
+//! Read back with the independent Python `mcap` reader.
+#![allow(clippy::unwrap_used, clippy::expect_used)] // tests: a failed expectation is the failure
+
+mod common;
+
+use common::*;
+use serde_json::Value;
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn router(port: u16) -> Child {
+    ground()
+        .args([
+            "router",
+            "--listen",
+            &format!("tcp/127.0.0.1:{port}"),
+            "--duration-s",
+            "600",
+        ])
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap()
+}
+
+fn stop(mut c: Child) -> std::process::Output {
+    let _ = Command::new("kill")
+        .args(["-TERM", &c.id().to_string()])
+        .status();
+    let _ = c.try_wait();
+    c.wait_with_output().unwrap()
+}
+
+struct Run {
+    published: Value,
+    recorded: Value,
+    mcap: std::path::PathBuf,
+}
+
+/// A run of `seconds` at `imu_hz` (state at a tenth of it) with the router down from `down_at`
+/// for `down_for` seconds (wall time).
+fn run_with_outage(
+    name: &str,
+    imu_hz: &str,
+    seconds: &str,
+    down_at: f64,
+    down_for: f64,
+    black_box: &Path,
+    extra: &[&str],
+) -> Run {
+    let dir = tmp_dir(name);
+    let port = free_port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let r = router(port);
+    std::thread::sleep(Duration::from_millis(800));
+    let mcap = dir.join("rec.mcap");
+    let rec = ground()
+        .args([
+            "record",
+            "--vehicle",
+            "car1",
+            "--mode",
+            "client",
+            "--connect",
+            &endpoint,
+            "--viewer",
+            "none",
+            "--json",
+            "--out",
+        ])
+        .arg(&mcap)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(1500));
+    let t0 = Instant::now();
+    let run = onboard()
+        .args([
+            "run",
+            "--source",
+            "sim:high-dynamic:4",
+            "--imu-rate-hz",
+            imu_hz,
+            "--state-decimation",
+            "10",
+            "--vehicle",
+            "car1",
+        ])
+        .args([
+            "--max-seconds",
+            seconds,
+            "--mode",
+            "client",
+            "--connect",
+            &endpoint,
+            "--json",
+            "--log",
+        ])
+        .arg(black_box)
+        .args(extra)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_secs_f64(down_at));
+    let mut r = r;
+    r.kill().unwrap();
+    r.wait().unwrap();
+    std::thread::sleep(Duration::from_secs_f64(down_for));
+    let r2 = router(port);
+    let out = run.wait_with_output().unwrap();
+    assert!(out.status.success());
+    eprintln!("{name}: onboard ran {:.1} s", t0.elapsed().as_secs_f64());
+    let published: Value = serde_json::from_slice(&out.stdout).unwrap();
+    std::thread::sleep(Duration::from_millis(1000));
+    let rec_out = stop(rec);
+    assert!(rec_out.status.success());
+    let recorded: Value = serde_json::from_slice(&rec_out.stdout).unwrap();
+    let _ = stop(r2);
+    Run {
+        published,
+        recorded,
+        mcap,
+    }
+}
+
+fn link_windows(v: &Value) -> Vec<String> {
+    v["annotations"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|a| a["kind"] == "link-loss")
+        .map(|a| a["label"].as_str().unwrap().to_string())
+        .collect()
+}
+
+#[test]
+fn a_router_down_for_10_s_loses_nothing_at_2_khz() {
+    let dir = tmp_dir("link-10s");
+    let bb = dir.join("bb.mcap");
+    let r = run_with_outage("link-10s-run", "2000", "30", 6.0, 10.0, &bb, &[]);
+    let v = check_mcap(&r.mcap, false);
+    eprintln!("published {}\nrecorded {}", r.published, r.recorded);
+    for topic in ["state", "imu", "gps", "reference", "event", "config"] {
+        assert_eq!(
+            v["channels"][format!("spinatt/car1/{topic}")],
+            r.published["published"][topic],
+            "{topic}: every message of the run is recorded: {}",
+            v["channels"]
+        );
+    }
+    assert!(
+        v["gaps"].as_object().unwrap().is_empty(),
+        "in order, no gap: {}",
+        v["gaps"]
+    );
+    // The onboard knew nobody listened for about 10 s of 2200 messages/s.
+    let unmatched = r.published["unmatched"]["imu"].as_u64().unwrap();
+    assert!(
+        unmatched > 18_000,
+        "imu put with no subscriber: {unmatched}"
+    );
+    // One window: the link's down time, what was recovered, nothing lost.
+    let windows = link_windows(&v);
+    assert_eq!(windows.len(), 1, "{windows:?}");
+    let w = &windows[0];
+    let down: f64 = w
+        .strip_prefix("link down ")
+        .and_then(|s| s.split(' ').next())
+        .and_then(|s| s.parse().ok())
+        .unwrap_or_else(|| panic!("{w}"));
+    assert!((9.5..16.0).contains(&down), "{w}");
+    assert!(w.ends_with(", 0 lost"), "{w}");
+    let recovered = r.recorded["recovered"].as_u64().unwrap();
+    assert!(
+        recovered as f64 > 0.9 * unmatched as f64,
+        "recovered {recovered} of {unmatched} unmatched"
+    );
+    assert_eq!(r.recorded["unrecovered"], 0);
+}
+
+#[test]
+fn a_60_s_cable_pull_ends_in_a_complete_merged_recording() {
+    let dir = tmp_dir("link-60s");
+    let bb = dir.join("bb.mcap");
+    // 500 Hz IMU; the black box rotates every 1 MB.
+    let r = run_with_outage(
+        "link-60s-run",
+        "500",
+        "75",
+        5.0,
+        60.0,
+        &bb,
+        &["--log-max-mb", "1"],
+    );
+    let v = check_mcap(&r.mcap, false);
+    let imu_recorded = v["channels"]["spinatt/car1/imu"].as_u64().unwrap();
+    let imu_published = r.published["published"]["imu"].as_u64().unwrap();
+    assert!(
+        r.published["black_box"].as_array().unwrap().len() > 1,
+        "rotated: {}",
+        r.published["black_box"]
+    );
+    // The caches hold 15 s: the recorder alone cannot have it all.
+    assert!(
+        imu_recorded < imu_published - 10_000,
+        "{imu_recorded} of {imu_published}"
+    );
+    let parts: Vec<String> = r.published["black_box"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p.as_str().unwrap().to_string())
+        .collect();
+    assert_eq!(parts[0], bb.display().to_string());
+    let merged = dir.join("merged.mcap");
+    let mut c = ground();
+    c.args(["merge"])
+        .arg(&r.mcap)
+        .args(&parts)
+        .arg("--out")
+        .arg(&merged)
+        .arg("--json");
+    let m: Value = serde_json::from_slice(&run_ok(c).stdout).unwrap();
+    eprintln!("merge {m}");
+    let v = check_mcap(&merged, false);
+    for topic in ["state", "imu", "gps", "reference", "event", "config"] {
+        assert_eq!(
+            v["channels"][format!("spinatt/car1/{topic}")],
+            r.published["published"][topic],
+            "{topic}: the merged recording has every message once: {}",
+            v["channels"]
+        );
+    }
+    assert!(
+        v["gaps"].as_object().unwrap().is_empty(),
+        "in order, no gap: {}",
+        v["gaps"]
+    );
+    assert!(m["windows_backfilled"].as_u64().unwrap() >= 1, "{m}");
+    let windows: Vec<Value> = v["annotations"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|a| a["kind"] == "link-loss")
+        .cloned()
+        .collect();
+    assert!(
+        windows
+            .iter()
+            .any(|a| a["note"].as_str().unwrap().contains("backfilled")),
+        "{windows:?}"
+    );
+    assert!(
+        v["metadata"]["merge"]["backfilled"]
+            .as_str()
+            .unwrap()
+            .parse::<u64>()
+            .unwrap()
+            > 10_000
+    );
+    // Merging again, with the black box given twice, adds nothing twice.
+    let again = dir.join("again.mcap");
+    let mut c = ground();
+    c.args(["merge"])
+        .arg(&merged)
+        .args(&parts)
+        .args(&parts)
+        .arg("--out")
+        .arg(&again)
+        .arg("--json");
+    let m2: Value = serde_json::from_slice(&run_ok(c).stdout).unwrap();
+    assert_eq!(m2["backfilled"], serde_json::json!({}), "{m2}");
+    assert_eq!(check_mcap(&again, false)["channels"], v["channels"]);
+}
