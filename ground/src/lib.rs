@@ -4,6 +4,8 @@
 
 pub mod annotate;
 pub mod certs;
+#[doc(hidden)]
+pub mod fuzzing;
 pub mod merge;
 pub use onboard::plot;
 

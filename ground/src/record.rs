@@ -107,6 +107,8 @@ impl Track {
 pub struct RecordSummary {
     pub messages: BTreeMap<String, u64>,
     pub annotations: Vec<AnnotationMsg>,
+    /// Live delivery: acquisition (onboard wall clock) to receive, of states neither recovered
+    /// after a link drop nor acquired before the recorder started.
     pub latency_p50_ms: Option<f64>,
     pub latency_p99_ms: Option<f64>,
     pub sequence_gaps: u64,
@@ -143,6 +145,7 @@ pub struct Recorder {
     pub unrecovered: std::sync::Arc<std::sync::atomic::AtomicU64>,
     next_annotation_id: u64,
     started: Instant,
+    started_unix_ns: u64,
     last_status: Instant,
     status_count: u64,
     status: bool,
@@ -190,6 +193,7 @@ impl Recorder {
             unrecovered: Default::default(),
             next_annotation_id: 1,
             started: Instant::now(),
+            started_unix_ns: unix_ns(),
             last_status: Instant::now(),
             status_count: 0,
             status: opts.status,
@@ -494,11 +498,13 @@ impl Recorder {
         // A window whose link is back: count what it recovers; a live message after the
         // recovery settled closes it.
         let mut close = false;
+        let mut recovered = false;
         if let Some(track) = self.tracks.get_mut(&run)
             && let Some(r) = track.recovering.as_mut()
         {
             if stamp > r.start_ns && stamp <= r.end_ns {
                 r.recovered += 1;
+                recovered = true;
             } else if stamp > r.end_ns
                 && receive_unix_ns >= r.back_wall_ns.saturating_add(RECOVERY_SETTLE_NS)
             {
@@ -523,7 +529,13 @@ impl Recorder {
         }
         match decoded {
             Decoded::State(m) => {
-                if m.acquired_unix_ns > 0 && receive_unix_ns >= m.acquired_unix_ns {
+                // Latency is that of live delivery: not of what was recovered after a link
+                // drop, nor of the history of what was acquired before this recorder started.
+                if m.acquired_unix_ns > 0
+                    && receive_unix_ns >= m.acquired_unix_ns
+                    && !recovered
+                    && m.acquired_unix_ns >= self.started_unix_ns
+                {
                     self.latency.add(receive_unix_ns - m.acquired_unix_ns);
                 }
                 let track = self.tracks.entry(run.clone()).or_default();

@@ -153,8 +153,13 @@ impl Calibration {
             path: path.display().to_string(),
             source,
         })?;
-        toml::from_str(&text).map_err(|e| CalibrationError::Parse {
-            path: path.display().to_string(),
+        Self::from_toml_str(&path.display().to_string(), &text)
+    }
+
+    /// Parses a calibration (`name` says where it came from in messages).
+    pub fn from_toml_str(name: &str, text: &str) -> Result<Self, CalibrationError> {
+        toml::from_str(text).map_err(|e| CalibrationError::Parse {
+            path: name.to_string(),
             message: e.to_string(),
         })
     }

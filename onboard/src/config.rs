@@ -332,8 +332,13 @@ impl EstimatorConfig {
             path: path.display().to_string(),
             source,
         })?;
-        let cfg: Self = toml::from_str(&text).map_err(|e| ConfigError::Parse {
-            path: path.display().to_string(),
+        Self::from_toml_str(&path.display().to_string(), &text)
+    }
+
+    /// Parses and validates a configuration (`name` says where it came from in messages).
+    pub fn from_toml_str(name: &str, text: &str) -> Result<Self, ConfigError> {
+        let cfg: Self = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            path: name.to_string(),
             message: e.to_string(),
         })?;
         cfg.validate()?;

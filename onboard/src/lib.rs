@@ -15,6 +15,8 @@ pub mod coning;
 pub mod earth;
 pub mod estimator;
 pub mod filter_core;
+#[doc(hidden)]
+pub mod fuzzing;
 pub mod math;
 pub mod plot;
 pub mod rbf;

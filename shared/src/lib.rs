@@ -5,6 +5,8 @@
 //! is a sample time in integer nanoseconds since the start of the run.
 
 pub mod cli;
+#[doc(hidden)]
+pub mod fuzzing;
 pub mod keys;
 pub mod mcap_out;
 pub mod messages;

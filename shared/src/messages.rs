@@ -443,6 +443,21 @@ impl Decoded {
         Ok(d)
     }
 
+    /// The message as JSON again.
+    pub fn to_json(&self) -> Vec<u8> {
+        match self {
+            Decoded::State(m) => serde_json::to_vec(m),
+            Decoded::Imu(m) => serde_json::to_vec(m),
+            Decoded::Gps(m) => serde_json::to_vec(m),
+            Decoded::Reference(m) => serde_json::to_vec(m),
+            Decoded::Event(m) | Decoded::Recorder(m) => serde_json::to_vec(m),
+            Decoded::Annotation(m) => serde_json::to_vec(m),
+            Decoded::Config(m) => serde_json::to_vec(m),
+            Decoded::Rejected(m) => serde_json::to_vec(m),
+        }
+        .unwrap_or_default()
+    }
+
     pub fn header(&self) -> Header {
         let (stamp_ns, seq, run_id) = match self {
             Decoded::State(m) => (m.stamp_ns, m.seq, m.run_id),

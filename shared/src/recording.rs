@@ -157,10 +157,64 @@ fn read_chunk<R: std::io::Read + std::io::Seek>(
     let mcap::records::Record::Chunk { header, data } = record else {
         return Err("not a chunk".into());
     };
-    let reader = mcap::read::ChunkReader::new(header, &data).map_err(|e| e.to_string())?;
+    // The decompressor allocates what the header claims: believe no more than a record's
+    // limit (found by fuzzing: a flipped byte claimed 3.7 EB).
+    if header.uncompressed_size > MAX_RECORD {
+        return Err(format!(
+            "the chunk claims {} bytes uncompressed (at most {MAX_RECORD} believed)",
+            header.uncompressed_size
+        ));
+    }
+    // Decompressed here rather than by mcap's ChunkReader, which allocates whatever length a
+    // record inside claims (found by fuzzing): bounded by the header, CRC checked, then each
+    // record's length checked against what is left.
+    let size = header.uncompressed_size as usize;
+    let raw: std::borrow::Cow<'_, [u8]> = match header.compression.as_str() {
+        "" => std::borrow::Cow::Borrowed(&data[..]),
+        "zstd" => std::borrow::Cow::Owned(
+            zstd::bulk::decompress(&data, size).map_err(|e| format!("zstd: {e}"))?,
+        ),
+        "lz4" => {
+            use std::io::Read as _;
+            let mut out = Vec::with_capacity(size);
+            lz4::Decoder::new(&data[..])
+                .map_err(|e| format!("lz4: {e}"))?
+                .take(header.uncompressed_size.saturating_add(1))
+                .read_to_end(&mut out)
+                .map_err(|e| format!("lz4: {e}"))?;
+            std::borrow::Cow::Owned(out)
+        }
+        other => return Err(format!("unknown compression {other:?}")),
+    };
+    if raw.len() != size {
+        return Err(format!(
+            "the chunk holds {} bytes uncompressed, its header says {size}",
+            raw.len()
+        ));
+    }
+    if header.uncompressed_crc != 0 && crc32fast::hash(&raw) != header.uncompressed_crc {
+        return Err("the chunk's CRC does not match its content".into());
+    }
     let mut records = Vec::new();
-    for rec in reader {
-        records.push(rec.map_err(|e| e.to_string())?.into_owned());
+    let mut at = 0usize;
+    while at < raw.len() {
+        let Some(head) = raw.get(at..at + 9) else {
+            return Err(format!("a record header cut off at byte {at} of the chunk"));
+        };
+        let op = head[0];
+        let mut len8 = [0u8; 8];
+        len8.copy_from_slice(&head[1..9]);
+        let len = u64::from_le_bytes(len8);
+        let body = usize::try_from(len)
+            .ok()
+            .and_then(|l| raw.get(at + 9..(at + 9).checked_add(l)?))
+            .ok_or_else(|| format!("a record at byte {at} of the chunk claims {len} bytes"))?;
+        records.push(
+            mcap::parse_record(op, body)
+                .map_err(|e| e.to_string())?
+                .into_owned(),
+        );
+        at += 9 + body.len();
     }
     Ok(records)
 }
