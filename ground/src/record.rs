@@ -65,8 +65,11 @@ struct Track {
     finished: bool,
     /// Messages that came after a later one of their key (reordered or recovered).
     late: u64,
-    /// Recorder wall time the link was lost at.
+    /// Recorder wall time the link was lost at: the last message's arrival (a link cut with no
+    /// reset is noticed only when zenoh's lease runs out, seconds after the data stopped).
     lost_wall_ns: u64,
+    /// Recorder wall time the run's latest message arrived.
+    last_receive_unix_ns: u64,
     /// The link is back; messages of the time it was down are being recovered.
     recovering: Option<Recovery>,
     /// (onboard acquisition wall time, stamp) of the run's first and latest state: how fast
@@ -368,7 +371,11 @@ impl Recorder {
         if !alive {
             if track.link_lost_at_ns.is_none() && !track.finished {
                 track.link_lost_at_ns = Some(track.last_stamp_ns);
-                track.lost_wall_ns = now;
+                track.lost_wall_ns = if track.last_receive_unix_ns > 0 {
+                    track.last_receive_unix_ns.min(now)
+                } else {
+                    now
+                };
                 // Lost again before the last recovery settled: close that one first.
                 if track.recovering.is_some() {
                     self.close_recovery(&run)?;
@@ -494,6 +501,7 @@ impl Recorder {
                 }
             }
             track.last_stamp_ns = track.last_stamp_ns.max(stamp);
+            track.last_receive_unix_ns = receive_unix_ns;
         }
         // A window whose link is back: count what it recovers; a live message after the
         // recovery settled closes it.

@@ -277,3 +277,155 @@ fn a_60_s_cable_pull_ends_in_a_complete_merged_recording() {
     assert_eq!(m2["backfilled"], serde_json::json!({}), "{m2}");
     assert_eq!(check_mcap(&again, false)["channels"], v["channels"]);
 }
+
+/// A TCP proxy that can stop passing bytes (both ways, connections kept open): a cable pulled
+/// with no reset, as a radio link that fades.
+struct Cut {
+    port: u16,
+    paused: std::sync::Arc<std::sync::atomic::AtomicBool>,
+}
+
+fn pipe(
+    mut from: std::net::TcpStream,
+    mut to: std::net::TcpStream,
+    paused: std::sync::Arc<std::sync::atomic::AtomicBool>,
+) {
+    use std::io::{Read, Write};
+    use std::sync::atomic::Ordering;
+    let mut buf = vec![0u8; 1 << 16];
+    loop {
+        while paused.load(Ordering::Relaxed) {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        match from.read(&mut buf) {
+            Ok(0) | Err(_) => break,
+            Ok(n) => {
+                while paused.load(Ordering::Relaxed) {
+                    std::thread::sleep(Duration::from_millis(5));
+                }
+                if to.write_all(&buf[..n]).is_err() {
+                    break;
+                }
+            }
+        }
+    }
+    let _ = to.shutdown(std::net::Shutdown::Both);
+    let _ = from.shutdown(std::net::Shutdown::Both);
+}
+
+impl Cut {
+    fn to(target_port: u16) -> Self {
+        let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let port = listener.local_addr().unwrap().port();
+        let paused = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let p = paused.clone();
+        std::thread::spawn(move || {
+            for client in listener.incoming().flatten() {
+                let Ok(server) = std::net::TcpStream::connect(("127.0.0.1", target_port)) else {
+                    continue;
+                };
+                let (c2, s2) = (client.try_clone().unwrap(), server.try_clone().unwrap());
+                let (pa, pb) = (p.clone(), p.clone());
+                std::thread::spawn(move || pipe(client, server, pa));
+                std::thread::spawn(move || pipe(s2, c2, pb));
+            }
+        });
+        Self { port, paused }
+    }
+    fn set(&self, cut: bool) {
+        self.paused.store(cut, std::sync::atomic::Ordering::Relaxed);
+    }
+}
+
+#[test]
+fn a_link_cut_of_10_s_with_no_reset_loses_nothing() {
+    let dir = tmp_dir("link-cut");
+    let port = free_port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let r = router(port);
+    std::thread::sleep(Duration::from_millis(800));
+    let cut = Cut::to(port);
+    let mcap = dir.join("rec.mcap");
+    let rec = ground()
+        .args([
+            "record",
+            "--vehicle",
+            "car1",
+            "--mode",
+            "client",
+            "--connect",
+            &endpoint,
+            "--viewer",
+            "none",
+            "--json",
+            "--out",
+        ])
+        .arg(&mcap)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(1500));
+    let run = onboard()
+        .args([
+            "run",
+            "--source",
+            "sim:high-dynamic:5",
+            "--imu-rate-hz",
+            "2000",
+            "--state-decimation",
+            "10",
+            "--vehicle",
+            "car1",
+        ])
+        .args([
+            "--max-seconds",
+            "35",
+            "--mode",
+            "client",
+            "--connect",
+            &format!("tcp/127.0.0.1:{}", cut.port),
+            "--json",
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_secs(6));
+    cut.set(true);
+    std::thread::sleep(Duration::from_secs(10));
+    cut.set(false);
+    let out = run.wait_with_output().unwrap();
+    assert!(out.status.success());
+    let published: Value = serde_json::from_slice(&out.stdout).unwrap();
+    std::thread::sleep(Duration::from_millis(1000));
+    let recorded: Value = serde_json::from_slice(&stop(rec).stdout).unwrap();
+    let _ = stop(r);
+    eprintln!("published {published}\nrecorded {recorded}");
+    let v = check_mcap(&mcap, false);
+    for topic in ["state", "imu", "gps", "reference", "event", "config"] {
+        assert_eq!(
+            v["channels"][format!("spinatt/car1/{topic}")],
+            published["published"][topic],
+            "{topic}: every message of the run is recorded: {}",
+            v["channels"]
+        );
+    }
+    assert!(
+        v["gaps"].as_object().unwrap().is_empty(),
+        "in order, no gap: {}",
+        v["gaps"]
+    );
+    assert_eq!(published["dropped"], 0, "{published}");
+    // The window says how long no data came (zenoh noticed only when its lease ran out).
+    let windows = link_windows(&v);
+    eprintln!("windows: {windows:?}");
+    assert_eq!(windows.len(), 1, "{windows:?}");
+    let down: f64 = windows[0]
+        .strip_prefix("link down ")
+        .and_then(|s| s.split(' ').next())
+        .and_then(|s| s.parse().ok())
+        .unwrap_or_else(|| panic!("{windows:?}"));
+    assert!((9.0..16.0).contains(&down), "{windows:?}");
+    assert!(windows[0].ends_with(", 0 lost"), "{windows:?}");
+}
