@@ -6,6 +6,7 @@ pub mod annotate;
 pub mod certs;
 #[doc(hidden)]
 pub mod fuzzing;
+pub mod mark;
 pub mod merge;
 pub use onboard::plot;
 

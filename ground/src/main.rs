@@ -47,6 +47,28 @@ enum Command {
     /// Fill what the link lost in a recording from onboard black box files (`onboard run
     /// --log`): nothing duplicated, the link-loss windows they fill say "backfilled".
     Merge(MergeArgs),
+    /// Mark a window in a live run: sent to the running recorder, which writes it into the
+    /// recording and shows it in the viewer at once.
+    Mark(MarkArgs),
+}
+
+#[derive(Debug, Args)]
+struct MarkArgs {
+    /// The vehicle id.
+    #[arg(default_value = "car1")]
+    vehicle: String,
+    #[arg(long)]
+    label: String,
+    /// Start: now, seconds from now (-30: half a minute ago), or a UTC time.
+    #[arg(long, default_value = "now", allow_hyphen_values = true)]
+    from: ground::mark::MarkTime,
+    /// End (default: the start).
+    #[arg(long, allow_hyphen_values = true)]
+    to: Option<ground::mark::MarkTime>,
+    #[arg(long, default_value = "")]
+    note: String,
+    #[command(flatten)]
+    zenoh: shared::net::ZenohArgs,
 }
 
 #[derive(Debug, Args)]
@@ -351,6 +373,44 @@ async fn record_cmd(a: RecordArgs) -> Result<()> {
         .close()
         .await
         .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+    Ok(())
+}
+
+async fn mark_cmd(a: MarkArgs) -> Result<()> {
+    if !shared::keys::valid_vehicle_id(&a.vehicle) {
+        bail!("vehicle id {:?} must be one key chunk", a.vehicle);
+    }
+    let session = zenoh::open(a.zenoh.to_config()?)
+        .await
+        .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+    let m = ground::mark::mark(
+        &session,
+        &ground::mark::MarkOptions {
+            prefix: a.zenoh.prefix.clone(),
+            vehicle: a.vehicle.clone(),
+            label: a.label,
+            note: a.note,
+            from: a.from,
+            to: a.to,
+            wait: std::time::Duration::from_secs(5),
+        },
+    )
+    .await?;
+    // Let the put leave before the session closes.
+    tokio::time::sleep(std::time::Duration::from_millis(300)).await;
+    session
+        .close()
+        .await
+        .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+    eprintln!(
+        "marked {} run {:016x}: {:.2}–{:.2} s onboard time, {:?} ({})",
+        a.vehicle,
+        m.run_id,
+        m.start_ns as f64 * 1e-9,
+        m.end_ns as f64 * 1e-9,
+        m.label,
+        m.note
+    );
     Ok(())
 }
 
@@ -734,6 +794,7 @@ fn main() -> ExitCode {
             Command::Replay(a) => replay_cmd(a).await,
             Command::Certs(a) => certs_cmd(a),
             Command::Merge(a) => merge_cmd(a),
+            Command::Mark(a) => mark_cmd(a).await,
         }
     });
     match result {

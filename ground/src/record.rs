@@ -329,6 +329,19 @@ impl Recorder {
         end_ns: u64,
         label: String,
     ) -> Result<(), RecordError> {
+        self.annotate_with_note(vehicle, kind, start_ns, end_ns, label, String::new())
+    }
+
+    /// A window into the recording (its own id and sequence number) and the viewer.
+    fn annotate_with_note(
+        &mut self,
+        vehicle: &str,
+        kind: AnnotationKind,
+        start_ns: u64,
+        end_ns: u64,
+        label: String,
+        note: String,
+    ) -> Result<(), RecordError> {
         let track = self.tracks.entry(vehicle.to_string()).or_default();
         let a = AnnotationMsg {
             stamp_ns: end_ns,
@@ -339,7 +352,7 @@ impl Recorder {
             end_ns,
             kind,
             label,
-            note: String::new(),
+            note,
         };
         track.annotation_seq += 1;
         self.next_annotation_id += 1;
@@ -463,6 +476,12 @@ impl Recorder {
             if let Some(reason) = implausible {
                 return self.reject(&run, key, payload, reason);
             }
+        }
+        // A window marked during the run (`ground mark`): recorded as the recorder's own, with
+        // the next id of this recording, and shown at once.
+        if let Decoded::Annotation(a) = decoded {
+            self.status_count += 1;
+            return self.annotate_with_note(&run, a.kind, a.start_ns, a.end_ns, a.label, a.note);
         }
         let out_key = if run == vehicle {
             key.to_string()

@@ -9,30 +9,8 @@ mod common;
 use common::*;
 use serde_json::Value;
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
+use std::process::Stdio;
 use std::time::{Duration, Instant};
-
-fn router(port: u16) -> Child {
-    ground()
-        .args([
-            "router",
-            "--listen",
-            &format!("tcp/127.0.0.1:{port}"),
-            "--duration-s",
-            "600",
-        ])
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap()
-}
-
-fn stop(mut c: Child) -> std::process::Output {
-    let _ = Command::new("kill")
-        .args(["-TERM", &c.id().to_string()])
-        .status();
-    let _ = c.try_wait();
-    c.wait_with_output().unwrap()
-}
 
 struct Run {
     published: Value,
@@ -54,28 +32,10 @@ fn run_with_outage(
     let dir = tmp_dir(name);
     let port = free_port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
-    let r = router(port);
+    let r = spawn_router(port);
     std::thread::sleep(Duration::from_millis(800));
     let mcap = dir.join("rec.mcap");
-    let rec = ground()
-        .args([
-            "record",
-            "--vehicle",
-            "car1",
-            "--mode",
-            "client",
-            "--connect",
-            &endpoint,
-            "--viewer",
-            "none",
-            "--json",
-            "--out",
-        ])
-        .arg(&mcap)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
+    let rec = spawn_recorder(&endpoint, "car1", &mcap);
     std::thread::sleep(Duration::from_millis(1500));
     let t0 = Instant::now();
     let run = onboard()
@@ -111,16 +71,16 @@ fn run_with_outage(
     r.kill().unwrap();
     r.wait().unwrap();
     std::thread::sleep(Duration::from_secs_f64(down_for));
-    let r2 = router(port);
+    let r2 = spawn_router(port);
     let out = run.wait_with_output().unwrap();
     assert!(out.status.success());
     eprintln!("{name}: onboard ran {:.1} s", t0.elapsed().as_secs_f64());
     let published: Value = serde_json::from_slice(&out.stdout).unwrap();
     std::thread::sleep(Duration::from_millis(1000));
-    let rec_out = stop(rec);
+    let rec_out = stop_term(rec);
     assert!(rec_out.status.success());
     let recorded: Value = serde_json::from_slice(&rec_out.stdout).unwrap();
-    let _ = stop(r2);
+    let _ = stop_term(r2);
     Run {
         published,
         recorded,
@@ -342,29 +302,11 @@ fn a_link_cut_of_10_s_with_no_reset_loses_nothing() {
     let dir = tmp_dir("link-cut");
     let port = free_port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
-    let r = router(port);
+    let r = spawn_router(port);
     std::thread::sleep(Duration::from_millis(800));
     let cut = Cut::to(port);
     let mcap = dir.join("rec.mcap");
-    let rec = ground()
-        .args([
-            "record",
-            "--vehicle",
-            "car1",
-            "--mode",
-            "client",
-            "--connect",
-            &endpoint,
-            "--viewer",
-            "none",
-            "--json",
-            "--out",
-        ])
-        .arg(&mcap)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
+    let rec = spawn_recorder(&endpoint, "car1", &mcap);
     std::thread::sleep(Duration::from_millis(1500));
     let run = onboard()
         .args([
@@ -399,8 +341,8 @@ fn a_link_cut_of_10_s_with_no_reset_loses_nothing() {
     assert!(out.status.success());
     let published: Value = serde_json::from_slice(&out.stdout).unwrap();
     std::thread::sleep(Duration::from_millis(1000));
-    let recorded: Value = serde_json::from_slice(&stop(rec).stdout).unwrap();
-    let _ = stop(r);
+    let recorded: Value = serde_json::from_slice(&stop_term(rec).stdout).unwrap();
+    let _ = stop_term(r);
     eprintln!("published {published}\nrecorded {recorded}");
     let v = check_mcap(&mcap, false);
     for topic in ["state", "imu", "gps", "reference", "event", "config"] {

@@ -133,3 +133,49 @@ pub fn rerun_print(rrd: &Path) -> String {
     );
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
+
+/// A `ground router` listening on loopback `port` (stderr discarded).
+pub fn spawn_router(port: u16) -> Child {
+    ground()
+        .args([
+            "router",
+            "--listen",
+            &format!("tcp/127.0.0.1:{port}"),
+            "--duration-s",
+            "600",
+        ])
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap()
+}
+
+/// A `ground record --json` of `vehicle` as a client of `endpoint` into `mcap` (no viewer).
+pub fn spawn_recorder(endpoint: &str, vehicle: &str, mcap: &Path) -> Child {
+    ground()
+        .args([
+            "record",
+            "--vehicle",
+            vehicle,
+            "--mode",
+            "client",
+            "--connect",
+            endpoint,
+            "--viewer",
+            "none",
+            "--json",
+            "--out",
+        ])
+        .arg(mcap)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap()
+}
+
+/// SIGTERM, then its output.
+pub fn stop_term(c: Child) -> std::process::Output {
+    let _ = Command::new("kill")
+        .args(["-TERM", &c.id().to_string()])
+        .status();
+    c.wait_with_output().unwrap()
+}
