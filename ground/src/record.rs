@@ -254,6 +254,23 @@ impl Recorder {
         Ok(name)
     }
 
+    /// Writes a message of the recorder's own (`recorder`, `rejected`, `annotation`) to
+    /// `<prefix>/<run>/<topic>`, received now.
+    fn write_own<T: serde::Serialize>(
+        &mut self,
+        run: &str,
+        topic: Topic,
+        seq: u64,
+        stamp_ns: u64,
+        m: &T,
+    ) -> Result<(), RecordError> {
+        let key = VehicleKeys::new(&self.prefix, run).topic(topic);
+        let data = serde_json::to_vec(m).unwrap_or_default();
+        self.mcap
+            .write(&key, topic, seq, unix_ns(), stamp_ns, &data)?;
+        Ok(())
+    }
+
     /// Writes what the recorder noticed to `<prefix>/<run>/recorder` (and the viewer's log).
     fn recorder_event(
         &mut self,
@@ -272,10 +289,7 @@ impl Recorder {
             text,
         };
         track.recorder_seq += 1;
-        let key = VehicleKeys::new(&self.prefix, run).topic(Topic::Recorder);
-        let data = serde_json::to_vec(&m).unwrap_or_default();
-        self.mcap
-            .write(&key, Topic::Recorder, m.seq, unix_ns(), m.stamp_ns, &data)?;
+        self.write_own(run, Topic::Recorder, m.seq, m.stamp_ns, &m)?;
         if let Some(viz) = self.viz.as_mut() {
             viz.event(run, &m, unix_ns())?;
         }
@@ -304,10 +318,7 @@ impl Recorder {
         };
         let first = track.rejected_seq == 0;
         track.rejected_seq += 1;
-        let out = VehicleKeys::new(&self.prefix, run).topic(Topic::Rejected);
-        let data = serde_json::to_vec(&m).unwrap_or_default();
-        self.mcap
-            .write(&out, Topic::Rejected, m.seq, unix_ns(), m.stamp_ns, &data)?;
+        self.write_own(run, Topic::Rejected, m.seq, m.stamp_ns, &m)?;
         if first {
             self.recorder_event(
                 run,
@@ -356,10 +367,7 @@ impl Recorder {
         };
         track.annotation_seq += 1;
         self.next_annotation_id += 1;
-        let key = VehicleKeys::new(&self.prefix, vehicle).topic(Topic::Annotation);
-        let data = serde_json::to_vec(&a).unwrap_or_default();
-        self.mcap
-            .write(&key, Topic::Annotation, a.seq, unix_ns(), a.stamp_ns, &data)?;
+        self.write_own(vehicle, Topic::Annotation, a.seq, a.stamp_ns, &a)?;
         if let Some(viz) = self.viz.as_mut() {
             viz.annotation(vehicle, &a, unix_ns())?;
         }

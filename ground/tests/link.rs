@@ -12,6 +12,25 @@ use std::path::Path;
 use std::process::Stdio;
 use std::time::{Duration, Instant};
 
+const ONBOARD_TOPICS: [&str; 6] = ["state", "imu", "gps", "reference", "event", "config"];
+
+/// Every message the onboard published is in `v` (check_mcap's view), each channel in order.
+fn assert_complete(v: &Value, published: &Value, what: &str) {
+    for topic in ONBOARD_TOPICS {
+        assert_eq!(
+            v["channels"][format!("spinatt/car1/{topic}")],
+            published["published"][topic],
+            "{what}, {topic}: {}",
+            v["channels"]
+        );
+    }
+    assert!(
+        v["gaps"].as_object().unwrap().is_empty(),
+        "{what}: gaps {}",
+        v["gaps"]
+    );
+}
+
 struct Run {
     published: Value,
     recorded: Value,
@@ -105,19 +124,7 @@ fn a_router_down_for_10_s_loses_nothing_at_2_khz() {
     let r = run_with_outage("link-10s-run", "2000", "30", 6.0, 10.0, &bb, &[]);
     let v = check_mcap(&r.mcap, false);
     eprintln!("published {}\nrecorded {}", r.published, r.recorded);
-    for topic in ["state", "imu", "gps", "reference", "event", "config"] {
-        assert_eq!(
-            v["channels"][format!("spinatt/car1/{topic}")],
-            r.published["published"][topic],
-            "{topic}: every message of the run is recorded: {}",
-            v["channels"]
-        );
-    }
-    assert!(
-        v["gaps"].as_object().unwrap().is_empty(),
-        "in order, no gap: {}",
-        v["gaps"]
-    );
+    assert_complete(&v, &r.published, "recorded");
     // The onboard knew nobody listened for about 10 s of 2200 messages/s.
     let unmatched = r.published["unmatched"]["imu"].as_u64().unwrap();
     assert!(
@@ -188,19 +195,7 @@ fn a_60_s_cable_pull_ends_in_a_complete_merged_recording() {
     let m: Value = serde_json::from_slice(&run_ok(c).stdout).unwrap();
     eprintln!("merge {m}");
     let v = check_mcap(&merged, false);
-    for topic in ["state", "imu", "gps", "reference", "event", "config"] {
-        assert_eq!(
-            v["channels"][format!("spinatt/car1/{topic}")],
-            r.published["published"][topic],
-            "{topic}: the merged recording has every message once: {}",
-            v["channels"]
-        );
-    }
-    assert!(
-        v["gaps"].as_object().unwrap().is_empty(),
-        "in order, no gap: {}",
-        v["gaps"]
-    );
+    assert_complete(&v, &r.published, "merged");
     assert!(m["windows_backfilled"].as_u64().unwrap() >= 1, "{m}");
     let windows: Vec<Value> = v["annotations"]
         .as_array()
@@ -350,7 +345,7 @@ fn a_link_cut_of_10_s_with_no_reset_loses_nothing_after_merge() {
     // garbled when its link closed in the cut (then refused into the rejected channel, with a
     // gap window, never into the typed channels).
     let v = check_mcap(&mcap, false);
-    for topic in ["state", "imu", "gps", "reference", "event", "config"] {
+    for topic in ONBOARD_TOPICS {
         let got = v["channels"][format!("spinatt/car1/{topic}")]
             .as_u64()
             .unwrap_or(0);
@@ -378,14 +373,5 @@ fn a_link_cut_of_10_s_with_no_reset_loses_nothing_after_merge() {
         .arg("--out")
         .arg(&merged);
     run_ok(c);
-    let m = check_mcap(&merged, false);
-    for topic in ["state", "imu", "gps", "reference", "event", "config"] {
-        assert_eq!(
-            m["channels"][format!("spinatt/car1/{topic}")],
-            published["published"][topic],
-            "{topic}: merged: {}",
-            m["channels"]
-        );
-    }
-    assert!(m["gaps"].as_object().unwrap().is_empty(), "{}", m["gaps"]);
+    assert_complete(&check_mcap(&merged, false), &published, "merged");
 }
