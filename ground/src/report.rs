@@ -35,17 +35,19 @@ pub enum ReportError {
     },
 }
 
-/// χ² with 3 degrees of freedom: the 2.5 % and 97.5 % quantiles (one NIS sample of a 3-D
-/// measurement lies between them 95 % of the time when the filter is consistent).
-pub const CHI2_3_LO: f64 = 0.2158;
-pub const CHI2_3_HI: f64 = 9.3484;
-/// Samples in the moving mean of the NIS.
+/// Updates in the moving mean of NIS per degree of freedom.
 pub const NIS_MEAN_N: usize = 50;
 
-/// Wilson–Hilferty: the p-quantile of χ² with k degrees of freedom, given z_p.
-pub fn chi2_quantile(k: f64, z: f64) -> f64 {
-    let a = 2.0 / (9.0 * k);
-    k * (1.0 - a + z * a.sqrt()).powi(3)
+pub use shared::stats::chi2_quantile;
+
+/// An update's NIS per degree of freedom and its dof (recordings made before updates carried
+/// their dof were all 3-dimensional).
+fn nis_per_dof(m: &shared::messages::StateMsg) -> (f64, u32) {
+    if m.dof > 0 {
+        (m.nis_dof, m.dof)
+    } else {
+        (m.nis / 3.0, 3)
+    }
 }
 
 /// One row of the table.
@@ -79,9 +81,13 @@ pub struct OutageRow {
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct NisStats {
     pub samples: u64,
+    /// Mean NIS per degree of freedom (1 for a consistent filter).
     pub mean: f64,
-    /// Share of samples inside [CHI2_3_LO, CHI2_3_HI] (0.95 for a consistent filter).
+    /// Share of updates whose NIS lies inside the two-sided 95 % interval of χ²(its dof)
+    /// (0.95 for a consistent filter).
     pub inside_95: f64,
+    /// The dof of most updates (the bounds drawn in the plot).
+    pub dof: u32,
 }
 
 #[derive(Debug, Clone, Default, Serialize)]
@@ -124,6 +130,8 @@ struct RunSeries {
     mu: Vec<(f64, f64)>,
     nis: Vec<(f64, f64)>,
     nis_mean: Vec<(f64, f64)>,
+    /// 1.96 σ of roll, pitch, yaw, ° (absent in recordings made before states carried σ).
+    sigma: [Vec<(f64, f64)>; 3],
     gps_fix: Vec<(f64, f64)>,
     aiding: Vec<(f64, f64)>,
     mode: Vec<(f64, f64)>,
@@ -180,12 +188,18 @@ pub fn analyse(l: &Loaded, vehicle: Option<&str>) -> Result<RunReport, ReportErr
     // (stamp, error rad) for the outage analysis.
     let mut errors: Vec<(u64, [f64; 3])> = Vec::new();
     let (mut nis_n, mut nis_sum, mut nis_in) = (0u64, 0.0, 0u64);
+    let mut dof_counts = [0u64; 4];
     let (mut mu_n, mut mu_sum, mut mu_min, mut mu_below) = (0u64, 0.0, f64::INFINITY, 0u64);
     let mut nis_window: std::collections::VecDeque<f64> = Default::default();
     for m in &states {
         let t = rel(m.stamp_ns);
         for (i, a) in [m.roll_deg, m.pitch_deg, m.yaw_deg].into_iter().enumerate() {
             s.est[i].push((t, a));
+        }
+        if m.attitude_sigma_deg.iter().any(|v| *v > 0.0) {
+            for i in 0..3 {
+                s.sigma[i].push((t, 1.96 * m.attitude_sigma_deg[i]));
+            }
         }
         if m.measurement != "none" {
             for i in 0..3 {
@@ -198,12 +212,16 @@ pub fn analyse(l: &Loaded, vehicle: Option<&str>) -> Result<RunReport, ReportErr
                 mu_min = mu_min.min(m.mu);
                 mu_below += u64::from(m.mu < 1.0 - 1e-9);
             }
-            if m.nis.is_finite() && m.measurement != "rejected" {
-                s.nis.push((t, m.nis));
+            let (x, dof) = nis_per_dof(m);
+            if x.is_finite() && !matches!(m.measurement.as_str(), "rejected" | "rbf-correction") {
+                s.nis.push((t, x));
                 nis_n += 1;
-                nis_sum += m.nis;
-                nis_in += u64::from((CHI2_3_LO..=CHI2_3_HI).contains(&m.nis));
-                nis_window.push_back(m.nis);
+                nis_sum += x;
+                if let Some((lo, hi)) = shared::stats::chi2_95(dof) {
+                    nis_in += u64::from((lo..=hi).contains(&(x * f64::from(dof))));
+                }
+                dof_counts[dof.min(3) as usize] += 1;
+                nis_window.push_back(x);
                 if nis_window.len() > NIS_MEAN_N {
                     nis_window.pop_front();
                 }
@@ -357,6 +375,7 @@ pub fn analyse(l: &Loaded, vehicle: Option<&str>) -> Result<RunReport, ReportErr
             } else {
                 0.0
             },
+            dof: (1..=3).max_by_key(|&d| dof_counts[d]).unwrap_or(3) as u32,
         },
         mu: MuStats {
             samples: mu_n,
@@ -523,12 +542,26 @@ fn plots(runs: &[RunReport]) -> Result<Vec<(String, String, Vec<u8>)>, ReportErr
             .collect::<Vec<Panel>>()
     };
     if runs.iter().any(|r| r.has_reference) {
-        let panels = per_axis(&|a| format!("{} error (°)", AXES[a]), "°", &|s, a| {
+        let mut panels = per_axis(&|a| format!("{} error (°)", AXES[a]), "°", &|s, a| {
             s.error[a].clone()
         });
+        // The estimator's own ±1.96 σ: 95 % of the error should lie inside.
+        for (a, panel) in panels.iter_mut().enumerate() {
+            let sigma = &runs[0].series.sigma[a];
+            if sigma.is_empty() {
+                continue;
+            }
+            let minus: Points = sigma.iter().map(|&(t, v)| (t, -v)).collect();
+            panel
+                .series
+                .push(line("±1.96 σ (estimator)".into(), GREY, sigma, true));
+            panel.series.push(line(String::new(), GREY, &minus, true));
+        }
         out.push((
             "error.png".into(),
-            "Error against the reference".into(),
+            "Error against the reference, with the estimator's own ±1.96 σ (grey): a consistent \
+             estimator keeps 95 % of its error inside"
+                .into(),
             render_png(&panels, bands, t, w, h)?,
         ));
     }
@@ -542,15 +575,20 @@ fn plots(runs: &[RunReport]) -> Result<Vec<(String, String, Vec<u8>)>, ReportErr
             .into(),
         render_png(&panels, bands, t, w, h)?,
     ));
-    let mean_lo = chi2_quantile(3.0 * NIS_MEAN_N as f64, -1.96) / NIS_MEAN_N as f64;
-    let mean_hi = chi2_quantile(3.0 * NIS_MEAN_N as f64, 1.96) / NIS_MEAN_N as f64;
+    // Bounds for the dof of most updates: one update's NIS/dof, and the moving mean's.
+    let dof = runs[0].nis.dof.max(1);
+    let (one_lo, one_hi) = shared::stats::chi2_95(dof).unwrap_or((0.2158, 9.3484));
+    let (one_lo, one_hi) = (one_lo / f64::from(dof), one_hi / f64::from(dof));
+    let k = f64::from(dof) * NIS_MEAN_N as f64;
+    let mean_lo = chi2_quantile(k, -1.96) / k;
+    let mean_hi = chi2_quantile(k, 1.96) / k;
     let log10 = |pts: &[(f64, f64)]| -> Vec<(f64, f64)> {
         pts.iter().map(|&(t, v)| (t, v.max(1e-6).log10())).collect()
     };
     let mut nis_series: Vec<Series> = Vec::new();
     for (i, r) in runs.iter().enumerate() {
         nis_series.push(line(
-            format!("NIS {}", tag(r, i)),
+            format!("NIS/dof {}", tag(r, i)),
             colors[i.min(1)],
             &log10(&r.series.nis),
             true,
@@ -576,14 +614,15 @@ fn plots(runs: &[RunReport]) -> Result<Vec<(String, String, Vec<u8>)>, ReportErr
         },
         Panel {
             title: format!(
-                "log₁₀ NIS with the χ²(3) 95 % bounds [{CHI2_3_LO}, {CHI2_3_HI}] (green) and \
-                 the {NIS_MEAN_N}-sample mean's [{mean_lo:.2}, {mean_hi:.2}] (red)"
+                "log₁₀ NIS/dof (unadapted) with the χ²({dof})/{dof} 95 % bounds \
+                 [{one_lo:.3}, {one_hi:.2}] (green) and the {NIS_MEAN_N}-update mean's \
+                 [{mean_lo:.2}, {mean_hi:.2}] (red)"
             ),
-            y_label: "log₁₀ NIS".into(),
+            y_label: "log₁₀ NIS/dof".into(),
             series: nis_series,
             hlines: vec![
-                (CHI2_3_LO.log10(), GREEN),
-                (CHI2_3_HI.log10(), GREEN),
+                (one_lo.log10(), GREEN),
+                (one_hi.log10(), GREEN),
                 (mean_lo.log10(), RED),
                 (mean_hi.log10(), RED),
             ],
@@ -710,7 +749,7 @@ img{{max-width:100%;border:1px solid #ddd}}pre{{background:#f7f7f7;padding:6px}}
 <tr><th class=l>source</th><td class=l>{}</td></tr>\
 <tr><th class=l>file</th><td class=l{}>{}</td></tr>\
 <tr><th class=l>duration</th><td class=l>{:.2} s, {} states</td></tr>\
-<tr><th class=l>NIS</th><td class=l>mean {:.2} (3 when consistent), {:.1} % inside the χ²(3) 95 % bounds</td></tr>\
+<tr><th class=l>NIS</th><td class=l>mean NIS/dof {:.2} (1 when consistent), {:.1} % of updates inside the χ²(dof) 95 % bounds</td></tr>\
 <tr><th class=l>μ</th><td class=l>min {:.3}, mean {:.3}, below 1 in {:.1} % of updates</td></tr>\
 </table><p>Windows (s from the recording start):</p><pre>{}</pre></div>",
             if runs.len() > 1 {
@@ -928,6 +967,6 @@ mod tests {
         // χ²(150): 2.5 % 117.98, 97.5 % 185.80.
         assert!((chi2_quantile(150.0, -1.96) - 117.98).abs() < 0.3);
         assert!((chi2_quantile(150.0, 1.96) - 185.80).abs() < 0.3);
-        assert!((chi2_quantile(3.0, 1.96) - CHI2_3_HI).abs() < 0.1);
+        assert!((chi2_quantile(3.0, 1.96) - 9.3484).abs() < 0.1);
     }
 }

@@ -2,8 +2,10 @@
 //! a default blueprint.
 //!
 //! Entities under `/<vehicle>`: `world/body` (a box with axes rotated by `q_ned_from_body`, NED
-//! axes), `attitude/{roll,pitch,yaw}/{estimate,reference}`, `error/{roll,pitch,yaw}`,
-//! `filter/{residual_0..2, mu, nis}`, `bias/{x,y,z}`, `sigma/{att_x,att_y,att_z}` (√P, °),
+//! axes), `attitude/{roll,pitch,yaw}/{estimate,reference}`, `error/{roll,pitch,yaw}` with
+//! `error/band_95/{roll,pitch,yaw}_{hi,lo}` (±1.96 σ), `filter/{residual_0..2, mu, nis}`,
+//! `consistency/{nis_dof, chi2_95_lo, chi2_95_hi}`, `bias/{x,y,z}`, `sigma/{roll,pitch,yaw}`
+//! (° ; `sigma/{att_x,att_y,att_z}`, √P in body axes, for recordings without σ),
 //! `lanes/{gps,mode,imu,annotations}` (state lanes), `events` (text log).
 
 use shared::messages::{
@@ -160,17 +162,20 @@ pub fn blueprint(vehicle: &str) -> rerun::blueprint::Blueprint {
                     format!("/{v}/attitude/yaw/**"),
                 ])
                 .into(),
-            TimeSeriesView::new("error vs reference (°)")
+            TimeSeriesView::new("error vs reference, with ±1.96 σ (°)")
                 .with_origin(format!("/{v}/error"))
                 .into(),
             Tabs::new([
                 TimeSeriesView::new("residuals, μ, NIS")
                     .with_origin(format!("/{v}/filter"))
                     .into(),
+                TimeSeriesView::new("NIS/dof and its χ² 95 % bounds")
+                    .with_origin(format!("/{v}/consistency"))
+                    .into(),
                 TimeSeriesView::new("gyro bias (°/s)")
                     .with_origin(format!("/{v}/bias"))
                     .into(),
-                TimeSeriesView::new("attitude σ (°)")
+                TimeSeriesView::new("roll/pitch/yaw σ (°)")
                     .with_origin(format!("/{v}/sigma"))
                     .into(),
             ])
@@ -383,6 +388,14 @@ impl Viz {
             self.scalar(format!("{v}/error/roll"), wrap(m.roll_deg - r.roll_deg))?;
             self.scalar(format!("{v}/error/pitch"), wrap(m.pitch_deg - r.pitch_deg))?;
             self.scalar(format!("{v}/error/yaw"), wrap(m.yaw_deg - r.yaw_deg))?;
+            // The estimator's own 95 % band around zero: the error should stay inside.
+            if m.attitude_sigma_deg.iter().any(|s| *s > 0.0) {
+                for (i, axis) in ["roll", "pitch", "yaw"].iter().enumerate() {
+                    let b = 1.96 * m.attitude_sigma_deg[i];
+                    self.scalar(format!("{v}/error/band_95/{axis}_hi"), b)?;
+                    self.scalar(format!("{v}/error/band_95/{axis}_lo"), -b)?;
+                }
+            }
         }
         if m.measurement != "none" {
             for i in 0..3 {
@@ -390,13 +403,28 @@ impl Viz {
             }
             self.scalar(format!("{v}/filter/mu"), m.mu)?;
             self.scalar(format!("{v}/filter/nis"), m.nis)?;
+            // NIS per degree of freedom (unadapted) and the 95 % interval of χ²(dof)/dof.
+            if let Some((lo, hi)) = shared::stats::chi2_95(m.dof) {
+                let dof = f64::from(m.dof);
+                self.scalar(format!("{v}/consistency/nis_dof"), m.nis_dof)?;
+                self.scalar(format!("{v}/consistency/chi2_95_lo"), lo / dof)?;
+                self.scalar(format!("{v}/consistency/chi2_95_hi"), hi / dof)?;
+            }
         }
         for (i, axis) in ["x", "y", "z"].iter().enumerate() {
             self.scalar(format!("{v}/bias/{axis}"), m.gyro_bias_deg_s[i])?;
-            self.scalar(
-                format!("{v}/sigma/att_{axis}"),
-                m.p_diag[i].max(0.0).sqrt().to_degrees(),
-            )?;
+        }
+        if m.attitude_sigma_deg.iter().any(|s| *s > 0.0) {
+            for (i, axis) in ["roll", "pitch", "yaw"].iter().enumerate() {
+                self.scalar(format!("{v}/sigma/{axis}"), m.attitude_sigma_deg[i])?;
+            }
+        } else {
+            for (i, axis) in ["x", "y", "z"].iter().enumerate() {
+                self.scalar(
+                    format!("{v}/sigma/att_{axis}"),
+                    m.p_diag[i].max(0.0).sqrt().to_degrees(),
+                )?;
+            }
         }
         let gps = match m.gps {
             shared::messages::GpsAiding::None => "no GPS",

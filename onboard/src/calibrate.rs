@@ -6,8 +6,11 @@
 //!   turntable's true rate (`ref_gyr_*`), ω̃_i = Σ_j S_ij ω_j + b_i (+ c_i ω_x² on y and z,
 //!   the spin coupling, estimated alongside so that it does not leak into the biases).
 //! - [`accel`]: offsets, scale factors and non-orthogonality of (3)–(4) from static positions:
-//!   f̃ = (M_a S_a)⁻¹ f + b_a, f the gravity reaction in body axes (from the reference attitude
-//!   when the file has one, else the nearest body axis), linear least squares.
+//!   f̃ = (M_a S_a)⁻¹ f + b_a. With a reference attitude, f is the gravity reaction in body
+//!   axes and the fit is linear least squares. Without one, from any nine or more orientations,
+//!   the gravity norm is the constraint (the multi-position calibration of imu_tk, Tedaldi et
+//!   al. 2014): min Σ (‖M_a S_a (f̃_k − b_a)‖ − g)² by Levenberg–Marquardt over the nine
+//!   parameters; six to eight positions must be axis-aligned (each axis down and up).
 //! - [`mag`]: hard iron ε and (symmetric) soft iron C_e of (6) by an algebraic ellipsoid fit,
 //!   scaled to the field magnitude.
 //! - [`allan`]: overlapping Allan deviation per axis, fitted by white noise + a first-order
@@ -257,6 +260,10 @@ fn static_segments(rec: &Recording) -> Vec<StaticSegment> {
 pub struct AccelResult {
     pub calibration: AccelCalibration,
     pub positions: usize,
+    /// How: "reference attitude", "gravity norm (ellipsoid)" or "axis-aligned positions".
+    pub method: &'static str,
+    /// Per position: ‖calibrated f‖ − g, mg.
+    pub residual_per_position_mg: Vec<f64>,
     pub residual_rms_mg: f64,
     pub gravity_m_s2: f64,
     pub quality: Quality,
@@ -288,6 +295,14 @@ pub fn accel(rec: &Recording) -> Result<AccelResult, CalibrateError> {
             ),
         ));
     }
+    let has_reference = segs.iter().all(|s| {
+        rec.rows[s.from..s.to]
+            .iter()
+            .all(|r| r.ref_q_ned_from_body.is_some())
+    });
+    if !has_reference && segs.len() >= 9 {
+        return accel_ellipsoid(rec, &segs, g, q);
+    }
     let down = Vec3::new(0.0, 0.0, 1.0);
     let mut truth = Vec::new();
     for (n, s) in segs.iter().enumerate() {
@@ -305,10 +320,12 @@ pub fn accel(rec: &Recording) -> Result<AccelResult, CalibrateError> {
                 return Err(data_err(
                     rec,
                     format!(
-                        "position {} (t = {:.1} s): {angle:.1}° from the nearest axis and no \
-                         reference attitude in the file; hold each axis down and up",
+                        "position {} (t = {:.1} s): {angle:.1}° from the nearest axis, no \
+                         reference attitude in the file and only {} positions: give nine or \
+                         more static orientations (any), or hold each axis down and up",
                         n + 1,
-                        rec.rows[s.from].sample.imu.stamp_ns as f64 * 1e-9
+                        rec.rows[s.from].sample.imu.stamp_ns as f64 * 1e-9,
+                        segs.len()
                     ),
                 ));
             }
@@ -364,7 +381,18 @@ pub fn accel(rec: &Recording) -> Result<AccelResult, CalibrateError> {
     }
     let residual_rms_mg = (sq / (3 * segs.len()) as f64).sqrt() / 9.80665 * 1e3;
     q.say(format!("fit residual RMS {residual_rms_mg:.3} mg"));
+    let per_position = segs
+        .iter()
+        .map(|s| (ma_sa * (s.acc_mean - b)).norm() - g)
+        .map(|r| r / 9.80665 * 1e3)
+        .collect();
     Ok(AccelResult {
+        method: if has_reference {
+            "reference attitude"
+        } else {
+            "axis-aligned positions"
+        },
+        residual_per_position_mg: per_position,
         calibration: AccelCalibration {
             offset_m_s2: b.into(),
             scale: [ma_sa[(0, 0)], ma_sa[(1, 1)], ma_sa[(2, 2)]],
@@ -375,6 +403,145 @@ pub fn accel(rec: &Recording) -> Result<AccelResult, CalibrateError> {
             ],
         },
         positions: segs.len(),
+        residual_rms_mg,
+        gravity_m_s2: g,
+        quality: q,
+    })
+}
+
+/// M_a S_a of (4) from the nine parameters [s_x, s_y, s_z, ζ_xy, ζ_zx, ζ_zy, b_x, b_y, b_z].
+fn accel_model(p: &[f64; 9]) -> (Matrix3<f64>, Vec3) {
+    let m_a = Matrix3::new(1.0, 0.0, 0.0, p[3], 1.0, 0.0, p[4], p[5], 1.0);
+    let s_a = Matrix3::from_diagonal(&Vec3::new(p[0], p[1], p[2]));
+    (m_a * s_a, Vec3::new(p[6], p[7], p[8]))
+}
+
+/// The gravity-norm fit (imu_tk): any nine or more static orientations.
+fn accel_ellipsoid(
+    rec: &Recording,
+    segs: &[StaticSegment],
+    g: f64,
+    mut q: Quality,
+) -> Result<AccelResult, CalibrateError> {
+    // The orientations must cover the sphere: along one great circle the offsets and scales
+    // of the axis out of its plane are not determined.
+    let dirs: Vec<Vec3> = segs.iter().map(|s| s.acc_mean.normalize()).collect();
+    let scatter = dirs
+        .iter()
+        .fold(Matrix3::zeros(), |a, d| a + d * d.transpose())
+        / dirs.len() as f64;
+    let cover = SymmetricEigen::new(scatter).eigenvalues.min();
+    q.say(format!(
+        "{} orientations, none assumed axis-aligned; cover of the sphere {cover:.3} (1/3: even)",
+        segs.len()
+    ));
+    if cover < 0.05 {
+        return Err(data_err(
+            rec,
+            format!(
+                "the {} orientations do not cover the sphere (smallest direction scatter {cover:.3}, \
+                 need ≥ 0.05): gravity must also point along the axis they avoid",
+                segs.len()
+            ),
+        ));
+    }
+    let residuals = |p: &[f64; 9]| -> Vec<f64> {
+        let (ma_sa, b) = accel_model(p);
+        segs.iter()
+            .map(|s| (ma_sa * (s.acc_mean - b)).norm() - g)
+            .collect()
+    };
+    let mean_norm = segs.iter().map(|s| s.acc_mean.norm()).sum::<f64>() / segs.len() as f64;
+    let s0 = g / mean_norm.max(1e-9);
+    let mut p = [s0, s0, s0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+    let cost = |r: &[f64]| r.iter().map(|v| v * v).sum::<f64>();
+    let mut r = residuals(&p);
+    let mut lambda = 1e-3;
+    for _ in 0..200 {
+        // Jacobian by central differences.
+        let n = r.len();
+        let mut jac = DMatrix::zeros(n, 9);
+        for c in 0..9 {
+            // Scales and angles are O(1) and O(10⁻³), offsets O(0.1) m/s².
+            let h = if c < 6 { 1e-7 } else { 1e-6 };
+            let (mut pp, mut pm) = (p, p);
+            pp[c] += h;
+            pm[c] -= h;
+            let (rp, rm) = (residuals(&pp), residuals(&pm));
+            for k in 0..n {
+                jac[(k, c)] = (rp[k] - rm[k]) / (2.0 * h);
+            }
+        }
+        let jtj = jac.transpose() * &jac;
+        let jtr = jac.transpose() * DVector::from_column_slice(&r);
+        let mut improved = false;
+        for _ in 0..10 {
+            let mut a = jtj.clone();
+            for d in 0..9 {
+                a[(d, d)] += lambda * jtj[(d, d)].max(1e-12);
+            }
+            let Some(step) = a.clone().cholesky().map(|c| c.solve(&(-&jtr))) else {
+                lambda *= 10.0;
+                continue;
+            };
+            let mut trial = p;
+            for d in 0..9 {
+                trial[d] += step[d];
+            }
+            let rt = residuals(&trial);
+            if cost(&rt) < cost(&r) {
+                let done = (cost(&r) - cost(&rt)) < 1e-16 * (1.0 + cost(&r));
+                p = trial;
+                r = rt;
+                lambda = (lambda * 0.3).max(1e-12);
+                improved = !done;
+                break;
+            }
+            lambda *= 10.0;
+        }
+        if !improved {
+            break;
+        }
+    }
+    if !p.iter().all(|v| v.is_finite()) {
+        return Err(data_err(rec, "the gravity-norm fit did not converge"));
+    }
+    let (ma_sa, b) = accel_model(&p);
+    ma_sa
+        .try_inverse()
+        .ok_or_else(|| data_err(rec, "the fitted sensitivity matrix is singular"))?;
+    let per_position: Vec<f64> = r.iter().map(|v| v / 9.80665 * 1e3).collect();
+    let residual_rms_mg =
+        (per_position.iter().map(|v| v * v).sum::<f64>() / per_position.len() as f64).sqrt();
+    q.say(format!(
+        "gravity-norm fit: residual RMS {residual_rms_mg:.3} mg; per orientation (mg): {}",
+        per_position
+            .iter()
+            .map(|v| format!("{v:+.2}"))
+            .collect::<Vec<_>>()
+            .join(" ")
+    ));
+    if let Some((k, worst)) = per_position
+        .iter()
+        .enumerate()
+        .max_by(|a, b| a.1.abs().total_cmp(&b.1.abs()))
+        && worst.abs() > 5.0 * residual_rms_mg.max(0.2)
+    {
+        q.warn(format!(
+            "orientation {} is off by {worst:+.2} mg, far more than the others: was the sensor \
+             still there?",
+            k + 1
+        ));
+    }
+    Ok(AccelResult {
+        calibration: AccelCalibration {
+            offset_m_s2: b.into(),
+            scale: [p[0], p[1], p[2]],
+            nonorthogonality: [p[3], p[4], p[5]],
+        },
+        positions: segs.len(),
+        method: "gravity norm (ellipsoid)",
+        residual_per_position_mg: per_position,
         residual_rms_mg,
         gravity_m_s2: g,
         quality: q,
@@ -414,25 +581,30 @@ pub fn mag(
             ),
         ));
     }
-    let b_ut = match field_ut {
-        Some(b) => b,
-        None => {
-            let (lat, lon, alt) = first_fix(rec).ok_or_else(|| {
-                data_err(
-                    rec,
-                    "no GPS fix to look the field magnitude up in the World Magnetic Model: give \
-                     --field-ut",
-                )
-            })?;
-            let f = crate::wmm::field_ned_ut(lat, lon, alt, date)
-                .ok_or_else(|| data_err(rec, "the World Magnetic Model has no field there"))?;
-            Vec3::from(f).norm()
-        }
+    // The field magnitude: given, or from the World Magnetic Model at the first GPS fix, or —
+    // neither — the ellipsoid's own mean radius (the shape is fitted all the same; only the
+    // absolute norm is then the sensor's).
+    let b_known = match field_ut {
+        Some(b) => Some(b),
+        None => match first_fix(rec) {
+            Some((lat, lon, alt)) => {
+                let f = crate::wmm::field_ned_ut(lat, lon, alt, date)
+                    .ok_or_else(|| data_err(rec, "the World Magnetic Model has no field there"))?;
+                Some(Vec3::from(f).norm())
+            }
+            None => None,
+        },
     };
-    q.say(format!(
-        "{} samples, field magnitude {b_ut:.2} µT",
-        samples.len()
-    ));
+    match b_known {
+        Some(b) => q.say(format!(
+            "{} samples, field magnitude {b:.2} µT",
+            samples.len()
+        )),
+        None => q.say(format!(
+            "{} samples, field magnitude unknown",
+            samples.len()
+        )),
+    }
     // The points must spread in 3-D: turned about one axis they lie on a circle, which no
     // ellipsoid is determined by.
     let mean = samples.iter().fold(Vec3::zeros(), |a, p| a + p) / samples.len() as f64;
@@ -491,6 +663,21 @@ pub fn mag(
     let sqrt = eig.eigenvectors
         * Matrix3::from_diagonal(&eig.eigenvalues.map(f64::sqrt))
         * eig.eigenvectors.transpose();
+    let b_ut = match b_known {
+        Some(b) => b,
+        None => {
+            // The radius of the sphere with the ellipsoid's volume: hard and soft iron are
+            // removed, the norm stays in the sensor's units.
+            let radius = eig.eigenvalues.iter().product::<f64>().powf(-1.0 / 6.0);
+            q.warn(format!(
+                "no GPS fix and no --field-ut: the field is normalised to the ellipsoid's mean \
+                 radius, {radius:.2} µT as the sensor reads it; heading is unaffected, but the \
+                 absolute norm is only as good as the sensor's scale (give --field-ut, or \
+                 record with a GPS fix, for a true magnitude)"
+            ));
+            radius
+        }
+    };
     let c_inv = sqrt * b_ut;
     let c = c_inv.try_inverse().ok_or_else(not_ellipsoid)?;
     let mut sq = 0.0;

@@ -169,26 +169,44 @@ impl Calibration {
         toml::to_string_pretty(self).unwrap_or_default()
     }
 
-    /// Sets the filter's process noise from the `[noise]` section, if there is one: the
-    /// largest axis of each (the filter has one value for all three).
-    pub fn apply_noise(&self, cfg: &mut crate::config::EstimatorConfig) -> bool {
+    /// Sets the filter's noise from the `[noise]` section, if there is one: the gyro's process
+    /// noise (the largest axis of each: the filter has one value for all three) and the
+    /// accelerometer's tilt σ of one window at rest (bias instability and white noise over the
+    /// window, over g; never below 0.1°, which calibration residuals exceed). Non-finite or
+    /// non-positive figures are skipped. The configuration is validated again afterwards: an
+    /// error names the field.
+    pub fn apply_noise(
+        &self,
+        cfg: &mut crate::config::EstimatorConfig,
+    ) -> Result<bool, crate::config::ConfigError> {
         let Some(n) = &self.noise else {
-            return false;
+            return Ok(false);
         };
-        let max = |v: &[f64; 3]| v.iter().copied().fold(0.0_f64, f64::max);
+        let ok = |v: f64| v.is_finite() && v > 0.0;
+        let max = |v: &[f64; 3]| v.iter().copied().filter(|v| ok(*v)).fold(0.0_f64, f64::max);
         if max(&n.gyro_noise_density_deg_s_sqrt_hz) > 0.0 {
             cfg.process.gyro_noise_density_deg_s_sqrt_hz = max(&n.gyro_noise_density_deg_s_sqrt_hz);
         }
-        if max(&n.gyro_bias_sigma_deg_s) > 0.0 {
-            let i = (0..3)
-                .max_by(|a, b| n.gyro_bias_sigma_deg_s[*a].total_cmp(&n.gyro_bias_sigma_deg_s[*b]))
-                .unwrap_or(0);
+        if let Some(i) = (0..3)
+            .filter(|&i| ok(n.gyro_bias_sigma_deg_s[i]))
+            .max_by(|a, b| n.gyro_bias_sigma_deg_s[*a].total_cmp(&n.gyro_bias_sigma_deg_s[*b]))
+        {
             cfg.process.gyro_bias_sigma_deg_s = n.gyro_bias_sigma_deg_s[i];
-            if n.gyro_bias_tau_s[i] > 0.0 {
+            if ok(n.gyro_bias_tau_s[i]) {
                 cfg.process.gyro_bias_tau_s = n.gyro_bias_tau_s[i];
             }
         }
-        true
+        let (vrw, bi) = (
+            max(&n.accel_noise_density_m_s2_sqrt_hz),
+            max(&n.accel_bias_instability_m_s2),
+        );
+        if vrw > 0.0 || bi > 0.0 {
+            let window = cfg.low_dynamic.window_s.max(1e-3);
+            let tilt = (vrw / window.sqrt()).hypot(bi) / crate::earth::STANDARD_GRAVITY_M_S2;
+            cfg.low_dynamic.tilt_sigma_deg = tilt.to_degrees().max(0.1);
+        }
+        cfg.validate()?;
+        Ok(true)
     }
 
     /// Reads `path` if it exists (else the identity), for a command that replaces one section.
@@ -339,6 +357,32 @@ impl Calibrator {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A NaN in `[noise]` used to become the bias σ (and freeze the attitude): non-finite
+    /// figures are skipped, the accelerometer's set the tilt σ, and the result is validated.
+    #[test]
+    fn noise_section_skips_non_finite_figures_and_sets_the_tilt_sigma() {
+        let cal = Calibration {
+            noise: Some(NoiseCalibration {
+                gyro_noise_density_deg_s_sqrt_hz: [0.01, f64::NAN, 0.012],
+                gyro_bias_sigma_deg_s: [f64::NAN, 0.03, 0.02],
+                gyro_bias_tau_s: [100.0, 250.0, f64::INFINITY],
+                gyro_bias_instability_deg_s: [0.0; 3],
+                accel_noise_density_m_s2_sqrt_hz: [0.002, 0.002, 0.003],
+                accel_bias_instability_m_s2: [0.03, 0.02, f64::NAN],
+            }),
+            ..Default::default()
+        };
+        let mut cfg = crate::config::EstimatorConfig::default();
+        assert!(cal.apply_noise(&mut cfg).expect("valid"));
+        assert_eq!(cfg.process.gyro_noise_density_deg_s_sqrt_hz, 0.012);
+        assert_eq!(cfg.process.gyro_bias_sigma_deg_s, 0.03);
+        assert_eq!(cfg.process.gyro_bias_tau_s, 250.0);
+        // hypot(0.003/√1 s, 0.03)/g = 0.176°.
+        let want = (0.003f64).hypot(0.03) / crate::earth::STANDARD_GRAVITY_M_S2;
+        assert!((cfg.low_dynamic.tilt_sigma_deg - want.to_degrees()).abs() < 1e-9);
+        assert!(cfg.validate().is_ok());
+    }
 
     #[test]
     fn identity_by_default() {

@@ -42,6 +42,11 @@ pub struct ProcessConfig {
     pub initial_yaw_sigma_deg: f64,
     /// Initial gyro bias σ (per axis), °/s.
     pub initial_bias_sigma_deg_s: f64,
+    /// Initial σ of the spin-axis gyro's scale-factor error (fraction; a calibrated MEMS gyro
+    /// 5·10⁻⁴, an uncalibrated one 5·10⁻³).
+    pub initial_spin_scale_sigma: f64,
+    /// Random walk of that scale-factor error, per √s.
+    pub spin_scale_random_walk_per_sqrt_s: f64,
     /// Remove Earth rate and transport rate (14) once GPS gives position and velocity.
     pub earth_and_transport_rate: bool,
     /// Coefficients of the coning term of (22).
@@ -56,12 +61,14 @@ impl Default for ProcessConfig {
     fn default() -> Self {
         Self {
             gyro_noise_density_deg_s_sqrt_hz: 0.02,
-            gyro_bias_sigma_deg_s: 0.5,
+            gyro_bias_sigma_deg_s: 0.1,
             gyro_bias_tau_s: 300.0,
             gyro_scale_uncertainty: 0.0,
             initial_tilt_sigma_deg: 10.0,
             initial_yaw_sigma_deg: 30.0,
             initial_bias_sigma_deg_s: 0.5,
+            initial_spin_scale_sigma: 0.003,
+            spin_scale_random_walk_per_sqrt_s: 1e-5,
             earth_and_transport_rate: true,
             coning: ConingCoefficients::Paper,
             subsampling: Subsampling::PolynomialFit,
@@ -71,55 +78,73 @@ impl Default for ProcessConfig {
 }
 
 /// Low-dynamic measurement (23): roll and pitch from the accelerometer (5), yaw from the
-/// magnetometer (8)–(9).
+/// magnetometer (8)–(9), once per window from the window's mean specific force and field (both
+/// carried to the current body axes by the gyro), so that consecutive updates do not share
+/// their errors and R can be the error of one such measurement.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct LowDynamicConfig {
-    /// σ of accelerometer roll/pitch at rest, °.
+    /// σ of accelerometer roll/pitch from one window at rest (calibration residual), °.
     pub tilt_sigma_deg: f64,
-    /// σ of magnetometer yaw in a clean field, °.
-    pub yaw_sigma_deg: f64,
-    /// Added tilt σ per m/s² of linear acceleration evidence (|‖f‖ − g| and the
-    /// accelerometer's deviation from the predicted gravity), °/(m/s²).
+    /// Added tilt σ per unit of motion: the spread of the specific force within the window
+    /// (per axis, m/s²) over g, times this factor, is the tilt error of its mean (a linear
+    /// acceleration correlated over τ averages down by √(τ/window)), rad per rad.
+    pub tilt_sigma_per_motion: f64,
+    /// Added tilt σ per m/s² of |‖f̄‖ − g| (a mean acceleration along gravity, or a
+    /// mis-scaled accelerometer), °/(m/s²).
     pub tilt_sigma_per_accel_deg: f64,
-    /// Added yaw σ per µT of deviation of the field norm from its learned value, °/µT.
+    /// σ of magnetometer yaw from one window in a clean field, °.
+    pub yaw_sigma_deg: f64,
+    /// The heading is updated from the magnetometer at most this often (its errors change
+    /// only as the body turns), s; the field is still judged every window.
+    pub yaw_interval_s: f64,
+    /// Added yaw σ per µT of deviation of the field norm from its learned value (within the
+    /// rejection threshold), °/µT.
     pub yaw_sigma_per_field_ut_deg: f64,
     /// Added yaw σ per degree of dip-angle deviation from its learned value, °/°.
     pub yaw_sigma_per_dip_deg: f64,
     /// Time constant of the learned field norm and dip, s.
     pub field_learning_tau_s: f64,
-    /// Updates with a normalised innovation squared above this are treated as outliers.
+    /// The field is disturbed (heading held on the gyro) when its norm is off the learned
+    /// one by more than this fraction…
+    pub mag_norm_threshold: f64,
+    /// …or its dip by more than this, °; or when either changes by more than half of its
+    /// threshold from one window to the next.
+    pub mag_dip_threshold_deg: f64,
+    /// A disturbance that stays unchanged (norm and dip steady) this long is taken to be the
+    /// new field, s…
+    pub mag_new_field_s: f64,
+    /// …if the body turned meanwhile at this mean rate at least (a field fixed to the body —
+    /// a magnet on it — is steady only while the body does not turn), °/s.
+    pub mag_new_field_min_rate_deg_s: f64,
+    /// Updates with a normalised innovation squared above this are outliers: made with R
+    /// scaled up to put them on the gate.
     pub nis_gate: f64,
-    /// Outliers are rejected for at most this long before updates are forced through, s.
-    pub max_reject_s: f64,
-    /// Rate of the accelerometer/magnetometer updates, Hz (independent of the IMU rate).
-    pub update_rate_hz: f64,
-    /// The accelerometer is averaged over this window (in rotation-compensated body axes), s.
-    pub accel_window_s: f64,
-    /// Correlation time of the accelerometer tilt error (motion accelerations), s.
-    pub tilt_correlation_s: f64,
-    /// Correlation time of the magnetometer yaw error (calibration residuals, nearby iron), s.
-    pub yaw_correlation_s: f64,
-    /// For this long after start the errors are not treated as correlated (the initial error
-    /// dominates), so the filter converges quickly, s.
+    /// The window: the accelerometer and magnetometer are averaged over it and one update is
+    /// made per window, s.
+    pub window_s: f64,
+    /// For this long after start the windows are a quarter as long (the initial error
+    /// dominates, so the filter converges quickly), s.
     pub initial_convergence_s: f64,
 }
 
 impl Default for LowDynamicConfig {
     fn default() -> Self {
         Self {
-            tilt_sigma_deg: 1.5,
-            yaw_sigma_deg: 3.0,
+            tilt_sigma_deg: 0.5,
+            tilt_sigma_per_motion: 0.2,
             tilt_sigma_per_accel_deg: 6.0,
-            yaw_sigma_per_field_ut_deg: 2.0,
-            yaw_sigma_per_dip_deg: 2.0,
+            yaw_sigma_deg: 2.0,
+            yaw_interval_s: 1.0,
+            yaw_sigma_per_field_ut_deg: 0.5,
+            yaw_sigma_per_dip_deg: 0.5,
             field_learning_tau_s: 30.0,
+            mag_norm_threshold: 0.1,
+            mag_dip_threshold_deg: 10.0,
+            mag_new_field_s: 20.0,
+            mag_new_field_min_rate_deg_s: 20.0,
             nis_gate: 25.0,
-            max_reject_s: 2.0,
-            update_rate_hz: 20.0,
-            accel_window_s: 2.0,
-            tilt_correlation_s: 0.5,
-            yaw_correlation_s: 10.0,
+            window_s: 1.0,
             initial_convergence_s: 2.0,
         }
     }
@@ -143,7 +168,8 @@ pub struct HighDynamicConfig {
     pub max_gps_latency_s: f64,
     /// No fix for this long counts as a GPS outage, s.
     pub gps_timeout_s: f64,
-    /// Updates with a normalised innovation squared above this are treated as outliers.
+    /// Updates with a normalised innovation squared above this are outliers: made with R
+    /// scaled up to put them on the gate.
     pub nis_gate: f64,
     /// Also take yaw from the magnetometer in the high-dynamic mode (the paper does not).
     pub use_magnetometer: bool,
@@ -152,9 +178,9 @@ pub struct HighDynamicConfig {
 impl Default for HighDynamicConfig {
     fn default() -> Self {
         Self {
-            velocity_window_s: 1.0,
-            gps_velocity_sigma_m_s: 0.1,
-            specific_force_sigma_m_s2: 0.3,
+            velocity_window_s: 0.5,
+            gps_velocity_sigma_m_s: 0.05,
+            specific_force_sigma_m_s2: 0.15,
             gps_latency_s: None,
             max_gps_latency_s: 0.2,
             gps_timeout_s: 0.5,
@@ -198,13 +224,16 @@ pub struct AdaptiveConfig {
     /// Forgetting factor ρ of the residual covariance estimate M_k (42): a single residual is
     /// a one-sample estimate, so M_k = ρ M_{k−1} + (1 − ρ) ε εᵀ.
     pub residual_forgetting: f64,
+    /// μ never inflates the attitude σ beyond this, °.
+    pub max_attitude_sigma_deg: f64,
 }
 
 impl Default for AdaptiveConfig {
     fn default() -> Self {
         Self {
-            mu_min: 0.2,
+            mu_min: 0.5,
             residual_forgetting: 0.8,
+            max_attitude_sigma_deg: 3.0,
         }
     }
 }
@@ -225,6 +254,9 @@ pub struct RbfConfig {
     pub min_samples: usize,
     /// Learning rate η of the online update (62) (normalised).
     pub learning_rate: f64,
+    /// An output of the network is used only where its squared error on the held-out newest
+    /// quarter of the window is below this share of predicting no correction.
+    pub useful_sse_ratio: f64,
 }
 
 impl Default for RbfConfig {
@@ -234,8 +266,9 @@ impl Default for RbfConfig {
             centre_candidates: vec![2, 3, 4, 6, 8, 12, 16],
             kmeans_iterations: 15,
             train_interval_s: 5.0,
-            min_samples: 60,
+            min_samples: 20,
             learning_rate: 0.05,
+            useful_sse_ratio: 0.5,
         }
     }
 }
@@ -314,6 +347,18 @@ pub struct EstimatorConfig {
     pub complementary: ComplementaryConfig,
 }
 
+fn non_negative(section: &'static str, field: &'static str, v: f64) -> Result<(), ConfigError> {
+    if v.is_finite() && v >= 0.0 {
+        Ok(())
+    } else {
+        Err(ConfigError::Invalid {
+            section,
+            field,
+            message: format!("expected a finite number ≥ 0, got {v}"),
+        })
+    }
+}
+
 fn positive(section: &'static str, field: &'static str, v: f64) -> Result<(), ConfigError> {
     if v.is_finite() && v > 0.0 {
         Ok(())
@@ -371,6 +416,26 @@ impl EstimatorConfig {
             p.initial_bias_sigma_deg_s,
         )?;
         positive(
+            "process",
+            "initial_spin_scale_sigma",
+            p.initial_spin_scale_sigma,
+        )?;
+        positive(
+            "process",
+            "spin_scale_random_walk_per_sqrt_s",
+            p.spin_scale_random_walk_per_sqrt_s,
+        )?;
+        if p.initial_spin_scale_sigma > 0.1 {
+            return Err(ConfigError::Invalid {
+                section: "process",
+                field: "initial_spin_scale_sigma",
+                message: format!(
+                    "expected at most 0.1 (10 %), got {}",
+                    p.initial_spin_scale_sigma
+                ),
+            });
+        }
+        positive(
             "low_dynamic",
             "tilt_sigma_deg",
             self.low_dynamic.tilt_sigma_deg,
@@ -380,11 +445,61 @@ impl EstimatorConfig {
             "yaw_sigma_deg",
             self.low_dynamic.yaw_sigma_deg,
         )?;
+        let l = &self.low_dynamic;
         positive(
             "low_dynamic",
             "field_learning_tau_s",
-            self.low_dynamic.field_learning_tau_s,
+            l.field_learning_tau_s,
         )?;
+        positive("low_dynamic", "window_s", l.window_s)?;
+        positive("low_dynamic", "yaw_interval_s", l.yaw_interval_s)?;
+        positive("low_dynamic", "mag_norm_threshold", l.mag_norm_threshold)?;
+        positive(
+            "low_dynamic",
+            "mag_dip_threshold_deg",
+            l.mag_dip_threshold_deg,
+        )?;
+        positive("low_dynamic", "mag_new_field_s", l.mag_new_field_s)?;
+        non_negative(
+            "low_dynamic",
+            "mag_new_field_min_rate_deg_s",
+            l.mag_new_field_min_rate_deg_s,
+        )?;
+        non_negative(
+            "low_dynamic",
+            "tilt_sigma_per_motion",
+            l.tilt_sigma_per_motion,
+        )?;
+        non_negative(
+            "low_dynamic",
+            "tilt_sigma_per_accel_deg",
+            l.tilt_sigma_per_accel_deg,
+        )?;
+        non_negative(
+            "low_dynamic",
+            "yaw_sigma_per_field_ut_deg",
+            l.yaw_sigma_per_field_ut_deg,
+        )?;
+        non_negative(
+            "low_dynamic",
+            "yaw_sigma_per_dip_deg",
+            l.yaw_sigma_per_dip_deg,
+        )?;
+        non_negative(
+            "low_dynamic",
+            "initial_convergence_s",
+            l.initial_convergence_s,
+        )?;
+        if l.window_s > 4.0 {
+            return Err(ConfigError::Invalid {
+                section: "low_dynamic",
+                field: "window_s",
+                message: format!(
+                    "expected at most 4 s (the gyro buffer holds 8 s at 2 kHz), got {}",
+                    l.window_s
+                ),
+            });
+        }
         positive(
             "high_dynamic",
             "velocity_window_s",
@@ -442,6 +557,11 @@ impl EstimatorConfig {
                 message: "expected 0, 1 or 2".into(),
             });
         }
+        positive(
+            "adaptive",
+            "max_attitude_sigma_deg",
+            self.adaptive.max_attitude_sigma_deg,
+        )?;
         let mu_ok = self.adaptive.mu_min > 0.0 && self.adaptive.mu_min <= 1.0;
         if !((0.0..1.0).contains(&self.adaptive.residual_forgetting) && mu_ok) {
             return Err(ConfigError::Invalid {
@@ -451,6 +571,13 @@ impl EstimatorConfig {
             });
         }
         let r = &self.rbf;
+        if !(r.useful_sse_ratio > 0.0 && r.useful_sse_ratio <= 1.0) {
+            return Err(ConfigError::Invalid {
+                section: "rbf",
+                field: "useful_sse_ratio",
+                message: format!("expected 0 < ratio ≤ 1, got {}", r.useful_sse_ratio),
+            });
+        }
         if r.window < 10
             || r.window > 20_000
             || r.centre_candidates.is_empty()

@@ -55,8 +55,12 @@ pub enum GpsAiding {
 pub enum MeasurementKind {
     #[default]
     None,
-    /// (23): accelerometer roll/pitch and magnetometer yaw.
+    /// (23): accelerometer roll/pitch and magnetometer yaw (3 degrees of freedom).
     AccMag,
+    /// Accelerometer roll/pitch alone (2): no magnetometer, or its field disturbed.
+    Tilt,
+    /// Magnetometer yaw (8)–(9) alone, tilt-compensated with the filter's attitude (1).
+    MagYaw,
     /// (24)–(26): specific force in NED from GPS velocity.
     SpecificForce,
     /// (56): RBF output in place of K(z − ẑ) during a GPS outage.
@@ -75,6 +79,8 @@ pub struct Estimate {
     /// ZYX Euler angles [roll, pitch, yaw], rad.
     pub euler_rad: Vec3,
     pub gyro_bias_rad_s: Vec3,
+    /// Scale-factor error of the spin-axis gyro (it reads (1 + s) ω; 0 where not estimated).
+    pub spin_scale: f64,
     /// Diagonal of P: attitude error (rad²) then bias (rad²/s²).
     pub p_diag: [f64; 6],
     pub mode: DynamicMode,
@@ -84,8 +90,18 @@ pub struct Estimate {
     /// Residual ε of the last update (39) and its predicted variance (diagonal of S).
     pub residual: [f64; 3],
     pub residual_var: [f64; 3],
-    /// Normalised innovation squared of the last update.
+    /// Normalised innovation squared of the last update, from the unadapted innovation
+    /// covariance (μ = 1): χ²(`dof`) when the models are right.
     pub nis: f64,
+    /// Degrees of freedom of the last update (its measurement's dimension; 0: none).
+    pub dof: u8,
+    /// `nis / dof` (expectation 1; 0 when there was no update).
+    pub nis_dof: f64,
+    /// 1σ of roll, pitch and yaw (ZYX Euler angles) from the attitude covariance, rad.
+    pub attitude_sigma_rad: [f64; 3],
+    /// The magnetometer's field is disturbed (norm, dip or their rate off the learned field):
+    /// heading held on the gyro.
+    pub mag_disturbed: bool,
     pub gps: GpsAiding,
     pub rbf: RbfStatus,
 }
@@ -97,6 +113,7 @@ impl Default for Estimate {
             q_ned_from_body: Quat::identity(),
             euler_rad: Vec3::zeros(),
             gyro_bias_rad_s: Vec3::zeros(),
+            spin_scale: 0.0,
             p_diag: [0.0; 6],
             mode: DynamicMode::Low,
             mu: 1.0,
@@ -104,6 +121,10 @@ impl Default for Estimate {
             residual: [0.0; 3],
             residual_var: [0.0; 3],
             nis: 0.0,
+            dof: 0,
+            nis_dof: 0.0,
+            attitude_sigma_rad: [0.0; 3],
+            mag_disturbed: false,
             gps: GpsAiding::None,
             rbf: RbfStatus::default(),
         }
@@ -115,6 +136,36 @@ impl Estimate {
     pub fn set_attitude(&mut self, q: Quat) {
         self.q_ned_from_body = q;
         self.euler_rad = euler_zyx(&q);
+    }
+
+    /// Sets `attitude_sigma_rad` from the attitude-error covariance in body axes (the tangent
+    /// space of q ⊗ exp(δθ)): δ(roll, pitch, yaw) = W⁻¹ δθ with W the ZYX Euler-rate matrix
+    /// (ω_body = W · d[roll, pitch, yaw]/dt), so Σ_euler = W⁻¹ P W⁻ᵀ. Near ±90° pitch roll and
+    /// yaw are ill-defined: their σ is capped at 180°.
+    pub fn set_attitude_sigma(&mut self, p_att_body: &nalgebra::Matrix3<f64>) {
+        let (sr, cr) = self.euler_rad.x.sin_cos();
+        let (sp, cp) = self.euler_rad.y.sin_cos();
+        let cp = if cp.abs() < 1e-3 {
+            1e-3f64.copysign(cp)
+        } else {
+            cp
+        };
+        // W⁻¹ for ω = W ė with W = [[1, 0, −sθ], [0, cφ, sφcθ], [0, −sφ, cφcθ]].
+        let w_inv = nalgebra::Matrix3::new(
+            1.0,
+            sr * sp / cp,
+            cr * sp / cp,
+            0.0,
+            cr,
+            -sr,
+            0.0,
+            sr / cp,
+            cr / cp,
+        );
+        let s = w_inv * p_att_body * w_inv.transpose();
+        for i in 0..3 {
+            self.attitude_sigma_rad[i] = s[(i, i)].max(0.0).sqrt().min(std::f64::consts::PI);
+        }
     }
 }
 
@@ -148,6 +199,67 @@ impl EstimatorStats {
     }
 }
 
+/// NIS statistics of one kind of update.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct KindNis {
+    pub kind: &'static str,
+    pub dof: u8,
+    pub updates: u64,
+    pub mean_nis_dof: f64,
+    /// Share of updates whose NIS is inside the two-sided 95 % interval of χ²(dof).
+    pub inside_95: f64,
+}
+
+/// Tallies the NIS of every update by kind (a step can make more than one update: tilt and
+/// yaw), in constant memory.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct NisTally {
+    // Per kind: dof, updates, Σ NIS/dof, inside the 95 % interval.
+    kinds: [(u8, u64, f64, u64); 6],
+}
+
+const TALLY_KINDS: [(MeasurementKind, &str); 6] = [
+    (MeasurementKind::AccMag, "acc-mag"),
+    (MeasurementKind::Tilt, "tilt"),
+    (MeasurementKind::MagYaw, "mag-yaw"),
+    (MeasurementKind::SpecificForce, "specific-force"),
+    (MeasurementKind::TiltFallback, "tilt-fallback"),
+    (MeasurementKind::RbfCorrection, "rbf-correction"),
+];
+
+impl NisTally {
+    pub fn add(&mut self, kind: MeasurementKind, nis: f64, dof: u8) {
+        let Some(i) = TALLY_KINDS.iter().position(|(k, _)| *k == kind) else {
+            return;
+        };
+        if dof == 0 || !nis.is_finite() {
+            return;
+        }
+        let k = &mut self.kinds[i];
+        k.0 = dof;
+        k.1 += 1;
+        k.2 += nis / f64::from(dof);
+        if let Some((lo, hi)) = shared::stats::chi2_95(u32::from(dof)) {
+            k.3 += u64::from((lo..=hi).contains(&nis));
+        }
+    }
+
+    pub fn summary(&self) -> Vec<KindNis> {
+        self.kinds
+            .iter()
+            .zip(TALLY_KINDS)
+            .filter(|(k, _)| k.1 > 0)
+            .map(|(k, (_, name))| KindNis {
+                kind: name,
+                dof: k.0,
+                updates: k.1,
+                mean_nis_dof: k.2 / k.1 as f64,
+                inside_95: k.3 as f64 / k.1 as f64,
+            })
+            .collect()
+    }
+}
+
 /// Every estimator: one sample in, the estimate out. `step` allocates nothing, does no I/O and
 /// takes no locks.
 pub trait Estimator: Send {
@@ -159,6 +271,10 @@ pub trait Estimator: Send {
     fn estimate(&self) -> &Estimate;
     /// Counters.
     fn stats(&self) -> EstimatorStats;
+    /// The NIS of its updates by kind (none for estimators without a covariance).
+    fn nis_tally(&self) -> Option<NisTally> {
+        None
+    }
 }
 
 /// A checked, calibrated sample.
@@ -188,6 +304,8 @@ pub struct Frontend {
     calibrator: Calibrator,
     max_gap_ns: u64,
     last_stamp_ns: Option<u64>,
+    /// Length of the last gap (the time the sample that was refused as a gap skipped), s.
+    pub last_gap_s: f64,
     pub stats: EstimatorStats,
 }
 
@@ -197,6 +315,7 @@ impl Frontend {
             calibrator,
             max_gap_ns: (cfg.input.max_gap_s * 1e9) as u64,
             last_stamp_ns: None,
+            last_gap_s: 0.0,
             stats: EstimatorStats::default(),
         }
     }
@@ -270,6 +389,7 @@ impl Frontend {
             }
             Some(last) if stamp_ns - last > self.max_gap_ns => {
                 // Re-anchor time here; the state is not propagated across the gap.
+                self.last_gap_s = (stamp_ns - last) as f64 * 1e-9;
                 self.last_stamp_ns = Some(stamp_ns);
                 self.stats.rejected_gap += 1;
                 return Err(RejectReason::Gap);

@@ -82,6 +82,54 @@ pub struct EstimatorResult {
     /// Counters: rejected samples by reason, covariance repairs and resets, outliers, mode
     /// switches, GPS outages, RBF trainings and corrections.
     pub stats: crate::estimator::EstimatorStats,
+    /// How honest the uncertainty is (absent for estimators without a covariance).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub consistency: Option<Consistency>,
+}
+
+/// How honest an estimator's uncertainty is: NIS per degree of freedom of each kind of
+/// update (1 on average, 95 % of updates inside the χ² interval, when the models are right),
+/// and how often the attitude error lies within 1.96 σ (0.95 when σ is right).
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct Consistency {
+    pub updates: Vec<crate::estimator::KindNis>,
+    /// Share of scored samples with |error| ≤ 1.96 σ: roll, pitch, yaw.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub coverage_95: Option<[f64; 3]>,
+}
+
+/// Accumulates σ coverage.
+#[derive(Debug, Clone, Copy, Default)]
+struct CoverageAcc {
+    covered: [u64; 3],
+    scored: u64,
+    any_sigma: bool,
+}
+
+impl CoverageAcc {
+    fn add(&mut self, est: &crate::estimator::Estimate, err: Option<&[f64; 6]>) {
+        let sigma = est.attitude_sigma_rad;
+        if sigma.iter().any(|s| *s > 0.0) {
+            self.any_sigma = true;
+        }
+        if let Some(e) = err {
+            self.scored += 1;
+            for a in 0..3 {
+                self.covered[a] += u64::from(e[a].abs() <= 1.96 * sigma[a]);
+            }
+        }
+    }
+
+    fn finish(&self, tally: Option<crate::estimator::NisTally>) -> Option<Consistency> {
+        if !self.any_sigma {
+            return None;
+        }
+        let n = self.scored.max(1) as f64;
+        Some(Consistency {
+            updates: tally.map(|t| t.summary()).unwrap_or_default(),
+            coverage_95: (self.scored > 0).then(|| self.covered.map(|c| c as f64 / n)),
+        })
+    }
 }
 
 /// The errors of `q_est` against `q_ref` (both `q_ned_from_body`), evaluated in the reference's
@@ -125,6 +173,7 @@ pub struct Scorer {
     moving: Accumulator,
     step_ns: u128,
     rows: usize,
+    consistency: CoverageAcc,
 }
 
 impl Scorer {
@@ -139,6 +188,7 @@ impl Scorer {
             moving: Accumulator::default(),
             step_ns: 0,
             rows: 0,
+            consistency: CoverageAcc::default(),
         }
     }
 
@@ -146,10 +196,13 @@ impl Scorer {
     pub fn add(&mut self, row: &Row, est: Option<&crate::estimator::Estimate>, step_ns: u128) {
         self.rows += 1;
         self.step_ns += step_ns;
-        let (Some(est), Some(q_ref)) = (est, row.ref_q_ned_from_body) else {
+        let Some(est) = est else { return };
+        let Some(q_ref) = row.ref_q_ned_from_body else {
+            self.consistency.add(est, None);
             return;
         };
         let e = attitude_errors(&est.q_ned_from_body, &q_ref, self.frame);
+        self.consistency.add(est, Some(&e));
         self.whole.add(&e);
         match row.gps_valid_state {
             Some(true) => self.normal.add(&e),
@@ -174,6 +227,7 @@ impl Scorer {
                 movement: self.has_movement.then(|| self.moving.finish()).flatten(),
             },
             stats,
+            consistency: self.consistency.finish(estimator.nis_tally()),
         }
     }
 }
@@ -265,6 +319,42 @@ pub fn format_table(report: &Report) -> String {
                 );
             }
         }
+    }
+    let mut header = false;
+    for r in &report.estimators {
+        let Some(c) = &r.consistency else { continue };
+        if !header {
+            let _ = writeln!(
+                out,
+                "consistency: mean NIS/dof per kind of update (1 when honest; share inside the \
+                 χ² 95 % interval), share of errors within 1.96 σ (roll/pitch/yaw; 0.95 when honest)"
+            );
+            header = true;
+        }
+        let kinds: Vec<String> = c
+            .updates
+            .iter()
+            .map(|k| {
+                format!(
+                    "{} {:.2} ({:.0} %, {}×{})",
+                    k.kind,
+                    k.mean_nis_dof,
+                    100.0 * k.inside_95,
+                    k.updates,
+                    k.dof
+                )
+            })
+            .collect();
+        let cover = c.coverage_95.map_or("-".to_string(), |v| {
+            format!("{:.2}/{:.2}/{:.2}", v[0], v[1], v[2])
+        });
+        let _ = writeln!(
+            out,
+            "{:<14} {} | σ cover {}",
+            r.name,
+            kinds.join(", "),
+            cover
+        );
     }
     out
 }

@@ -22,10 +22,11 @@ pub trait FilterCore<S: Manifold<D>, const D: usize, const NQ: usize> {
         &mut self,
         z: &SVector<f64, M>,
         r: &SMatrix<f64, M, M>,
+        nis_r_scale: f64,
         nis_gate: f64,
         h: impl FnMut(&S) -> SVector<f64, M>,
         residual: impl Fn(&SVector<f64, M>, &SVector<f64, M>) -> SVector<f64, M>,
-        mu_of: impl FnOnce(&SMatrix<f64, M, M>, &SMatrix<f64, M, M>, &SVector<f64, M>) -> f64,
+        mu_of: impl FnOnce(f64, &SMatrix<f64, M, M>, &SMatrix<f64, M, M>, &SVector<f64, M>) -> f64,
         gain_mask: Option<&SVector<f64, D>>,
     ) -> Result<Innovation<M, D>, UkfError>;
 }
@@ -67,13 +68,24 @@ impl<S: Manifold<D>, const D: usize, const NQ: usize, const NA: usize, const NS:
         &mut self,
         z: &SVector<f64, M>,
         r: &SMatrix<f64, M, M>,
+        nis_r_scale: f64,
         nis_gate: f64,
         h: impl FnMut(&S) -> SVector<f64, M>,
         residual: impl Fn(&SVector<f64, M>, &SVector<f64, M>) -> SVector<f64, M>,
-        mu_of: impl FnOnce(&SMatrix<f64, M, M>, &SMatrix<f64, M, M>, &SVector<f64, M>) -> f64,
+        mu_of: impl FnOnce(f64, &SMatrix<f64, M, M>, &SMatrix<f64, M, M>, &SVector<f64, M>) -> f64,
         gain_mask: Option<&SVector<f64, D>>,
     ) -> Result<Innovation<M, D>, UkfError> {
-        UkfCore::update(self, z, r, nis_gate, h, residual, mu_of, gain_mask)
+        UkfCore::update(
+            self,
+            z,
+            r,
+            nis_r_scale,
+            nis_gate,
+            h,
+            residual,
+            mu_of,
+            gain_mask,
+        )
     }
 }
 
@@ -161,10 +173,11 @@ impl<S: Manifold<D>, const D: usize, const NQ: usize> FilterCore<S, D, NQ> for E
         &mut self,
         z: &SVector<f64, M>,
         r: &SMatrix<f64, M, M>,
+        nis_r_scale: f64,
         nis_gate: f64,
         mut h: impl FnMut(&S) -> SVector<f64, M>,
         residual: impl Fn(&SVector<f64, M>, &SVector<f64, M>) -> SVector<f64, M>,
-        _mu_of: impl FnOnce(&SMatrix<f64, M, M>, &SMatrix<f64, M, M>, &SVector<f64, M>) -> f64,
+        _mu_of: impl FnOnce(f64, &SMatrix<f64, M, M>, &SMatrix<f64, M, M>, &SVector<f64, M>) -> f64,
         gain_mask: Option<&SVector<f64, D>>,
     ) -> Result<Innovation<M, D>, UkfError> {
         let z_hat = h(&self.x);
@@ -181,7 +194,11 @@ impl<S: Manifold<D>, const D: usize, const NQ: usize> FilterCore<S, D, NQ> for E
             self.health.skipped_updates += 1;
             return Err(UkfError::InnovationNotPd);
         };
-        let nis = eps.dot(&chol.solve(&eps));
+        let s_true = hx * self.p * hx.transpose() + r * nis_r_scale;
+        let nis = match Cholesky::new((s_true + s_true.transpose()) * 0.5) {
+            Some(c) => eps.dot(&c.solve(&eps)),
+            None => eps.dot(&chol.solve(&eps)),
+        };
         if nis > nis_gate {
             return Err(UkfError::Outlier(nis));
         }

@@ -28,12 +28,13 @@ use config::EstimatorConfig;
 use estimator::Estimator;
 
 /// The estimator names, in report order; `aukf-rbf` (the paper's method) is the default.
-pub const ESTIMATOR_NAMES: [&str; 8] = [
+pub const ESTIMATOR_NAMES: [&str; 9] = [
     "gyro",
     "accmag",
     "cf",
     "ekf",
     "ukf",
+    "ukf-rbf",
     "aukf",
     "aukf-rbf",
     "aukf-fallback",
@@ -63,6 +64,7 @@ pub fn build_estimator(
         "cf" => Box::new(baselines::Complementary::new(cfg, calibrator)),
         "ekf" => Box::new(AttitudeFilter::new_ekf(cfg, calibrator)),
         "ukf" => Box::new(AttitudeFilter::new(Variant::Ukf, cfg, calibrator)?),
+        "ukf-rbf" => Box::new(AttitudeFilter::new(Variant::UkfRbf, cfg, calibrator)?),
         "aukf" => Box::new(AttitudeFilter::new(Variant::Aukf, cfg, calibrator)?),
         "aukf-rbf" => Box::new(AttitudeFilter::new(Variant::AukfRbf, cfg, calibrator)?),
         "aukf-fallback" => Box::new(AttitudeFilter::new(Variant::AukfFallback, cfg, calibrator)?),
@@ -70,6 +72,7 @@ pub fn build_estimator(
     })
 }
 pub mod capture;
+pub mod compare;
 pub mod csvio;
 pub mod eval;
 pub mod sim;

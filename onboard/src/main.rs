@@ -28,6 +28,8 @@ enum Command {
     Simulate(SimulateArgs),
     /// Run estimators over a CSV file (or `sim:SCENARIO[:SEED]`) and print the error table.
     Eval(EvalArgs),
+    /// Compare estimators over many seeds of simulated scenarios (median and worst seed).
+    Compare(CompareArgs),
     /// Run the estimator live and publish its state over zenoh.
     Run(RunArgs),
     /// Print the default estimator configuration (TOML).
@@ -250,6 +252,89 @@ struct EvalArgs {
     trace: Option<PathBuf>,
 }
 
+#[derive(Debug, Args)]
+struct CompareArgs {
+    /// Scenarios (repeatable): high-dynamic, low-dynamic, a model-mismatch one (uncalibrated,
+    /// g-sensitive, bias-ramp, vibration-bursts, gps-noise-bursts, mag-disturbance) or a TOML
+    /// file; default: high-dynamic and every mismatch scenario.
+    #[arg(long = "scenario")]
+    scenarios: Vec<String>,
+    /// Seeds FROM-TO (inclusive). The defaults were tuned on seeds 1–5: report on others.
+    #[arg(long, default_value = "6-25", value_parser = parse_seeds)]
+    seeds: (u64, u64),
+    /// Estimators (repeatable); default: ukf, ukf-rbf, aukf, aukf-rbf.
+    #[arg(long = "estimator", value_parser = clap::builder::PossibleValuesParser::new(ESTIMATOR_NAMES))]
+    estimators: Vec<String>,
+    /// Estimator configuration (TOML); defaults otherwise.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// IMU rate of the simulated runs, Hz (default: the scenario's).
+    #[arg(long, value_parser = shared::cli::rate_hz)]
+    imu_rate_hz: Option<f64>,
+    /// Print exactly one JSON array on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+fn parse_seeds(text: &str) -> Result<(u64, u64), String> {
+    let (a, b) = text.split_once('-').unwrap_or((text, text));
+    let parse = |t: &str| {
+        t.trim()
+            .parse::<u64>()
+            .map_err(|_| format!("expected FROM-TO seeds (e.g. 6-25), got {text:?}"))
+    };
+    let (a, b) = (parse(a)?, parse(b)?);
+    if a > b {
+        return Err(format!("expected FROM ≤ TO, got {text:?}"));
+    }
+    Ok((a, b))
+}
+
+fn compare_cmd(a: &CompareArgs) -> Result<()> {
+    let cfg = match &a.config {
+        Some(p) => EstimatorConfig::from_file(p)?,
+        None => EstimatorConfig::default(),
+    };
+    let scenarios: Vec<String> = if a.scenarios.is_empty() {
+        std::iter::once("high-dynamic".to_string())
+            .chain(
+                onboard::sim::MISMATCH_SCENARIOS
+                    .iter()
+                    .map(|(n, _)| n.to_string()),
+            )
+            .collect()
+    } else {
+        a.scenarios.clone()
+    };
+    for s in &scenarios {
+        Scenario::by_name(s)?;
+    }
+    let names: Vec<String> = if a.estimators.is_empty() {
+        ["ukf", "ukf-rbf", "aukf", "aukf-rbf"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect()
+    } else {
+        a.estimators.clone()
+    };
+    let (from, to) = a.seeds;
+    let pb = progress((to - from + 1) * scenarios.len() as u64, "simulating");
+    let rows =
+        onboard::compare::compare(&scenarios, from..=to, a.imu_rate_hz, &names, &cfg, &|| {
+            pb.inc(1)
+        })?;
+    pb.finish_and_clear();
+    if a.json {
+        println!("{}", serde_json::to_string(&rows)?);
+    } else {
+        print!(
+            "{}",
+            onboard::compare::format_table(&rows, &format!("{from}–{to}"))
+        );
+    }
+    Ok(())
+}
+
 fn progress(len: u64, msg: &str) -> ProgressBar {
     let pb = ProgressBar::new(len);
     pb.set_style(
@@ -318,14 +403,16 @@ fn calibrator_for(path: Option<&std::path::Path>, cfg: &mut EstimatorConfig) -> 
         Some(p) => Calibration::from_file(p)?,
         None => Calibration::default(),
     };
-    if calibration.apply_noise(cfg) {
-        eprintln!("note: process noise from the calibration's [noise] section");
+    if calibration
+        .apply_noise(cfg)
+        .context("the configuration with the calibration's [noise] section applied")?
+    {
+        eprintln!("note: process noise and tilt σ from the calibration's [noise] section");
     }
     Ok(Calibrator::new(&calibration)?)
 }
 
 fn eval_cmd(a: &EvalArgs) -> Result<()> {
-    use std::fmt::Write as _;
     let mut cfg = match &a.config {
         Some(p) => EstimatorConfig::from_file(p)?,
         None => EstimatorConfig::default(),
@@ -353,7 +440,23 @@ fn eval_cmd(a: &EvalArgs) -> Result<()> {
         estimators.push(build_estimator(name, &cfg, calibrator)?);
     }
     let mut scorers: Vec<Scorer> = names.iter().map(|_| Scorer::new(&info)).collect();
-    let mut trace = a.trace.as_ref().map(|_| String::from("estimator,t_s,roll_deg,pitch_deg,yaw_deg,mode,mu,nis,measurement,gps,bias_x_deg_s,bias_y_deg_s,bias_z_deg_s,res_0,res_1,res_2\n"));
+    use std::io::Write as _;
+    let mut trace = match &a.trace {
+        Some(path) => {
+            let file = std::fs::File::create(path)
+                .with_context(|| format!("creating {}", path.display()))?;
+            let mut w = std::io::BufWriter::new(file);
+            writeln!(
+                w,
+                "estimator,t_s,roll_deg,pitch_deg,yaw_deg,mode,mu,nis,measurement,gps,\
+                 bias_x_deg_s,bias_y_deg_s,bias_z_deg_s,res_0,res_1,res_2,\
+                 roll_sigma_deg,pitch_sigma_deg,yaw_sigma_deg,nis_dof,dof,mag_disturbed,\
+                 roll_err_deg,pitch_err_deg,yaw_err_deg"
+            )?;
+            Some(w)
+        }
+        None => None,
+    };
     let pb = ProgressBar::new_spinner();
     pb.set_style(
         ProgressStyle::with_template("{spinner} {msg} {elapsed}")
@@ -379,9 +482,22 @@ fn eval_cmd(a: &EvalArgs) -> Result<()> {
                 let d = e.euler_rad.map(f64::to_degrees);
                 let b = e.gyro_bias_rad_s.map(f64::to_degrees);
                 let r = e.residual;
-                let _ = writeln!(
+                let sg = e.attitude_sigma_rad.map(f64::to_degrees);
+                let err = match (row.ref_q_ned_from_body, info.ref_frame) {
+                    (Some(q_ref), Some(frame)) => {
+                        let x = onboard::eval::attitude_errors(&e.q_ned_from_body, &q_ref, frame);
+                        format!(
+                            "{:.4},{:.4},{:.4}",
+                            x[0].to_degrees(),
+                            x[1].to_degrees(),
+                            x[2].to_degrees()
+                        )
+                    }
+                    _ => ",,".to_string(),
+                };
+                writeln!(
                     t,
-                    "{},{:.4},{:.4},{:.4},{:.4},{:?},{:.4},{:.3},{:?},{:?},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5}",
+                    "{},{:.4},{:.4},{:.4},{:.4},{:?},{:.4},{:.4},{:?},{:?},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.4},{:.4},{:.4},{:.4},{},{},{}",
                     est.name(),
                     e.stamp_ns as f64 * 1e-9,
                     d.x,
@@ -397,8 +513,15 @@ fn eval_cmd(a: &EvalArgs) -> Result<()> {
                     b.z,
                     r[0],
                     r[1],
-                    r[2]
-                );
+                    r[2],
+                    sg[0],
+                    sg[1],
+                    sg[2],
+                    e.nis_dof,
+                    e.dof,
+                    u8::from(e.mag_disturbed),
+                    err
+                )?;
             }
         }
     }
@@ -406,8 +529,8 @@ fn eval_cmd(a: &EvalArgs) -> Result<()> {
     if samples == 0 {
         anyhow::bail!("{}: no samples", a.input);
     }
-    if let (Some(path), Some(text)) = (&a.trace, trace) {
-        std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
+    if let Some(mut t) = trace {
+        t.flush().context("writing the trace")?;
     }
     let results = estimators
         .iter()
@@ -599,6 +722,7 @@ fn run() -> Result<()> {
     match &cli.command {
         Command::Simulate(a) => simulate_cmd(a),
         Command::Eval(a) => eval_cmd(a),
+        Command::Compare(a) => compare_cmd(a),
         Command::Calibrate(a) => calibrate_cmd(a),
         Command::Run(a) => run_cmd(a),
         Command::Capture(a) => capture_cmd(a),

@@ -7,6 +7,13 @@
 //! the least held-out sum of squared errors; weights by the pseudo-inverse (61); online LMS update
 //! (62) between trainings. All buffers are allocated once at construction: training allocates
 //! nothing.
+//!
+//! Training runs off the step's critical path: [`RbfNetwork::start_training`] snapshots the
+//! window and [`RbfNetwork::advance`] does a bounded amount of the work (a budget of
+//! sample × centre visits) per call, one call per filter step, so that no step pays for a whole
+//! training (2.9 ms at 1000 samples). The network in use is replaced only when a training has
+//! finished, at a step boundary; the work done per call depends only on the data, so a replay
+//! is bit for bit the same.
 
 use crate::config::RbfConfig;
 use nalgebra::{Cholesky, SMatrix};
@@ -27,8 +34,14 @@ type Out = [f64; RBF_OUT];
 pub struct RbfStatus {
     /// A network has been trained.
     pub trained: bool,
-    /// Its held-out error beat predicting no correction, so its output is used.
+    /// Its held-out error beat predicting no correction on at least one output, so its output
+    /// is used (on those outputs only).
     pub useful: bool,
+    /// Per output (attitude x, y, z, bias x, y, z): its held-out error beat predicting no
+    /// correction on that output, so that output is used; the others are left at zero.
+    pub useful_axes: [bool; RBF_OUT],
+    /// A training is in progress (spread over steps).
+    pub training: bool,
     /// Number of centres m.
     pub centres: usize,
     /// Mean squared error per output on the training samples.
@@ -83,8 +96,9 @@ impl TrainingWindow {
 }
 
 /// One trained candidate network (m centres) and its errors.
+#[derive(Debug, Clone)]
 struct Candidate {
-    sse_val: f64,
+    sse_val: [f64; RBF_OUT],
     sse_train: f64,
     m: usize,
     inv_two_sigma2: f64,
@@ -104,10 +118,97 @@ pub struct RbfNetwork {
     inv_two_sigma2: f64,
     weights: SMatrix<f64, MAX_CENTRES, RBF_OUT>,
     status: RbfStatus,
-    // scratch
+    job: Job,
+    // scratch (the snapshot the job trains on)
+    inputs: Vec<In>,
+    targets: Vec<Out>,
     normalised: Vec<In>,
     assignment: Vec<u8>,
-    trial_centres: [In; MAX_CENTRES],
+    min_dist: Vec<f64>,
+}
+
+/// Where a training is: the phase, the sample cursor and the accumulators of the phase.
+#[derive(Debug, Clone)]
+struct Job {
+    phase: Phase,
+    stamp_ns: u64,
+    n: usize,
+    i: usize,
+    mean: In,
+    var: In,
+    zero_sse: [f64; RBF_OUT],
+    ci: usize,
+    m: usize,
+    c: usize,
+    far: (usize, f64),
+    iteration: usize,
+    changed: bool,
+    sums: [In; MAX_CENTRES],
+    counts: [usize; MAX_CENTRES],
+    centres: [In; MAX_CENTRES],
+    inv_two_sigma2: f64,
+    gtg: SMatrix<f64, MAX_CENTRES, MAX_CENTRES>,
+    gtd: SMatrix<f64, MAX_CENTRES, RBF_OUT>,
+    weights: SMatrix<f64, MAX_CENTRES, RBF_OUT>,
+    sse_val: [f64; RBF_OUT],
+    sse_train: f64,
+    best: Option<Candidate>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Phase {
+    Idle,
+    Mean,
+    Variance,
+    Normalise,
+    /// Candidate `ci`: the sample nearest the origin seeds the first centre.
+    SeedFirst,
+    /// Farthest-point seeding of centre `c`.
+    SeedNext,
+    /// One K-means assignment pass.
+    Assign,
+    /// (60)–(61): accumulate GᵀG and GᵀD.
+    LeastSquares,
+    /// Held-out and training errors of the candidate.
+    Evaluate,
+}
+
+impl Job {
+    fn idle() -> Self {
+        Self {
+            phase: Phase::Idle,
+            stamp_ns: 0,
+            n: 0,
+            i: 0,
+            mean: [0.0; RBF_IN],
+            var: [0.0; RBF_IN],
+            zero_sse: [0.0; RBF_OUT],
+            ci: 0,
+            m: 0,
+            c: 0,
+            far: (0, -1.0),
+            iteration: 0,
+            changed: false,
+            sums: [[0.0; RBF_IN]; MAX_CENTRES],
+            counts: [0; MAX_CENTRES],
+            centres: [[0.0; RBF_IN]; MAX_CENTRES],
+            inv_two_sigma2: 1.0,
+            gtg: SMatrix::zeros(),
+            gtd: SMatrix::zeros(),
+            weights: SMatrix::zeros(),
+            sse_val: [0.0; RBF_OUT],
+            sse_train: 0.0,
+            best: None,
+        }
+    }
+}
+
+/// Work per [`RbfNetwork::advance`] call, in sample × centre visits (about 2 µs here).
+pub const TRAINING_BUDGET_PER_STEP: usize = 3000;
+
+/// Held out: the newest quarter of the `n` samples (in time order).
+fn is_validation(i: usize, n: usize) -> bool {
+    i >= n - n / 4
 }
 
 fn dist2(a: &In, b: &In) -> f64 {
@@ -126,15 +227,19 @@ impl RbfNetwork {
             inv_two_sigma2: 1.0,
             weights: SMatrix::zeros(),
             status: RbfStatus::default(),
+            job: Job::idle(),
+            inputs: vec![[0.0; RBF_IN]; cfg.window.max(1)],
+            targets: vec![[0.0; RBF_OUT]; cfg.window.max(1)],
             normalised: vec![[0.0; RBF_IN]; cfg.window.max(1)],
             assignment: vec![0; cfg.window.max(1)],
-            trial_centres: [[0.0; RBF_IN]; MAX_CENTRES],
+            min_dist: vec![0.0; cfg.window.max(1)],
         }
     }
 
     pub fn status(&self) -> RbfStatus {
         RbfStatus {
             window_len: self.window.len(),
+            training: self.job.phase != Phase::Idle,
             ..self.status
         }
     }
@@ -165,7 +270,9 @@ impl RbfNetwork {
         let x = self.normalise(input);
         let phi = Self::activations(&self.centres, self.m, self.inv_two_sigma2, &x);
         for (k, o) in out.iter_mut().enumerate() {
-            *o = (0..self.m).map(|j| self.weights[(j, k)] * phi[j]).sum();
+            if self.status.useful_axes[k] {
+                *o = (0..self.m).map(|j| self.weights[(j, k)] * phi[j]).sum();
+            }
         }
         out
     }
@@ -187,206 +294,330 @@ impl RbfNetwork {
         }
     }
 
-    /// K-means on the training subset (every sample with `i % 4 != 3`), deterministic
-    /// farthest-point initialisation. Writes `trial_centres[..m]`.
-    fn kmeans(&mut self, n: usize, m: usize) {
-        // Farthest-point seeding from the sample nearest the mean (the origin after scaling).
-        let train = |i: usize| i % 4 != 3;
-        let mut first = 0;
-        let mut best = f64::INFINITY;
-        for i in (0..n).filter(|&i| train(i)) {
-            let d: f64 = self.normalised[i].iter().map(|v| v * v).sum();
-            if d < best {
-                best = d;
-                first = i;
-            }
+    /// Starts a training on a snapshot of the current window (nothing if one is running or
+    /// the window is too small). Returns whether one started.
+    pub fn start_training(&mut self, stamp_ns: u64) -> bool {
+        let n = self.window.len();
+        if self.job.phase != Phase::Idle || n < self.cfg.min_samples.max(8) {
+            return false;
         }
-        self.trial_centres[0] = self.normalised[first];
-        for c in 1..m {
-            let mut far = first;
-            let mut far_d = -1.0;
-            for i in (0..n).filter(|&i| train(i)) {
-                let d = (0..c)
-                    .map(|j| dist2(&self.normalised[i], &self.trial_centres[j]))
-                    .fold(f64::INFINITY, f64::min);
-                if d > far_d {
-                    far_d = d;
-                    far = i;
-                }
-            }
-            self.trial_centres[c] = self.normalised[far];
+        // In time order: the newest quarter is the held-out set (an outage extrapolates in
+        // time, so the network must predict samples after those it learnt from — interleaved
+        // hold-out samples are near copies of their neighbours and flatter any network).
+        let cap = self.window.inputs.len();
+        let oldest = (self.window.next + cap - n) % cap;
+        let first = (cap - oldest).min(n);
+        self.inputs[..first].copy_from_slice(&self.window.inputs[oldest..oldest + first]);
+        self.targets[..first].copy_from_slice(&self.window.targets[oldest..oldest + first]);
+        self.inputs[first..n].copy_from_slice(&self.window.inputs[..n - first]);
+        self.targets[first..n].copy_from_slice(&self.window.targets[..n - first]);
+        self.job = Job {
+            phase: Phase::Mean,
+            stamp_ns,
+            n,
+            ..Job::idle()
+        };
+        true
+    }
+
+    /// Trains on the current window to the end (tests, benches); returns the status.
+    pub fn train(&mut self, stamp_ns: u64) -> RbfStatus {
+        if self.start_training(stamp_ns) {
+            while self.advance(usize::MAX) {}
         }
-        for _ in 0..self.cfg.kmeans_iterations {
-            let mut changed = false;
-            for i in (0..n).filter(|&i| train(i)) {
-                let mut best_j = 0u8;
-                let mut best_d = f64::INFINITY;
-                for j in 0..m {
-                    let d = dist2(&self.normalised[i], &self.trial_centres[j]);
-                    if d < best_d {
-                        best_d = d;
-                        best_j = j as u8;
-                    }
-                }
-                if self.assignment[i] != best_j {
-                    changed = true;
-                    self.assignment[i] = best_j;
-                }
-            }
-            let mut sums = [[0.0; RBF_IN]; MAX_CENTRES];
-            let mut counts = [0usize; MAX_CENTRES];
-            for i in (0..n).filter(|&i| train(i)) {
-                let j = self.assignment[i] as usize;
-                counts[j] += 1;
-                for d in 0..RBF_IN {
-                    sums[j][d] += self.normalised[i][d];
-                }
-            }
-            for j in 0..m {
-                if counts[j] > 0 {
+        self.status()
+    }
+
+    /// Does up to `budget` sample × centre visits of the running training; returns whether it
+    /// is still running. Allocates nothing.
+    pub fn advance(&mut self, budget: usize) -> bool {
+        let mut spent = 0usize;
+        while self.job.phase != Phase::Idle && spent < budget {
+            spent += self.work(budget - spent);
+        }
+        self.job.phase != Phase::Idle
+    }
+
+    /// One slice of the current phase; the visits it cost.
+    fn work(&mut self, budget: usize) -> usize {
+        let n = self.job.n;
+        let m = self.job.m.max(1);
+        let per_sample = match self.job.phase {
+            Phase::LeastSquares => m * m + m * RBF_OUT,
+            Phase::Evaluate => m * (RBF_OUT + 1),
+            Phase::Assign | Phase::SeedNext => m,
+            _ => 1,
+        };
+        let count = (budget / per_sample).max(1).min(n - self.job.i.min(n));
+        let (from, to) = (self.job.i, self.job.i + count);
+        let j = &mut self.job;
+        match j.phase {
+            Phase::Idle => return 0,
+            Phase::Mean => {
+                for x in &self.inputs[from..to] {
                     for d in 0..RBF_IN {
-                        self.trial_centres[j][d] = sums[j][d] / counts[j] as f64;
+                        j.mean[d] += x[d] / n as f64;
                     }
                 }
             }
-            if !changed {
-                break;
+            Phase::Variance => {
+                for x in &self.inputs[from..to] {
+                    for d in 0..RBF_IN {
+                        j.var[d] += (x[d] - j.mean[d]).powi(2) / n as f64;
+                    }
+                }
             }
+            Phase::Normalise => {
+                for i in from..to {
+                    for d in 0..RBF_IN {
+                        self.normalised[i][d] =
+                            (self.inputs[i][d] - j.mean[d]) / j.var[d].sqrt().max(1e-6);
+                    }
+                    self.assignment[i] = 0;
+                    if is_validation(i, n) {
+                        for k in 0..RBF_OUT {
+                            j.zero_sse[k] += self.targets[i][k].powi(2);
+                        }
+                    }
+                }
+            }
+            Phase::SeedFirst => {
+                for i in (from..to).filter(|&i| !is_validation(i, n)) {
+                    let d: f64 = self.normalised[i].iter().map(|v| v * v).sum();
+                    // Here `far` holds the sample nearest the origin.
+                    if d < j.far.1 {
+                        j.far = (i, d);
+                    }
+                    self.min_dist[i] = f64::INFINITY;
+                }
+            }
+            Phase::SeedNext => {
+                let last = j.centres[j.c - 1];
+                for i in (from..to).filter(|&i| !is_validation(i, n)) {
+                    let d = dist2(&self.normalised[i], &last).min(self.min_dist[i]);
+                    self.min_dist[i] = d;
+                    if d > j.far.1 {
+                        j.far = (i, d);
+                    }
+                }
+            }
+            Phase::Assign => {
+                for i in (from..to).filter(|&i| !is_validation(i, n)) {
+                    let mut best_j = 0u8;
+                    let mut best_d = f64::INFINITY;
+                    for c in 0..j.m {
+                        let d = dist2(&self.normalised[i], &j.centres[c]);
+                        if d < best_d {
+                            best_d = d;
+                            best_j = c as u8;
+                        }
+                    }
+                    if self.assignment[i] != best_j {
+                        j.changed = true;
+                        self.assignment[i] = best_j;
+                    }
+                    let c = best_j as usize;
+                    j.counts[c] += 1;
+                    for d in 0..RBF_IN {
+                        j.sums[c][d] += self.normalised[i][d];
+                    }
+                }
+            }
+            Phase::LeastSquares => {
+                for i in (from..to).filter(|&i| !is_validation(i, n)) {
+                    let phi =
+                        Self::activations(&j.centres, j.m, j.inv_two_sigma2, &self.normalised[i]);
+                    for a in 0..j.m {
+                        for b in 0..j.m {
+                            j.gtg[(a, b)] += phi[a] * phi[b];
+                        }
+                        for k in 0..RBF_OUT {
+                            j.gtd[(a, k)] += phi[a] * self.targets[i][k];
+                        }
+                    }
+                }
+            }
+            Phase::Evaluate => {
+                for i in from..to {
+                    let phi =
+                        Self::activations(&j.centres, j.m, j.inv_two_sigma2, &self.normalised[i]);
+                    for k in 0..RBF_OUT {
+                        let y: f64 = (0..j.m).map(|c| j.weights[(c, k)] * phi[c]).sum();
+                        let e = (self.targets[i][k] - y).powi(2);
+                        if is_validation(i, n) {
+                            j.sse_val[k] += e;
+                        } else {
+                            j.sse_train += e;
+                        }
+                    }
+                }
+            }
+        }
+        j.i = to;
+        if j.i >= n {
+            self.next_phase();
+        }
+        count * per_sample
+    }
+
+    /// The end of a pass: finish what it computed and set up the next one.
+    fn next_phase(&mut self) {
+        let n = self.job.n;
+        let n_train = n - n / 4;
+        let j = &mut self.job;
+        j.i = 0;
+        j.phase = match j.phase {
+            Phase::Idle => Phase::Idle,
+            Phase::Mean => Phase::Variance,
+            Phase::Variance => Phase::Normalise,
+            Phase::Normalise => {
+                j.ci = 0;
+                Self::begin_candidate(j, &self.cfg.centre_candidates, n_train)
+            }
+            Phase::SeedFirst | Phase::SeedNext => {
+                j.centres[j.c] = self.normalised[j.far.0];
+                j.c += 1;
+                j.far = (j.far.0, -1.0);
+                if j.c < j.m {
+                    Phase::SeedNext
+                } else {
+                    j.iteration = 0;
+                    Self::begin_assign(j)
+                }
+            }
+            Phase::Assign => {
+                for c in 0..j.m {
+                    if j.counts[c] > 0 {
+                        for d in 0..RBF_IN {
+                            j.centres[c][d] = j.sums[c][d] / j.counts[c] as f64;
+                        }
+                    }
+                }
+                j.iteration += 1;
+                if j.changed && j.iteration < self.cfg.kmeans_iterations {
+                    Self::begin_assign(j)
+                } else {
+                    // (58): σ = d_max / √(2m).
+                    let mut d_max2: f64 = 0.0;
+                    for a in 0..j.m {
+                        for b in (a + 1)..j.m {
+                            d_max2 = d_max2.max(dist2(&j.centres[a], &j.centres[b]));
+                        }
+                    }
+                    let sigma2 = if j.m > 1 {
+                        (d_max2 / (2.0 * j.m as f64)).max(1e-6)
+                    } else {
+                        1.0
+                    };
+                    j.inv_two_sigma2 = 1.0 / (2.0 * sigma2);
+                    j.gtg = SMatrix::zeros();
+                    j.gtd = SMatrix::zeros();
+                    Phase::LeastSquares
+                }
+            }
+            Phase::LeastSquares => {
+                let m = j.m;
+                let ridge = 1e-8 * (j.gtg.trace() / m as f64).max(1e-12);
+                let mut gtg = j.gtg;
+                for a in 0..MAX_CENTRES {
+                    gtg[(a, a)] += if a < m { ridge } else { 1.0 };
+                }
+                match Cholesky::new(gtg) {
+                    Some(chol) => {
+                        j.weights = chol.solve(&j.gtd);
+                        j.sse_val = [0.0; RBF_OUT];
+                        j.sse_train = 0.0;
+                        Phase::Evaluate
+                    }
+                    None => {
+                        j.ci += 1;
+                        Self::begin_candidate(j, &self.cfg.centre_candidates, n_train)
+                    }
+                }
+            }
+            Phase::Evaluate => {
+                let total: f64 = j.sse_val.iter().sum();
+                if total.is_finite()
+                    && j.best
+                        .as_ref()
+                        .is_none_or(|b| total < b.sse_val.iter().sum::<f64>())
+                {
+                    j.best = Some(Candidate {
+                        sse_val: j.sse_val,
+                        sse_train: j.sse_train,
+                        m: j.m,
+                        inv_two_sigma2: j.inv_two_sigma2,
+                        weights: j.weights,
+                        centres: j.centres,
+                    });
+                }
+                j.ci += 1;
+                Self::begin_candidate(j, &self.cfg.centre_candidates, n_train)
+            }
+        };
+        if self.job.phase == Phase::Idle {
+            self.install();
         }
     }
 
-    /// Trains on the current window; returns the status. No allocation.
-    pub fn train(&mut self, stamp_ns: u64) -> RbfStatus {
-        let n = self.window.len();
-        if n < self.cfg.min_samples.max(8) {
-            return self.status();
-        }
-        // Standardise.
-        let mut mean = [0.0; RBF_IN];
-        let mut var = [0.0; RBF_IN];
-        for x in &self.window.inputs[..n] {
-            for d in 0..RBF_IN {
-                mean[d] += x[d] / n as f64;
+    fn begin_candidate(j: &mut Job, candidates: &[usize], n_train: usize) -> Phase {
+        while j.ci < candidates.len() {
+            let m = candidates[j.ci].min(MAX_CENTRES).min(n_train);
+            if m > 0 {
+                j.m = m;
+                j.c = 0;
+                j.far = (0, f64::INFINITY);
+                return Phase::SeedFirst;
             }
+            j.ci += 1;
         }
-        for x in &self.window.inputs[..n] {
-            for d in 0..RBF_IN {
-                var[d] += (x[d] - mean[d]).powi(2) / n as f64;
-            }
-        }
-        for d in 0..RBF_IN {
-            self.mean[d] = mean[d];
-            self.scale[d] = var[d].sqrt().max(1e-6);
-        }
-        for i in 0..n {
-            self.normalised[i] = self.normalise(&self.window.inputs[i]);
-            self.assignment[i] = 0;
-        }
-        let zero_sse: f64 = (0..n)
-            .filter(|i| i % 4 == 3)
-            .map(|i| self.window.targets[i].iter().map(|t| t * t).sum::<f64>())
-            .sum();
-        let n_val = (0..n).filter(|i| i % 4 == 3).count().max(1);
+        Phase::Idle
+    }
+
+    fn begin_assign(j: &mut Job) -> Phase {
+        j.changed = false;
+        j.sums = [[0.0; RBF_IN]; MAX_CENTRES];
+        j.counts = [0; MAX_CENTRES];
+        Phase::Assign
+    }
+
+    /// The finished training: the best candidate becomes the network in use.
+    fn install(&mut self) {
+        let j = &self.job;
+        let n = j.n;
+        let n_val = (n / 4).max(1);
         let n_train = n - (n / 4);
-        let mut best: Option<Candidate> = None;
-        for ci in 0..self.cfg.centre_candidates.len() {
-            let m = self.cfg.centre_candidates[ci].min(MAX_CENTRES).min(n_train);
-            if m == 0 {
-                continue;
-            }
-            self.kmeans(n, m);
-            // (58): σ = d_max / √(2m).
-            let mut d_max2: f64 = 0.0;
-            for a in 0..m {
-                for b in (a + 1)..m {
-                    d_max2 = d_max2.max(dist2(&self.trial_centres[a], &self.trial_centres[b]));
-                }
-            }
-            let sigma2 = if m > 1 {
-                (d_max2 / (2.0 * m as f64)).max(1e-6)
-            } else {
-                1.0
-            };
-            let inv_two_sigma2 = 1.0 / (2.0 * sigma2);
-            // (60)–(61): W = (GᵀG)⁻¹ GᵀD, accumulated without storing G.
-            let mut gtg = SMatrix::<f64, MAX_CENTRES, MAX_CENTRES>::zeros();
-            let mut gtd = SMatrix::<f64, MAX_CENTRES, RBF_OUT>::zeros();
-            for i in (0..n).filter(|i| i % 4 != 3) {
-                let phi =
-                    Self::activations(&self.trial_centres, m, inv_two_sigma2, &self.normalised[i]);
-                for a in 0..m {
-                    for b in 0..m {
-                        gtg[(a, b)] += phi[a] * phi[b];
-                    }
-                    for k in 0..RBF_OUT {
-                        gtd[(a, k)] += phi[a] * self.window.targets[i][k];
-                    }
-                }
-            }
-            let ridge = 1e-8 * (gtg.trace() / m as f64).max(1e-12);
-            for a in 0..MAX_CENTRES {
-                gtg[(a, a)] += if a < m { ridge } else { 1.0 };
-            }
-            let Some(chol) = Cholesky::new(gtg) else {
-                continue;
-            };
-            let w = chol.solve(&gtd);
-            let mut sse_train = 0.0;
-            let mut sse_val = 0.0;
-            for i in 0..n {
-                let phi =
-                    Self::activations(&self.trial_centres, m, inv_two_sigma2, &self.normalised[i]);
-                let mut e = 0.0;
-                for k in 0..RBF_OUT {
-                    let y: f64 = (0..m).map(|j| w[(j, k)] * phi[j]).sum();
-                    e += (self.window.targets[i][k] - y).powi(2);
-                }
-                if i % 4 == 3 {
-                    sse_val += e
-                } else {
-                    sse_train += e
-                }
-            }
-            if !sse_val.is_finite() {
-                continue;
-            }
-            if best.as_ref().is_none_or(|b| sse_val < b.sse_val) {
-                best = Some(Candidate {
-                    sse_val,
-                    sse_train,
-                    m,
-                    inv_two_sigma2,
-                    weights: w,
-                    centres: self.trial_centres,
-                });
-            }
+        let Some(best) = j.best.clone() else {
+            return;
+        };
+        for d in 0..RBF_IN {
+            self.mean[d] = j.mean[d];
+            self.scale[d] = j.var[d].sqrt().max(1e-6);
         }
-        if let Some(Candidate {
-            sse_val,
-            sse_train,
-            m,
-            inv_two_sigma2,
-            weights: w,
-            centres,
-        }) = best
-        {
-            self.m = m;
-            self.inv_two_sigma2 = inv_two_sigma2;
-            self.weights = w;
-            self.centres = centres;
-            self.status = RbfStatus {
-                trained: true,
-                useful: sse_val < 0.95 * zero_sse,
-                centres: m,
-                training_mse: sse_train / (n_train.max(1) * RBF_OUT) as f64,
-                validation_mse: sse_val / (n_val * RBF_OUT) as f64,
-                zero_mse: zero_sse / (n_val * RBF_OUT) as f64,
-                window_len: n,
-                last_training_stamp_ns: stamp_ns,
-                trainings: self.status.trainings + 1,
-            };
+        self.m = best.m;
+        self.inv_two_sigma2 = best.inv_two_sigma2;
+        self.weights = best.weights;
+        self.centres = best.centres;
+        let mut useful_axes = [false; RBF_OUT];
+        for k in 0..RBF_OUT {
+            useful_axes[k] =
+                j.zero_sse[k] > 0.0 && best.sse_val[k] < self.cfg.useful_sse_ratio * j.zero_sse[k];
         }
-        self.status()
+        let sse_val: f64 = best.sse_val.iter().sum();
+        let zero_sse: f64 = j.zero_sse.iter().sum();
+        self.status = RbfStatus {
+            trained: true,
+            useful: useful_axes.iter().any(|u| *u),
+            useful_axes,
+            training: false,
+            centres: best.m,
+            training_mse: best.sse_train / (n_train.max(1) * RBF_OUT) as f64,
+            validation_mse: sse_val / (n_val * RBF_OUT) as f64,
+            zero_mse: zero_sse / (n_val * RBF_OUT) as f64,
+            window_len: n,
+            last_training_stamp_ns: j.stamp_ns,
+            trainings: self.status.trainings + 1,
+        };
     }
 }
 
@@ -420,6 +651,42 @@ mod tests {
         let y = net.predict(&x);
         let truth = 1e-4 * 9.0 + 2e-6 * 81.0;
         assert!((y[0] - truth).abs() < 0.1 * truth, "{} vs {truth}", y[0]);
+    }
+
+    /// Training spread over steps gives the very network a training in one go gives, while
+    /// each slice stays within its budget (so that no step pays for a whole training).
+    #[test]
+    fn training_in_slices_equals_training_at_once() {
+        let fill = |net: &mut RbfNetwork| {
+            for i in 0..1000 {
+                let w = (i as f64 * 0.037).sin() * 18.0;
+                let mut x = [0.0; RBF_IN];
+                x[0] = w;
+                x[4] = (i as f64 * 0.11).cos();
+                x[7] = (i as f64 * 0.013).sin();
+                let mut y = [0.0; RBF_OUT];
+                y[0] = 1e-4 * w + 2e-6 * w * w;
+                y[3] = -1e-5 * w;
+                net.window.push(&x, &y);
+            }
+        };
+        let mut once = RbfNetwork::new(&cfg());
+        fill(&mut once);
+        let a = once.train(7);
+        let mut sliced = RbfNetwork::new(&cfg());
+        fill(&mut sliced);
+        assert!(sliced.start_training(7));
+        let mut calls = 0;
+        while sliced.advance(TRAINING_BUDGET_PER_STEP) {
+            calls += 1;
+            assert!(sliced.status().training);
+        }
+        let b = sliced.status();
+        assert_eq!(a, b);
+        assert!(b.trained && b.useful && b.useful_axes[0], "{b:?}");
+        assert!(calls > 100, "{calls} slices: not spread");
+        let x = [3.0, 0.0, 0.0, 0.0, 0.5, 0.0, 0.0, 0.2, 0.0];
+        assert_eq!(once.predict(&x), sliced.predict(&x));
     }
 
     #[test]

@@ -47,6 +47,9 @@ pub enum MotionKind {
     Turntable,
     /// Static positions with each body axis down and up (`six_position_hold_s` each).
     SixPosition,
+    /// Static positions at twelve orientations that are not aligned with any axis (a sensor
+    /// held by hand against whatever is at hand), `hold_s` each.
+    MultiPosition,
     /// Slow tumbling through all orientations (magnetometer ellipsoid fit).
     MagRotation,
     /// Level, spinning about the body x (roll) axis at `spin_steps` (compounded calibration).
@@ -117,6 +120,25 @@ pub struct SensorErrors {
     /// Cross-axis coupling of the spin: the y and z gyros read c·ω_x² more (s/rad), before
     /// (1): ω̃ = S_g (ω + Δω) + b_g with Δω = [0, c_y ω_x², c_z ω_x²].
     pub gyro_spin_coupling_s_rad: [f64; 2],
+    /// Model mismatch the estimator does not model (for the mismatch scenarios):
+    /// g-sensitivity of the gyro, °/s per g of specific force, on every axis (ω̃ += k f / g₀).
+    pub gyro_g_sensitivity_deg_s_per_g: f64,
+    /// A temperature-driven bias ramp, °/s per minute, per axis.
+    pub gyro_bias_ramp_deg_s_per_min: [f64; 3],
+    /// Windows [start, end] (s) in which the vibration is `vibration_burst_factor` times
+    /// stronger.
+    pub vibration_bursts_s: Vec<[f64; 2]>,
+    pub vibration_burst_factor: f64,
+    /// Windows in which the GPS velocity noise is `gps_velocity_burst_factor` times larger.
+    pub gps_velocity_bursts_s: Vec<[f64; 2]>,
+    pub gps_velocity_burst_factor: f64,
+    /// Windows in which a field is added to the magnetometer, body axes (a magnet, a motor), µT.
+    pub mag_disturbances_s: Vec<[f64; 2]>,
+    pub mag_disturbance_ut: [f64; 3],
+}
+
+fn in_windows(windows: &[[f64; 2]], t: f64) -> bool {
+    windows.iter().any(|w| t >= w[0] && t < w[1])
 }
 
 impl Default for SensorErrors {
@@ -148,6 +170,14 @@ impl Default for SensorErrors {
             vibration_freq_hz: 31.0,
             gyro_output: GyroOutput::Instantaneous,
             gyro_spin_coupling_s_rad: [0.0; 2],
+            gyro_g_sensitivity_deg_s_per_g: 0.0,
+            gyro_bias_ramp_deg_s_per_min: [0.0; 3],
+            vibration_bursts_s: Vec::new(),
+            vibration_burst_factor: 1.0,
+            gps_velocity_bursts_s: Vec::new(),
+            gps_velocity_burst_factor: 1.0,
+            mag_disturbances_s: Vec::new(),
+            mag_disturbance_ut: [0.0; 3],
         }
     }
 }
@@ -170,6 +200,29 @@ impl SensorErrors {
         }
     }
 }
+
+/// The model-mismatch scenarios (`onboard/scenarios/*.toml`, built in by name): what the
+/// estimator does not model, where μ or the RBF should earn their place.
+pub const MISMATCH_SCENARIOS: [(&str, &str); 6] = [
+    (
+        "uncalibrated",
+        include_str!("../scenarios/uncalibrated.toml"),
+    ),
+    ("g-sensitive", include_str!("../scenarios/g-sensitive.toml")),
+    ("bias-ramp", include_str!("../scenarios/bias-ramp.toml")),
+    (
+        "vibration-bursts",
+        include_str!("../scenarios/vibration-bursts.toml"),
+    ),
+    (
+        "gps-noise-bursts",
+        include_str!("../scenarios/gps-noise-bursts.toml"),
+    ),
+    (
+        "mag-disturbance",
+        include_str!("../scenarios/mag-disturbance.toml"),
+    ),
+];
 
 /// A scenario: trajectory, rates, GPS outages and sensor errors.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -263,6 +316,14 @@ impl Scenario {
         sc
     }
 
+    /// Twelve static positions at arbitrary orientations, 8 s each.
+    pub fn multi_position() -> Self {
+        let mut sc = Self::calibration_bench(MotionKind::MultiPosition, 0.0);
+        sc.hold_s = 8.0;
+        sc.duration_s = MULTI_POSITIONS.len() as f64 * (sc.hold_s + POSITION_MOVE_S);
+        sc
+    }
+
     /// Two minutes of tumbling.
     pub fn mag_rotation() -> Self {
         Self::calibration_bench(MotionKind::MagRotation, 120.0)
@@ -310,9 +371,21 @@ impl Scenario {
             "low-dynamic" => Ok(Self::low_dynamic()),
             "turntable" => Ok(Self::turntable()),
             "six-position" => Ok(Self::six_position()),
+            "multi-position" => Ok(Self::multi_position()),
             "mag-rotation" => Ok(Self::mag_rotation()),
             "spin-coupling" => Ok(Self::spin_coupling()),
             "static" => Ok(Self::static_bench()),
+            name if MISMATCH_SCENARIOS.iter().any(|(n, _)| *n == name) => {
+                let text = MISMATCH_SCENARIOS
+                    .iter()
+                    .find(|(n, _)| *n == name)
+                    .map(|(_, t)| *t)
+                    .unwrap_or_default();
+                toml::from_str(text).map_err(|e| SimError::File {
+                    path: format!("onboard/scenarios/{name}.toml"),
+                    message: e.to_string(),
+                })
+            }
             path if path.ends_with(".toml") => {
                 let text = std::fs::read_to_string(path).map_err(|e| SimError::File {
                     path: path.into(),
@@ -554,6 +627,37 @@ fn six_position_attitude(t: f64, hold_s: f64) -> Quat {
     q.slerp(&next, smooth((into - hold_s) / POSITION_MOVE_S))
 }
 
+/// Roll, pitch, yaw (°) of the multi-position test: spread over the sphere of gravity
+/// directions, none within 20° of an axis.
+const MULTI_POSITIONS: [[f64; 3]; 12] = [
+    [25.0, 30.0, 0.0],
+    [-35.0, 20.0, 40.0],
+    [150.0, -25.0, 80.0],
+    [-140.0, 35.0, 10.0],
+    [70.0, -40.0, 200.0],
+    [-65.0, -30.0, 120.0],
+    [110.0, 55.0, 300.0],
+    [-100.0, -55.0, 30.0],
+    [35.0, -65.0, 60.0],
+    [-30.0, 62.0, 250.0],
+    [160.0, 40.0, 170.0],
+    [-160.0, -35.0, 90.0],
+];
+
+fn multi_position_attitude(t: f64, hold_s: f64) -> Quat {
+    let at = |i: usize| {
+        let [r, p, y] = MULTI_POSITIONS[i];
+        quat_from_euler_zyx(r.to_radians(), p.to_radians(), y.to_radians())
+    };
+    let period = hold_s + POSITION_MOVE_S;
+    let i = ((t / period).floor().max(0.0) as usize).min(MULTI_POSITIONS.len() - 1);
+    let into = t - i as f64 * period;
+    if into <= hold_s || i + 1 >= MULTI_POSITIONS.len() {
+        return at(i);
+    }
+    at(i).slerp(&at(i + 1), smooth((into - hold_s) / POSITION_MOVE_S))
+}
+
 /// The truth trajectory.
 struct Truth {
     kind: MotionKind,
@@ -638,6 +742,7 @@ impl Truth {
             }
             MotionKind::Turntable
             | MotionKind::SixPosition
+            | MotionKind::MultiPosition
             | MotionKind::MagRotation
             | MotionKind::SpinCoupling
             | MotionKind::Static => Vec3::zeros(),
@@ -695,6 +800,7 @@ impl Truth {
                 .as_ref()
                 .map_or(Quat::identity(), |p| p.attitude(t)),
             MotionKind::SixPosition => six_position_attitude(t, self.hold_s),
+            MotionKind::MultiPosition => multi_position_attitude(t, self.hold_s),
             MotionKind::MagRotation => quat_from_euler_zyx(
                 PI * (2.0 * PI * 0.021 * t).sin(),
                 1.3 * (2.0 * PI * 0.013 * t + 0.3).sin(),
@@ -949,12 +1055,23 @@ impl Iterator for SimStream {
         self.prev_q = q;
         // (14): the gyro measures ω_ib = ω_nb + C_n^b ω_in.
         let w_ib = w_nb + q.inverse() * (w_ie + w_en);
-        let f_body = q.inverse() * f_ned
-            + rng.normal3(e.vibration_accel_m_s2)
+        let vib = if in_windows(&e.vibration_bursts_s, t) {
+            e.vibration_burst_factor
+        } else {
+            1.0
+        };
+        let f_true_body = q.inverse() * f_ned;
+        let f_body = f_true_body
+            + rng.normal3(e.vibration_accel_m_s2 * vib)
             + Vec3::new(0.0, 1.0, 1.0)
-                * e.vibration_sine_m_s2
+                * (e.vibration_sine_m_s2 * vib)
                 * (2.0 * PI * e.vibration_freq_hz * t + self.vib_phase).sin();
-        let m_body = q.inverse() * self.m_ned;
+        let mut m_body = q.inverse() * self.m_ned;
+        if in_windows(&e.mag_disturbances_s, t) {
+            m_body += Vec3::from(e.mag_disturbance_ut);
+        }
+        let g_sens = f_true_body * (e.gyro_g_sensitivity_deg_s_per_g * d2r / 9.80665);
+        let ramp = Vec3::from(e.gyro_bias_ramp_deg_s_per_min) * (d2r * t / 60.0);
         self.drift = self.drift * self.drift_phi + rng.normal3(self.drift_drive);
         self.drift_sum += self.drift;
         // Forward models: ω̃ = S_g ω + b_g (1)–(2), f̃ = (M_a S_a)⁻¹ f + b_a (3)–(4), m̃ = C_e m + ε (6).
@@ -964,8 +1081,11 @@ impl Iterator for SimStream {
             e.gyro_spin_coupling_s_rad[1] * w_ib.x * w_ib.x,
         );
         let drawn = &self.drawn;
-        let gyr = drawn.gyro_s * (w_ib + coupling + rng.normal3(e.vibration_rate_deg_s * d2r))
+        let gyr = drawn.gyro_s
+            * (w_ib + coupling + rng.normal3(e.vibration_rate_deg_s * vib * d2r))
             + drawn.gyro_bias
+            + g_sens
+            + ramp
             + self.drift
             + rng.normal3(self.gyro_sigma);
         let acc = drawn.acc_ma_sa_inv * f_body + drawn.acc_bias + rng.normal3(self.acc_sigma);
@@ -993,7 +1113,12 @@ impl Iterator for SimStream {
                 let p_ant = car_q * self.lever;
                 let (r_m, r_n) = crate::earth::radii_m(la);
                 let noise_p = rng.normal3(e.gps_position_sigma_m);
-                let noise_v = rng.normal3(e.gps_velocity_sigma_m_s);
+                let v_factor = if in_windows(&e.gps_velocity_bursts_s, t) {
+                    e.gps_velocity_burst_factor
+                } else {
+                    1.0
+                };
+                let noise_v = rng.normal3(e.gps_velocity_sigma_m_s * v_factor);
                 Some(GpsEpoch::Fix(GpsFix {
                     lat_deg: (la + (p_ant.x + noise_p.x) / (r_m + al)).to_degrees(),
                     lon_deg: (lo + (p_ant.y + noise_p.y) / ((r_n + al) * la.cos())).to_degrees(),

@@ -230,6 +230,8 @@ fn measurement_name(m: MeasurementKind) -> &'static str {
     match m {
         MeasurementKind::None => "none",
         MeasurementKind::AccMag => "acc-mag",
+        MeasurementKind::Tilt => "tilt",
+        MeasurementKind::MagYaw => "mag-yaw",
         MeasurementKind::SpecificForce => "specific-force",
         MeasurementKind::RbfCorrection => "rbf-correction",
         MeasurementKind::TiltFallback => "tilt-fallback",
@@ -271,6 +273,10 @@ pub fn state_msg(
         residual: e.residual,
         residual_var: e.residual_var,
         nis: e.nis,
+        dof: u32::from(e.dof),
+        nis_dof: e.nis_dof,
+        attitude_sigma_deg: e.attitude_sigma_rad.map(f64::to_degrees),
+        mag_disturbed: e.mag_disturbed,
         gps: gps_aiding(e.gps),
         rbf: RbfStatusMsg {
             trained: e.rbf.trained,

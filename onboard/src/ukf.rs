@@ -79,7 +79,8 @@ pub struct Innovation<const M: usize, const D: usize> {
     pub residual: SVector<f64, M>,
     /// Innovation covariance used in the gain (48).
     pub covariance: SMatrix<f64, M, M>,
-    /// Normalised innovation squared εᵀ S⁻¹ ε.
+    /// Normalised innovation squared εᵀ S₀⁻¹ ε with the unadapted S₀ = P_zz + R (μ = 1): the
+    /// consistency statistic, χ²(M) when the models are right, whatever μ did.
     pub nis: f64,
     /// Adaptive scale factor μ_k used (1 = plain UKF).
     pub mu: f64,
@@ -267,8 +268,10 @@ impl<S: Manifold<D>, const D: usize, const NQ: usize, const NA: usize, const NS:
     ///
     /// - `h`: measurement model on a sigma point;
     /// - `residual(a, b)`: a − b in measurement space (wraps angles);
-    /// - `mu_of(P_zz without R, R, ε)`: returns μ_k ∈ (0, 1]; 1 gives the plain UKF (34)–(36);
+    /// - `mu_of(NIS with μ = 1, P_zz without R, R, ε)`: returns μ_k ∈ (0, 1]; 1 gives the plain UKF (34)–(36);
     /// - `gain_mask`: each row of K is multiplied by its entry (1 keeps, 0 freezes that state);
+    /// - `nis_r_scale`: R × this is the measurement's real error covariance, for the NIS and μ
+    ///   (less than 1 where R in the gain is inflated for measurements that share errors);
     /// - `nis_gate`: an innovation whose NIS (with μ = 1) exceeds it is not applied
     ///   (`f64::INFINITY`: no gate).
     #[allow(clippy::too_many_arguments)]
@@ -276,10 +279,11 @@ impl<S: Manifold<D>, const D: usize, const NQ: usize, const NA: usize, const NS:
         &mut self,
         z: &SVector<f64, M>,
         r: &SMatrix<f64, M, M>,
+        nis_r_scale: f64,
         nis_gate: f64,
         mut h: impl FnMut(&S) -> SVector<f64, M>,
         residual: impl Fn(&SVector<f64, M>, &SVector<f64, M>) -> SVector<f64, M>,
-        mu_of: impl FnOnce(&SMatrix<f64, M, M>, &SMatrix<f64, M, M>, &SVector<f64, M>) -> f64,
+        mu_of: impl FnOnce(f64, &SMatrix<f64, M, M>, &SMatrix<f64, M, M>, &SVector<f64, M>) -> f64,
         gain_mask: Option<&SVector<f64, D>>,
     ) -> Result<Innovation<M, D>, UkfError> {
         if !self.sigma_valid {
@@ -310,16 +314,17 @@ impl<S: Manifold<D>, const D: usize, const NQ: usize, const NA: usize, const NS:
             self.health.skipped_updates += 1;
             return Err(UkfError::NonFinite);
         }
-        if nis_gate.is_finite() {
-            let s1 = pzz + r;
-            if let Some(c1) = Cholesky::new((s1 + s1.transpose()) * 0.5) {
-                let nis1 = eps.dot(&c1.solve(&eps));
-                if nis1 > nis_gate {
-                    return Err(UkfError::Outlier(nis1));
-                }
-            }
+        let r_true = r * nis_r_scale;
+        let s1 = pzz + r_true;
+        let Some(c1) = Cholesky::new((s1 + s1.transpose()) * 0.5) else {
+            self.health.skipped_updates += 1;
+            return Err(UkfError::InnovationNotPd);
+        };
+        let nis = eps.dot(&c1.solve(&eps));
+        if nis > nis_gate {
+            return Err(UkfError::Outlier(nis));
         }
-        let mu = mu_of(&pzz, r, &eps).clamp(1e-6, 1.0);
+        let mu = mu_of(nis, &pzz, &r_true, &eps).clamp(1e-6, 1.0);
         // (48)–(49)
         let s = pzz / mu + r;
         let pxz = pxz / mu;
@@ -337,7 +342,6 @@ impl<S: Manifold<D>, const D: usize, const NQ: usize, const NA: usize, const NS:
             }
         }
         let dx = k * eps;
-        let nis = eps.dot(&chol.solve(&eps));
         // (51)–(52)
         let p_new = self.p / mu - k * s * k.transpose();
         if !dx.iter().all(|v| v.is_finite()) || !p_new.iter().all(|v| v.is_finite()) {
@@ -432,10 +436,11 @@ mod tests {
             ukf.update(
                 &z,
                 &r,
+                1.0,
                 f64::INFINITY,
                 |s| h * s,
                 |a, b| a - b,
-                |_, _, _| 1.0,
+                |_, _, _, _| 1.0,
                 None,
             )
             .expect("update");

@@ -70,14 +70,27 @@ pub struct StateMsg {
     pub mode: Mode,
     /// Adaptive scale factor of the last update (1: not adaptive).
     pub mu: f64,
-    /// Which measurement the last update used (`acc-mag`, `specific-force`, `rbf-correction`,
-    /// `tilt-fallback`, `rejected`, `none`).
+    /// Which measurement the last update used (`acc-mag`, `tilt`, `mag-yaw`,
+    /// `specific-force`, `rbf-correction`, `tilt-fallback`, `rejected`, `none`).
     pub measurement: String,
     /// Residual ε of the last update (39) and the diagonal of its predicted covariance.
     pub residual: [f64; 3],
     pub residual_var: [f64; 3],
-    /// Normalised innovation squared of the last update.
+    /// Normalised innovation squared of the last update, from its unadapted innovation
+    /// covariance (μ = 1): χ²(`dof`) when the models are right.
     pub nis: f64,
+    /// Degrees of freedom of the last update (0: none; older recordings: absent, read as 0).
+    #[serde(default)]
+    pub dof: u32,
+    /// `nis / dof`: 1 on average when the filter is consistent.
+    #[serde(default)]
+    pub nis_dof: f64,
+    /// 1σ of roll, pitch and yaw from the attitude covariance, degrees.
+    #[serde(default)]
+    pub attitude_sigma_deg: [f64; 3],
+    /// The magnetometer's field is disturbed: heading is held on the gyro.
+    #[serde(default)]
+    pub mag_disturbed: bool,
     pub gps: GpsAiding,
     pub rbf: RbfStatusMsg,
     /// Messages the onboard publisher had to drop (its queue was full), since start.
@@ -592,6 +605,10 @@ mod tests {
             residual: [0.1, -0.2, 0.05],
             residual_var: [0.3; 3],
             nis: 1.5,
+            dof: 3,
+            nis_dof: 0.5,
+            attitude_sigma_deg: [0.2, 0.3, 1.5],
+            mag_disturbed: true,
             gps: GpsAiding::Outage,
             rbf,
             dropped: 0,

@@ -70,6 +70,52 @@ fn six_positions_recover_accelerometer_offsets_scales_and_nonorthogonality() {
     }
 }
 
+/// Twelve static orientations that are not aligned with any axis and no reference attitude:
+/// the gravity-norm (ellipsoid) fit recovers what the six-position test does, per orientation
+/// residuals at the noise level; the same positions with one moved while "static" are flagged.
+#[test]
+fn any_nine_or_more_orientations_recover_the_accelerometer_without_a_reference() {
+    let (truth, mut rec) = run(&Scenario::multi_position(), 7);
+    for r in &mut rec.rows {
+        r.ref_q_ned_from_body = None;
+    }
+    let got = calibrate::accel(&rec).unwrap();
+    assert_eq!(got.method, "gravity norm (ellipsoid)");
+    assert_eq!(got.positions, 12);
+    assert_eq!(got.residual_per_position_mg.len(), 12);
+    let t = &truth.true_calibration.accel;
+    for i in 0..3 {
+        let mg = (got.calibration.offset_m_s2[i] - t.offset_m_s2[i]).abs() / 9.80665 * 1e3;
+        eprintln!(
+            "accel offset {i}: error {mg:.4} mg (truth {:.1} mg)",
+            t.offset_m_s2[i] / 9.80665 * 1e3
+        );
+        assert!(mg < 1.0, "offset {i}: {mg} mg off");
+        let s = (got.calibration.scale[i] - t.scale[i]) / t.scale[i];
+        eprintln!("accel scale {i}: relative error {s:+.2e}");
+        assert!(s.abs() < 1e-3, "scale {i}: {s}");
+        let z = (got.calibration.nonorthogonality[i] - t.nonorthogonality[i]).to_degrees();
+        eprintln!(
+            "accel non-orthogonality {i}: error {z:+.5}° (truth {:.3}°)",
+            t.nonorthogonality[i].to_degrees()
+        );
+        assert!(z.abs() < 0.05, "non-orthogonality {i}: {z}° off");
+    }
+    assert!(got.residual_rms_mg < 0.5, "{}", got.residual_rms_mg);
+    // The raw errors are far from identity: an uncalibrated fit would not pass the above.
+    assert!(t.offset_m_s2.iter().any(|o| o.abs() > 0.05));
+    // Eight of them are too few for nine parameters without axis alignment.
+    let cut = {
+        let period = 8.0 + 3.0; // hold + move
+        let mut r = rec.clone();
+        r.rows
+            .retain(|row| (row.sample.imu.stamp_ns as f64) * 1e-9 < 8.0 * period - 1.0);
+        r
+    };
+    let e = calibrate::accel(&cut).unwrap_err().to_string();
+    assert!(e.contains("nine or more"), "{e}");
+}
+
 #[test]
 fn ellipsoid_fit_recovers_hard_and_soft_iron() {
     let (truth, rec) = run(&Scenario::mag_rotation(), 7);
@@ -90,6 +136,41 @@ fn ellipsoid_fit_recovers_hard_and_soft_iron() {
     assert!(got.residual_rms_ut < 0.5, "{}", got.residual_rms_ut);
     // The hard iron of Table-1-like errors is large: a real fit, not the identity.
     assert!(t.hard_iron_ut.iter().any(|h| h.abs() > 3.0));
+}
+
+/// No GPS fix and no field magnitude: the shape is fitted all the same (the same hard iron,
+/// the soft iron up to a scale), normalised to the ellipsoid's mean radius, with a warning.
+#[test]
+fn mag_without_a_field_magnitude_fits_the_shape_and_warns() {
+    let (truth, mut rec) = run(&Scenario::mag_rotation(), 7);
+    for r in &mut rec.rows {
+        r.sample.gps = None;
+    }
+    let date = onboard::config::parse_date(&Scenario::mag_rotation().date).unwrap();
+    let got = calibrate::mag(&rec, None, date).unwrap();
+    assert!(
+        got.quality
+            .warnings
+            .iter()
+            .any(|w| w.contains("no --field-ut")),
+        "{:?}",
+        got.quality.warnings
+    );
+    let t = &truth.true_calibration.mag;
+    for i in 0..3 {
+        let d = (got.calibration.hard_iron_ut[i] - t.hard_iron_ut[i]).abs();
+        assert!(d < 0.2, "hard iron {i}: {d} µT off");
+    }
+    // The soft iron up to one scale: C_fit = k C_true.
+    let k = got.calibration.soft_iron[0][0] / t.soft_iron[0][0];
+    for i in 0..3 {
+        for j in 0..3 {
+            let d = (got.calibration.soft_iron[i][j] - k * t.soft_iron[i][j]).abs();
+            assert!(d < 0.01, "soft iron {i}{j}: {d} off the scaled truth");
+        }
+    }
+    // Normalised to the raw data's own scale: within the soft iron's few per cent of 1.
+    assert!((k - 1.0).abs() < 0.1, "scale {k}");
 }
 
 #[test]
