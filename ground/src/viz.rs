@@ -12,6 +12,9 @@ use shared::messages::{
     AnnotationKind, AnnotationMsg, EventMsg, Mode, ReferenceMsg, Severity, StateMsg,
 };
 use std::collections::{HashMap, HashSet};
+
+/// The ±1.96 σ band around the error is drawn only where it is narrower than this, °.
+const MAX_BAND_DEG: f64 = 5.0;
 use std::path::Path;
 
 /// The name of an annotation kind, as on the command line and in the viewer.
@@ -388,12 +391,16 @@ impl Viz {
             self.scalar(format!("{v}/error/roll"), wrap(m.roll_deg - r.roll_deg))?;
             self.scalar(format!("{v}/error/pitch"), wrap(m.pitch_deg - r.pitch_deg))?;
             self.scalar(format!("{v}/error/yaw"), wrap(m.yaw_deg - r.yaw_deg))?;
-            // The estimator's own 95 % band around zero: the error should stay inside.
+            // The estimator's own 95 % band around zero: the error should stay inside. Left
+            // out while it is wider than `MAX_BAND_DEG` (the first seconds, from the initial
+            // 30° of yaw σ), which would set the view's scale.
             if m.attitude_sigma_deg.iter().any(|s| *s > 0.0) {
                 for (i, axis) in ["roll", "pitch", "yaw"].iter().enumerate() {
                     let b = 1.96 * m.attitude_sigma_deg[i];
-                    self.scalar(format!("{v}/error/band_95/{axis}_hi"), b)?;
-                    self.scalar(format!("{v}/error/band_95/{axis}_lo"), -b)?;
+                    if b <= MAX_BAND_DEG {
+                        self.scalar(format!("{v}/error/band_95/{axis}_hi"), b)?;
+                        self.scalar(format!("{v}/error/band_95/{axis}_lo"), -b)?;
+                    }
                 }
             }
         }
