@@ -4,7 +4,7 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
 use ground::record::{RecordOptions, Recorder, record};
 use ground::review::TimeArg;
-use ground::viz::{ViewerTarget, rerun_on_path};
+use ground::viz::{ViewerTarget, viewer_can_spawn};
 use onboard::calibration::Calibrator;
 use onboard::config::EstimatorConfig;
 use onboard::telemetry::{RunOptions, run_onboard};
@@ -235,7 +235,8 @@ struct DemoArgs {
     /// Where the recordings go.
     #[arg(long, default_value = "recordings")]
     out_dir: PathBuf,
-    /// `spawn`, `none` or a rerun+http URL; default: spawn when `rerun` is on PATH.
+    /// `spawn`, `none` or a rerun+http URL; default: spawn when `rerun` is on PATH and there
+    /// is a display.
     #[arg(long)]
     viewer: Option<ViewerTarget>,
 }
@@ -514,7 +515,7 @@ async fn demo_cmd(a: DemoArgs) -> Result<()> {
     let tag = time_tag();
     let mcap = a.out_dir.join(format!("demo-{tag}.mcap"));
     let rrd = a.out_dir.join(format!("demo-{tag}.rrd"));
-    let viewer = a.viewer.clone().unwrap_or(if rerun_on_path() {
+    let viewer = a.viewer.clone().unwrap_or(if viewer_can_spawn() {
         ViewerTarget::Spawn
     } else {
         ViewerTarget::None
@@ -630,7 +631,7 @@ fn view_cmd(a: ViewArgs) -> Result<()> {
     let viewer = a
         .viewer
         .clone()
-        .unwrap_or(if a.rrd.is_none() && rerun_on_path() {
+        .unwrap_or(if a.rrd.is_none() && viewer_can_spawn() {
             ViewerTarget::Spawn
         } else {
             ViewerTarget::None

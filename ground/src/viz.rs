@@ -12,10 +12,14 @@ use shared::messages::{
     AnnotationKind, AnnotationMsg, EventMsg, Mode, ReferenceMsg, Severity, StateMsg,
 };
 use std::collections::{HashMap, HashSet};
+use std::path::Path;
 
 /// The ±1.96 σ band around the error is drawn only where it is narrower than this, °.
 const MAX_BAND_DEG: f64 = 5.0;
-use std::path::Path;
+
+/// How long [`Viz::flush`] waits for the sinks (a viewer that went away must not hold the
+/// station for ever).
+const FLUSH_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(30);
 
 /// The name of an annotation kind, as on the command line and in the viewer.
 pub fn annotation_kind_name(kind: AnnotationKind) -> &'static str {
@@ -69,6 +73,15 @@ impl std::str::FromStr for ViewerTarget {
 pub fn rerun_on_path() -> bool {
     std::env::var_os("PATH")
         .is_some_and(|paths| std::env::split_paths(&paths).any(|p| p.join("rerun").is_file()))
+}
+
+/// Can a spawned viewer show anything: `rerun` on PATH and, on Linux, a display (without
+/// one the viewer exits at once and a stream to it would wait for ever).
+pub fn viewer_can_spawn() -> bool {
+    let display = !cfg!(target_os = "linux")
+        || std::env::var_os("DISPLAY").is_some()
+        || std::env::var_os("WAYLAND_DISPLAY").is_some();
+    rerun_on_path() && display
 }
 
 /// The live Rerun stream.
@@ -531,9 +544,10 @@ impl Viz {
         Ok(())
     }
 
-    /// Sends gathered columns and waits until the sinks have everything.
+    /// Sends gathered columns and waits until the sinks have everything — at most
+    /// `FLUSH_TIMEOUT` (a viewer that went away must not hold the station).
     pub fn flush(&mut self) -> Result<(), VizError> {
         self.send_batch()?;
-        self.rec.flush_blocking().map_err(rr)
+        self.rec.flush_with_timeout(FLUSH_TIMEOUT).map_err(rr)
     }
 }
