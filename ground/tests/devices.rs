@@ -550,7 +550,10 @@ fn mavlink_1_over_udp_with_a_u_blox_receiver_on_a_pty() {
         "MAVLink 1/UDP + UBX/pty, {n} states after 2 s: attitude difference to the CSV replay RMS {rms:.3}°, max {max:.3}°; samples {samples}; sent {sent}"
     );
     assert!(n > 1300, "{n}");
-    assert!(rms < 0.5 && max < 1.0, "RMS {rms}°, max {max}°");
+    // A fix that the pty delivers up to 10 ms late moves its update by a sample: with the GPS
+    // weighed by its real noise (issue 11) one such update can move the attitude by about 1°
+    // for a moment (measured 0.8–1.04° max, RMS 0.07°).
+    assert!(rms < 0.5 && max < 2.0, "RMS {rms}°, max {max}°");
     // pyubx2 read our CFG-VALSET and answered it.
     let keys = sent["configured"].as_array().unwrap();
     for k in [
