@@ -1,0 +1,106 @@
+//! The magnetic field the heading is taken from, and its disturbance test.
+
+/// The magnetic field the heading is taken from: its norm and dip, learned while they are
+/// steady, and the disturbance test (as VQF's magnetic disturbance rejection: a field whose
+/// norm or dip is off the learned one, or changes fast, is not used for heading; the heading
+/// is held on the gyro; a disturbance that stays unchanged long enough becomes the new field).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct MagField {
+    pub(super) norm_ut: f64,
+    pub(super) dip_rad: f64,
+    pub(super) known: bool,
+    /// The previous window's norm and dip (for the rate test).
+    pub(super) last: Option<(f64, f64)>,
+    /// A candidate new field, since when it has been steady, and how far the body has turned
+    /// since (rad).
+    pub(super) candidate: Option<(f64, f64, u64, f64)>,
+    /// The last window was disturbed.
+    pub disturbed: bool,
+    /// Windows judged disturbed, since start.
+    pub disturbed_windows: u64,
+}
+
+/// What the disturbance test says about one window's field.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum FieldVerdict {
+    /// Not learned yet (converging): use it with the clean-field σ.
+    Unlearned,
+    /// Clean: use it, σ grown by the deviations (µT, °) within the thresholds.
+    Clean { norm_dev_ut: f64, dip_dev_deg: f64 },
+    /// Disturbed: hold the heading.
+    Disturbed,
+}
+
+impl MagField {
+    /// Judges one window's field (norm µT, dip rad) at `now_ns`; learns it when clean.
+    /// `turned_rad`: how far the body turned during the window (a field fixed to the body
+    /// stays steady only while the body does not turn: a new field is accepted only after the
+    /// body has turned through it, at `mag_new_field_min_rate_deg_s` on average).
+    pub fn judge(
+        &mut self,
+        cfg: &crate::config::LowDynamicConfig,
+        norm_ut: f64,
+        dip_rad: f64,
+        now_ns: u64,
+        learn: bool,
+        turned_rad: f64,
+    ) -> FieldVerdict {
+        let last = self.last.replace((norm_ut, dip_rad));
+        if !learn {
+            return FieldVerdict::Unlearned;
+        }
+        if !self.known {
+            *self = Self {
+                norm_ut,
+                dip_rad,
+                known: true,
+                ..*self
+            };
+        }
+        let th_norm = cfg.mag_norm_threshold * self.norm_ut;
+        let th_dip = cfg.mag_dip_threshold_deg.to_radians();
+        let dn = norm_ut - self.norm_ut;
+        let dd = dip_rad - self.dip_rad;
+        let fast = last.is_some_and(|(n, d)| {
+            (norm_ut - n).abs() > 0.5 * th_norm || (dip_rad - d).abs() > 0.5 * th_dip
+        });
+        let disturbed = dn.abs() > th_norm || dd.abs() > th_dip || fast;
+        if disturbed {
+            self.disturbed_windows += 1;
+            // A new field: steady (against the candidate) for `mag_new_field_s`.
+            let steady = |c: &(f64, f64, u64, f64)| {
+                (norm_ut - c.0).abs() < 0.5 * th_norm && (dip_rad - c.1).abs() < 0.5 * th_dip
+            };
+            match self.candidate.as_mut() {
+                Some(c) if steady(c) && !fast => {
+                    c.3 += turned_rad;
+                    let since_s = (now_ns.saturating_sub(c.2)) as f64 * 1e-9;
+                    if since_s >= cfg.mag_new_field_s
+                        && c.3 >= cfg.mag_new_field_min_rate_deg_s.to_radians() * since_s
+                    {
+                        self.norm_ut = norm_ut;
+                        self.dip_rad = dip_rad;
+                        self.candidate = None;
+                        self.disturbed = false;
+                        return FieldVerdict::Clean {
+                            norm_dev_ut: 0.0,
+                            dip_dev_deg: 0.0,
+                        };
+                    }
+                }
+                _ => self.candidate = Some((norm_ut, dip_rad, now_ns, 0.0)),
+            }
+            self.disturbed = true;
+            return FieldVerdict::Disturbed;
+        }
+        self.candidate = None;
+        self.disturbed = false;
+        let a = (cfg.window_s / cfg.field_learning_tau_s).min(1.0);
+        self.norm_ut += a * dn;
+        self.dip_rad += a * dd;
+        FieldVerdict::Clean {
+            norm_dev_ut: dn.abs(),
+            dip_dev_deg: dd.abs().to_degrees(),
+        }
+    }
+}

@@ -1,0 +1,162 @@
+//! Prefix sums of the rotation-compensated specific force and field: window means in the
+//! current body axes.
+
+use crate::math::{Quat, Vec3, quat_from_rotvec};
+
+pub(super) const DV_CAPACITY: usize = 16_384;
+
+/// Integrated specific force for the high-dynamic measurement: prefix sums
+/// S(t) = Σ C(q_int,i) f_i dt in the frame of a gyro-only attitude q_int, so that the specific
+/// force over any window, in the current body axes, is C(q_int,now)ᵀ (S(t₁) − S(t₀)). The same
+/// for the magnetic field (with the time it was present) and Σ ‖f‖² dt, whose window mean less
+/// ‖f̄‖² is the spread of the specific force (motion) within the window.
+#[derive(Debug, Clone)]
+pub(super) struct DeltaVBuffer {
+    pub(super) stamps_ns: Vec<u64>,
+    pub(super) sums: Vec<Prefix>,
+    pub(super) head: usize,
+    pub(super) len: usize,
+    pub(super) q_int: Quat,
+    pub(super) sum: Prefix,
+    pub(super) last_f: Option<Vec3>,
+}
+
+/// One entry of the prefix sums.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct Prefix {
+    pub(super) f_dt: Vec3,
+    pub(super) f2_dt: f64,
+    /// Σ ‖f_k − f_{k−1}‖² dt: sample-to-sample changes, which smooth motion hardly makes and
+    /// white noise (vibration) makes at twice its variance.
+    pub(super) df2_dt: f64,
+    pub(super) mag_dt: Vec3,
+    pub(super) mag_t: f64,
+}
+
+impl Prefix {
+    const ZERO: Self = Self {
+        f_dt: Vec3::new(0.0, 0.0, 0.0),
+        f2_dt: 0.0,
+        df2_dt: 0.0,
+        mag_dt: Vec3::new(0.0, 0.0, 0.0),
+        mag_t: 0.0,
+    };
+    pub(super) fn lerp(&self, other: &Self, a: f64) -> Self {
+        Self {
+            f_dt: self.f_dt + (other.f_dt - self.f_dt) * a,
+            f2_dt: self.f2_dt + (other.f2_dt - self.f2_dt) * a,
+            df2_dt: self.df2_dt + (other.df2_dt - self.df2_dt) * a,
+            mag_dt: self.mag_dt + (other.mag_dt - self.mag_dt) * a,
+            mag_t: self.mag_t + (other.mag_t - self.mag_t) * a,
+        }
+    }
+}
+
+/// Means over a window, in the current body axes.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct WindowMeans {
+    pub(super) f_body_m_s2: Vec3,
+    /// √(mean ‖f‖² − ‖f̄‖²)/√3: the per-axis spread of the specific force, m/s².
+    pub(super) motion_m_s2: f64,
+    /// √(mean ‖Δf‖² / 6): the per-axis white noise of the specific force (vibration), m/s².
+    pub(super) noise_m_s2: f64,
+    pub(super) mag_body_ut: Option<Vec3>,
+}
+
+impl DeltaVBuffer {
+    pub(super) fn new() -> Self {
+        Self {
+            stamps_ns: vec![0; DV_CAPACITY],
+            sums: vec![Prefix::ZERO; DV_CAPACITY],
+            head: 0,
+            len: 0,
+            q_int: Quat::identity(),
+            sum: Prefix::ZERO,
+            last_f: None,
+        }
+    }
+    pub(super) fn clear(&mut self) {
+        self.len = 0;
+        self.head = 0;
+        self.last_f = None;
+    }
+    pub(super) fn push(
+        &mut self,
+        stamp_ns: u64,
+        phi_rad: &Vec3,
+        f_body_m_s2: &Vec3,
+        mag_body_ut: Option<&Vec3>,
+        dt_s: f64,
+    ) {
+        // The sample is the specific force at its own instant: rotate it with the attitude at
+        // that instant (at 1080 °/s and 100 Hz half a period is already 5.4°).
+        self.q_int *= quat_from_rotvec(phi_rad);
+        self.sum.f_dt += self.q_int * (f_body_m_s2 * dt_s);
+        self.sum.f2_dt += f_body_m_s2.norm_squared() * dt_s;
+        if let Some(last) = self.last_f.replace(*f_body_m_s2) {
+            self.sum.df2_dt += (f_body_m_s2 - last).norm_squared() * dt_s;
+        }
+        if let Some(m) = mag_body_ut {
+            self.sum.mag_dt += self.q_int * (m * dt_s);
+            self.sum.mag_t += dt_s;
+        }
+        self.stamps_ns[self.head] = stamp_ns;
+        self.sums[self.head] = self.sum;
+        self.head = (self.head + 1) % DV_CAPACITY;
+        self.len = (self.len + 1).min(DV_CAPACITY);
+    }
+    pub(super) fn at(&self, k: usize) -> (u64, Prefix) {
+        // k = 0 is the oldest entry.
+        let i = (self.head + DV_CAPACITY - self.len + k) % DV_CAPACITY;
+        (self.stamps_ns[i], self.sums[i])
+    }
+    /// The prefix sums at t, linearly interpolated; `None` outside the buffer.
+    pub(super) fn prefix_at(&self, t_ns: u64) -> Option<Prefix> {
+        if self.len < 2 {
+            return None;
+        }
+        let (first, _) = self.at(0);
+        let (last, last_sum) = self.at(self.len - 1);
+        if t_ns < first || t_ns > last {
+            return None;
+        }
+        if t_ns == last {
+            return Some(last_sum);
+        }
+        let (mut lo, mut hi) = (0usize, self.len - 1);
+        while hi - lo > 1 {
+            let mid = (lo + hi) / 2;
+            if self.at(mid).0 <= t_ns {
+                lo = mid
+            } else {
+                hi = mid
+            }
+        }
+        let (t0, s0) = self.at(lo);
+        let (t1, s1) = self.at(hi);
+        let a = (t_ns - t0) as f64 / (t1 - t0).max(1) as f64;
+        Some(s0.lerp(&s1, a))
+    }
+    /// S(t) of the specific force, linearly interpolated; `None` outside the buffer.
+    pub(super) fn sum_at(&self, t_ns: u64) -> Option<Vec3> {
+        self.prefix_at(t_ns).map(|p| p.f_dt)
+    }
+    /// Means over [t0, t1] in the current body axes; `None` outside the buffer.
+    pub(super) fn means(&self, t0_ns: u64, t1_ns: u64) -> Option<WindowMeans> {
+        if t1_ns <= t0_ns {
+            return None;
+        }
+        let (p0, p1) = (self.prefix_at(t0_ns)?, self.prefix_at(t1_ns)?);
+        let t_s = (t1_ns - t0_ns) as f64 * 1e-9;
+        let to_body = self.q_int.inverse();
+        let f_mean = (p1.f_dt - p0.f_dt) / t_s;
+        let spread2 = ((p1.f2_dt - p0.f2_dt) / t_s - f_mean.norm_squared()).max(0.0);
+        let mag_t = p1.mag_t - p0.mag_t;
+        Some(WindowMeans {
+            f_body_m_s2: to_body * f_mean,
+            motion_m_s2: (spread2 / 3.0).sqrt(),
+            noise_m_s2: ((p1.df2_dt - p0.df2_dt) / t_s / 6.0).max(0.0).sqrt(),
+            mag_body_ut: (mag_t > 0.5 * t_s).then(|| to_body * ((p1.mag_dt - p0.mag_dt) / mag_t)),
+        })
+    }
+}
