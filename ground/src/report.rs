@@ -196,12 +196,12 @@ pub fn analyse(l: &Loaded, vehicle: Option<&str>) -> Result<RunReport, ReportErr
         for (i, a) in [m.roll_deg, m.pitch_deg, m.yaw_deg].into_iter().enumerate() {
             s.est[i].push((t, a));
         }
-        // The band is left out while wider than 5° (the first seconds: it would set the
-        // plot's scale and hide the error).
+        // The band is left out while wider than the viewer leaves it out (the first seconds:
+        // it would set the plot's scale and hide the error).
         if m.attitude_sigma_deg.iter().any(|v| *v > 0.0) {
             for i in 0..3 {
                 let b = 1.96 * m.attitude_sigma_deg[i];
-                if b <= 5.0 {
+                if b <= crate::viz::MAX_BAND_DEG {
                     s.sigma[i].push((t, b));
                 }
             }

@@ -15,7 +15,7 @@ use std::collections::{HashMap, HashSet};
 use std::path::Path;
 
 /// The ±1.96 σ band around the error is drawn only where it is narrower than this, °.
-const MAX_BAND_DEG: f64 = 5.0;
+pub const MAX_BAND_DEG: f64 = 5.0;
 
 /// How long [`Viz::flush`] waits for the sinks (a viewer that went away must not hold the
 /// station for ever).

@@ -187,6 +187,8 @@ pub struct EstimatorStats {
     pub gps_outages: u64,
     pub rbf_trainings: u64,
     pub rbf_corrections: u64,
+    /// Windows in which the magnetometer's field was judged disturbed (heading held).
+    pub mag_disturbed_windows: u64,
 }
 
 impl EstimatorStats {

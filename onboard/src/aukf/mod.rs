@@ -1096,6 +1096,7 @@ impl<C: FilterCore<AttState, 7, 7> + Send> Estimator for AttitudeFilter<C> {
             cholesky_repairs: h.cholesky_repairs,
             covariance_resets: h.covariance_resets,
             skipped_updates: h.skipped_updates,
+            mag_disturbed_windows: self.field.disturbed_windows,
             ..merge(self.frontend.stats, self.stats)
         }
     }
