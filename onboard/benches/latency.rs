@@ -1,6 +1,11 @@
 //! `cargo bench -p onboard --bench latency`: per-step latency distribution (median, p99, max)
 //! of every estimator on the paper's high-dynamic scenario at 100 Hz and 1 kHz, with `gyro`
 //! (plain integration) as the baseline measured in the same run, and the RBF training time.
+//!
+//! Each estimator runs the record `REPEATS` times; besides the raw figures the table gives the
+//! maximum over samples of each sample's fastest repeat ("max of min"): a step the scheduler
+//! preempted once is not preempted in every repeat, so that column is the estimator's own worst
+//! step, the raw maximum this shared machine's.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // a bench: a failed expectation is the failure
 
 use onboard::calibration::Calibrator;
@@ -16,6 +21,8 @@ fn percentile(sorted: &[f64], p: f64) -> f64 {
     sorted[((sorted.len() - 1) as f64 * p).round() as usize]
 }
 
+const REPEATS: usize = 3;
+
 fn main() {
     let cfg = EstimatorConfig::default();
     for rate in [100.0, 1000.0] {
@@ -28,30 +35,37 @@ fn main() {
             rec.rows.len()
         );
         println!(
-            "{:<14} {:>10} {:>10} {:>10} {:>12}",
-            "estimator", "median µs", "p99 µs", "max µs", "median/gyro"
+            "{:<14} {:>10} {:>10} {:>10} {:>13} {:>12}",
+            "estimator", "median µs", "p99 µs", "max µs", "max-of-min µs", "median/gyro"
         );
         let mut gyro_median = f64::NAN;
         for name in ESTIMATOR_NAMES {
-            let mut est = build_estimator(name, &cfg, Calibrator::default()).expect("build");
-            let mut times = Vec::with_capacity(rec.rows.len());
-            for row in &rec.rows {
-                let t0 = Instant::now();
-                let ok = est.step(black_box(&row.sample)).is_ok();
-                times.push(t0.elapsed().as_secs_f64() * 1e6);
-                assert!(ok, "{name}: a sample was rejected");
+            let mut all = Vec::with_capacity(rec.rows.len() * REPEATS);
+            let mut fastest = vec![f64::INFINITY; rec.rows.len()];
+            for _ in 0..REPEATS {
+                let mut est = build_estimator(name, &cfg, Calibrator::default()).expect("build");
+                for (row, best) in rec.rows.iter().zip(fastest.iter_mut()) {
+                    let t0 = Instant::now();
+                    let ok = est.step(black_box(&row.sample)).is_ok();
+                    let us = t0.elapsed().as_secs_f64() * 1e6;
+                    assert!(ok, "{name}: a sample was rejected");
+                    all.push(us);
+                    *best = best.min(us);
+                }
             }
-            times.sort_by(f64::total_cmp);
-            let median = percentile(&times, 0.5);
+            all.sort_by(f64::total_cmp);
+            let median = percentile(&all, 0.5);
             if name == "gyro" {
                 gyro_median = median;
             }
+            let max_of_min = fastest.iter().copied().fold(0.0, f64::max);
             println!(
-                "{:<14} {:>10.3} {:>10.3} {:>10.1} {:>12.1}",
+                "{:<14} {:>10.3} {:>10.3} {:>10.1} {:>13.1} {:>12.1}",
                 name,
                 median,
-                percentile(&times, 0.99),
-                times[times.len() - 1],
+                percentile(&all, 0.99),
+                all[all.len() - 1],
+                max_of_min,
                 median / gyro_median
             );
         }

@@ -2,6 +2,7 @@
 //! statement about a calibrated low-cost MEMS IMU and a single-antenna GPS, not a fit to a file.
 
 use crate::coning::{ConingCoefficients, GyroSamples, Subsampling};
+use crate::filter_core::Propagation;
 use crate::ukf::UkfParams;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -55,6 +56,9 @@ pub struct ProcessConfig {
     pub subsampling: Subsampling,
     /// What a gyro sample is: the rate at its instant, or the mean over its period.
     pub gyro_samples: GyroSamples,
+    /// How the covariance is carried between updates: `linearised` (analytic Jacobian, the
+    /// default) or `unscented` (sigma points through the model).
+    pub propagation: Propagation,
 }
 
 impl Default for ProcessConfig {
@@ -73,6 +77,7 @@ impl Default for ProcessConfig {
             coning: ConingCoefficients::Paper,
             subsampling: Subsampling::PolynomialFit,
             gyro_samples: GyroSamples::Instantaneous,
+            propagation: Propagation::Linearised,
         }
     }
 }

@@ -5,6 +5,20 @@
 
 use crate::ukf::{Innovation, Manifold, UkfCore, UkfError, UkfHealth, robust_cholesky};
 use nalgebra::{Cholesky, SMatrix, SVector};
+use serde::{Deserialize, Serialize};
+
+/// How the time update carries the covariance from one IMU increment to the next.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Propagation {
+    /// P ← F P Fᵀ + Q with the model's analytic Jacobian: with the paper's α = 10⁻³ the
+    /// unscented time update to within rounding, at a fraction of the cost.
+    #[default]
+    Linearised,
+    /// Sigma points through the process model with the augmented noise of (37)–(38) (the
+    /// paper's time update; the `ekf` baseline: Jacobians by central differences).
+    Unscented,
+}
 
 /// A Kalman-type filter on a manifold state.
 pub trait FilterCore<S: Manifold<D>, const D: usize, const NQ: usize> {
@@ -17,6 +31,8 @@ pub trait FilterCore<S: Manifold<D>, const D: usize, const NQ: usize> {
     fn inflate(&mut self, q: &SMatrix<f64, D, D>);
     fn apply_correction(&mut self, dx: &SVector<f64, D>);
     fn predict(&mut self, q_sqrt: &SMatrix<f64, NQ, NQ>, f: impl FnMut(&S, &SVector<f64, NQ>) -> S);
+    /// Time update with a given linearisation: `x_next` = f(x̂, 0), P ← F P Fᵀ + Q.
+    fn propagate_linear(&mut self, x_next: S, f: &SMatrix<f64, D, D>, q: &SMatrix<f64, D, D>);
     #[allow(clippy::too_many_arguments)]
     fn update<const M: usize>(
         &mut self,
@@ -63,6 +79,9 @@ impl<S: Manifold<D>, const D: usize, const NQ: usize, const NA: usize, const NS:
         f: impl FnMut(&S, &SVector<f64, NQ>) -> S,
     ) {
         UkfCore::predict(self, q_sqrt, f)
+    }
+    fn propagate_linear(&mut self, x_next: S, f: &SMatrix<f64, D, D>, q: &SMatrix<f64, D, D>) {
+        UkfCore::propagate_linear(self, x_next, f, q)
     }
     fn update<const M: usize>(
         &mut self,
@@ -162,6 +181,16 @@ impl<S: Manifold<D>, const D: usize, const NQ: usize> FilterCore<S, D, NQ> for E
         let gq = gw * q_sqrt;
         let p = fx * self.p * fx.transpose() + gq * gq.transpose();
         if p.iter().all(|v| v.is_finite()) && robust_cholesky(&p, &mut self.health).is_some() {
+            self.p = (p + p.transpose()) * 0.5;
+        } else {
+            self.health.covariance_resets += 1;
+            self.p = self.p_reset;
+        }
+        self.x = x_next;
+    }
+    fn propagate_linear(&mut self, x_next: S, f: &SMatrix<f64, D, D>, q: &SMatrix<f64, D, D>) {
+        let p = f * self.p * f.transpose() + q;
+        if p.iter().all(|v| v.is_finite()) {
             self.p = (p + p.transpose()) * 0.5;
         } else {
             self.health.covariance_resets += 1;

@@ -10,7 +10,7 @@
 //!
 //! Training runs off the step's critical path: [`RbfNetwork::start_training`] snapshots the
 //! window and [`RbfNetwork::advance`] does a bounded amount of the work (a budget of
-//! sample × centre visits) per call, one call per filter step, so that no step pays for a whole
+//! arithmetic operations, weighed per phase) per call, one call per filter step, so that no step pays for a whole
 //! training (2.9 ms at 1000 samples). The network in use is replaced only when a training has
 //! finished, at a step boundary; the work done per call depends only on the data, so a replay
 //! is bit for bit the same.
@@ -203,8 +203,15 @@ impl Job {
     }
 }
 
-/// Work per [`RbfNetwork::advance`] call, in sample × centre visits (about 2 µs here).
-pub const TRAINING_BUDGET_PER_STEP: usize = 3000;
+/// Work per [`RbfNetwork::advance`] call, in arithmetic operations (about 5 µs here): each
+/// phase counts what one sample costs it (a distance is 3 per input, an activation's
+/// exponential `EXP_COST`), so that no slice is much longer than another.
+pub const TRAINING_BUDGET_PER_STEP: usize = 6000;
+
+/// An exponential, in operations of [`TRAINING_BUDGET_PER_STEP`].
+const EXP_COST: usize = 20;
+/// A squared distance between two inputs.
+const DIST_COST: usize = 3 * RBF_IN;
 
 /// Held out: the newest quarter of the `n` samples (in time order).
 fn is_validation(i: usize, n: usize) -> bool {
@@ -328,7 +335,7 @@ impl RbfNetwork {
         self.status()
     }
 
-    /// Does up to `budget` sample × centre visits of the running training; returns whether it
+    /// Does up to `budget` operations of the running training; returns whether it
     /// is still running. Allocates nothing.
     pub fn advance(&mut self, budget: usize) -> bool {
         let mut spent = 0usize;
@@ -338,15 +345,21 @@ impl RbfNetwork {
         self.job.phase != Phase::Idle
     }
 
-    /// One slice of the current phase; the visits it cost.
+    /// One slice of the current phase; the operations it cost.
     fn work(&mut self, budget: usize) -> usize {
         let n = self.job.n;
         let m = self.job.m.max(1);
+        let activations = m * (DIST_COST + EXP_COST);
         let per_sample = match self.job.phase {
-            Phase::LeastSquares => m * m + m * RBF_OUT,
-            Phase::Evaluate => m * (RBF_OUT + 1),
-            Phase::Assign | Phase::SeedNext => m,
-            _ => 1,
+            Phase::Idle => 1,
+            Phase::Mean | Phase::SeedFirst => 2 * RBF_IN,
+            Phase::Variance => 3 * RBF_IN,
+            // A square root and a division per input.
+            Phase::Normalise => RBF_IN * EXP_COST / 2 + RBF_OUT,
+            Phase::SeedNext => DIST_COST,
+            Phase::Assign => m * DIST_COST + 2 * RBF_IN,
+            Phase::LeastSquares => activations + m * m + m * RBF_OUT,
+            Phase::Evaluate => activations + m * RBF_OUT,
         };
         let count = (budget / per_sample).max(1).min(n - self.job.i.min(n));
         let (from, to) = (self.job.i, self.job.i + count);

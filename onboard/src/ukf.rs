@@ -219,6 +219,20 @@ impl<S: Manifold<D>, const D: usize, const NQ: usize, const NA: usize, const NS:
         self.recompute_mean_and_covariance();
     }
 
+    /// Time update by linearisation: `x_next` = f(x̂, 0), P ← F P Fᵀ + Q (F and Q in the tangent
+    /// space). The sigma points are drawn afresh at the next update.
+    pub fn propagate_linear(&mut self, x_next: S, f: &SMatrix<f64, D, D>, q: &SMatrix<f64, D, D>) {
+        let p = f * self.p * f.transpose() + q;
+        if p.iter().all(|v| v.is_finite()) {
+            self.p = (p + p.transpose()) * 0.5;
+        } else {
+            self.health.covariance_resets += 1;
+            self.p = self.p_reset;
+        }
+        self.x = x_next;
+        self.sigma_valid = false;
+    }
+
     fn recompute_mean_and_covariance(&mut self) {
         let origin = self.sigma[0];
         let mut mean_delta = SVector::<f64, D>::zeros();

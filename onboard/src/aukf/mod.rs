@@ -20,7 +20,7 @@ use crate::estimator::{
     Accepted, Declination, DynamicMode, Estimate, Estimator, EstimatorStats, Frontend, GpsAiding,
     MeasurementKind, NisTally, RejectReason, initial_attitude, rotate_yaw,
 };
-use crate::filter_core::{EkfCore, FilterCore};
+use crate::filter_core::{EkfCore, FilterCore, Propagation};
 use crate::math::{Quat, Vec3, euler_zyx, quat_from_rotvec, wrap_pi};
 use crate::rbf::{RBF_IN, RBF_OUT, RbfNetwork};
 use crate::ukf::{Manifold, UkfCore, UkfError, UkfHealth};
@@ -31,12 +31,14 @@ mod adaptive;
 mod field;
 mod gps;
 mod latency;
+mod process;
 mod window;
 
 pub use adaptive::AdaptiveScale;
 pub use field::{FieldVerdict, MagField};
 use gps::{FixRecord, GpsTracker};
 pub use latency::LatencyEstimator;
+use process::ProcessStep;
 use window::{DeltaVBuffer, WindowMeans};
 
 /// Over a gap the rate is assumed to hold to within this fraction of the turn it makes.
@@ -372,29 +374,27 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
         let bias_drive = (self.bias_sigma_rad_s.powi(2) * (1.0 - decay * decay) + sf * sf).sqrt();
         let rate_noise = self.gyro_noise_density_rad_s / dt_s.sqrt();
         let scale_drive = self.cfg.process.spin_scale_random_walk_per_sqrt_s * dt_s.sqrt();
-        let q_sqrt = TangentCov::from_diagonal(&Tangent::from_column_slice(&[
-            rate_noise,
-            rate_noise,
-            rate_noise,
-            bias_drive,
-            bias_drive,
-            bias_drive,
+        let step = ProcessStep {
+            phi_rad,
+            dt_s,
+            bias0_rad_s: removed.bias_rad_s,
+            scale0: removed.spin_scale,
+            spin_axis: self.cfg.switching.roll_axis,
+            w_in_ned_rad_s: w_in_ned,
+            bias_decay: decay,
+            rate_noise_rad_s: rate_noise,
+            bias_drive_rad_s: bias_drive,
             scale_drive,
-        ]));
-        let axis = self.cfg.switching.roll_axis;
-        let (b0, s0) = (removed.bias_rad_s, removed.spin_scale);
-        self.core.predict(&q_sqrt, |x, w| {
-            let n_g = Vec3::new(w[0], w[1], w[2]);
-            // (14): ω_nb = ω_ib − b − C_n^b ω_in, the spin axis divided by (1 + s).
-            let mut phi = phi_rad - (x.gyro_bias_rad_s - b0 + n_g) * dt_s;
-            phi[axis] -= (x.spin_scale - s0) * phi_rad[axis];
-            let phi = phi - x.q_ned_from_body.inverse() * (w_in_ned * dt_s);
-            AttState {
-                q_ned_from_body: x.q_ned_from_body * quat_from_rotvec(&phi),
-                gyro_bias_rad_s: x.gyro_bias_rad_s * decay + Vec3::new(w[3], w[4], w[5]),
-                spin_scale: x.spin_scale + w[6],
+        };
+        match self.cfg.process.propagation {
+            Propagation::Linearised => {
+                let (x_next, f, q) = step.linearised(self.core.state());
+                self.core.propagate_linear(x_next, &f, &q);
             }
-        });
+            Propagation::Unscented => self
+                .core
+                .predict(&step.noise_sqrt(), |x, w| step.model(x, w)),
+        }
     }
 
     fn record_innovation<const M: usize>(
