@@ -2,7 +2,9 @@
 //! bounded pass in the test suite: each takes arbitrary bytes, must never panic, and checks
 //! what must hold whatever the input.
 
+use crate::calibration::CalibrationFile;
 use crate::calibration::{Calibration, Calibrator};
+use crate::config::ConfigFile;
 use crate::config::EstimatorConfig;
 use crate::csvio::CsvReader;
 

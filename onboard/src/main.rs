@@ -4,7 +4,9 @@
 use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
+use onboard::calibration::CalibrationFile;
 use onboard::calibration::{Calibration, Calibrator};
+use onboard::config::ConfigFile;
 use onboard::config::EstimatorConfig;
 use onboard::csvio::{Recording, write_csv};
 use onboard::eval::{Report, Scorer, format_table};

@@ -10,6 +10,7 @@
 //!   time from a sample's bytes arriving to its state being put is measured.
 
 use crate::calibration::Calibrator;
+use crate::config::ConfigFile;
 use crate::config::EstimatorConfig;
 use crate::csvio::Row;
 use crate::estimator::{DynamicMode, Estimate, GpsAiding, MeasurementKind};

@@ -12,7 +12,8 @@ pub mod mcap_out;
 pub mod messages;
 pub mod net;
 pub mod recording;
-pub mod sample;
+/// Raw sensor samples: the estimator's input types.
+pub use spinatt_estimator::sample;
 pub mod stats;
 pub mod time;
 

@@ -49,6 +49,21 @@ impl Default for UkfParams {
     }
 }
 
+impl UkfParams {
+    /// α > 0, β ≥ 0, κ finite (whether n + λ > 0 is checked when a filter of a given n is made).
+    pub fn validate(&self) -> Result<(), crate::params::ParamError> {
+        crate::params::positive("alpha", self.alpha)?;
+        crate::params::non_negative("beta", self.beta)?;
+        match self.kappa {
+            Some(k) if !k.is_finite() => Err(crate::params::invalid(
+                "kappa",
+                format!("expected a finite number, got {k}"),
+            )),
+            _ => Ok(()),
+        }
+    }
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
 pub enum UkfError {
     #[error("UKF parameters give n + λ = {0} ≤ 0; choose a larger alpha or kappa")]

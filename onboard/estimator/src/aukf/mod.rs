@@ -17,20 +17,21 @@ use crate::config::EstimatorConfig;
 use crate::coning::{ConingIntegrator, GyroSamples};
 use crate::earth::{earth_rate_ned, transport_rate_ned};
 use crate::estimator::{
-    Accepted, Declination, DynamicMode, Estimate, Estimator, EstimatorStats, Frontend, GpsAiding,
-    MeasurementKind, NisTally, RejectReason, initial_attitude, rotate_yaw,
+    Accepted, Declination, DeclinationModel, DynamicMode, Estimate, Estimator, EstimatorStats,
+    Frontend, GpsAiding, MeasurementKind, NisTally, RejectReason, initial_attitude, rotate_yaw,
 };
 use crate::filter_core::{EkfCore, FilterCore, Propagation};
 use crate::math::{Quat, Vec3, euler_zyx, quat_from_rotvec, wrap_pi};
 use crate::rbf::{RBF_IN, RBF_OUT, RbfNetwork};
+use crate::sample::{GpsEpoch, SensorSample};
 use crate::ukf::{Manifold, UkfCore, UkfError, UkfHealth};
 use nalgebra::{Matrix2, Matrix3, SMatrix, SVector, Vector2, Vector3};
-use shared::{GpsEpoch, SensorSample};
 
 mod adaptive;
 mod field;
 mod gps;
 mod latency;
+pub mod params;
 mod process;
 mod window;
 
@@ -202,12 +203,13 @@ impl AttitudeFilter<AttitudeUkf> {
         variant: Variant,
         cfg: &EstimatorConfig,
         calibrator: Calibrator,
+        declination: Option<DeclinationModel>,
     ) -> Result<Self, UkfError> {
         let (x0, p0) = initial_state(cfg);
         Ok(Self::with_core(
             variant,
             cfg,
-            calibrator,
+            (calibrator, declination),
             AttitudeUkf::new(x0, p0, &cfg.ukf)?,
         ))
     }
@@ -215,9 +217,18 @@ impl AttitudeFilter<AttitudeUkf> {
 
 impl AttitudeFilter<AttitudeEkf> {
     /// The `ekf` baseline: the same models, linearised.
-    pub fn new_ekf(cfg: &EstimatorConfig, calibrator: Calibrator) -> Self {
+    pub fn new_ekf(
+        cfg: &EstimatorConfig,
+        calibrator: Calibrator,
+        declination: Option<DeclinationModel>,
+    ) -> Self {
         let (x0, p0) = initial_state(cfg);
-        Self::with_core(Variant::Ekf, cfg, calibrator, AttitudeEkf::new(x0, p0))
+        Self::with_core(
+            Variant::Ekf,
+            cfg,
+            (calibrator, declination),
+            AttitudeEkf::new(x0, p0),
+        )
     }
 }
 
@@ -243,7 +254,12 @@ fn initial_state(cfg: &EstimatorConfig) -> (AttState, TangentCov) {
 }
 
 impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
-    fn with_core(variant: Variant, cfg: &EstimatorConfig, calibrator: Calibrator, core: C) -> Self {
+    fn with_core(
+        variant: Variant,
+        cfg: &EstimatorConfig,
+        (calibrator, declination): (Calibrator, Option<DeclinationModel>),
+        core: C,
+    ) -> Self {
         let p = &cfg.process;
         Self {
             variant,
@@ -254,7 +270,7 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
             integrator: ConingIntegrator::new(p.coning, p.subsampling, p.gyro_samples),
             dv: DeltaVBuffer::new(),
             gps: GpsTracker::new(),
-            declination: Declination::new(cfg),
+            declination: Declination::new(cfg, declination),
             mode: DynamicMode::Low,
             roll_rate_filtered_rad_s: 0.0,
             last_rate_rad_s: Vec3::zeros(),

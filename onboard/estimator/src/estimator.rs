@@ -6,8 +6,8 @@ use crate::calibration::Calibrator;
 use crate::config::EstimatorConfig;
 use crate::math::{Quat, Vec3, all_finite, euler_zyx, quat_from_euler_zyx};
 use crate::rbf::RbfStatus;
+use crate::sample::{GpsEpoch, GpsFix, SensorSample};
 use serde::Serialize;
-use shared::{GpsEpoch, GpsFix, SensorSample};
 
 /// Why a sample was not used.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, thiserror::Error)]
@@ -241,7 +241,7 @@ impl NisTally {
         k.0 = dof;
         k.1 += 1;
         k.2 += nis / f64::from(dof);
-        if let Some((lo, hi)) = shared::stats::chi2_95(u32::from(dof)) {
+        if let Some((lo, hi)) = crate::chi2::chi2_95(u32::from(dof)) {
             k.3 += u64::from((lo..=hi).contains(&nis));
         }
     }
@@ -430,43 +430,49 @@ pub fn initial_attitude(s: &Accepted, declination_rad: f64) -> Quat {
     quat_from_euler_zyx(roll, pitch, yaw.unwrap_or(0.0))
 }
 
-/// Declination handling shared by all estimators: a configured value, or the World Magnetic
-/// Model at the first GPS fix, else 0.
+/// A model of the magnetic declination (east positive, rad) at a place and date (year, day of
+/// the year); `None` outside its range. The `onboard` crate gives the World Magnetic Model's.
+pub type DeclinationModel =
+    fn(lat_deg: f64, lon_deg: f64, alt_m: f64, date: (i32, u16)) -> Option<f64>;
+
+/// Declination handling shared by all estimators: a configured value, or the model's at the
+/// first GPS fix, else 0.
 #[derive(Debug, Clone, Copy)]
 pub struct Declination {
     pub rad: f64,
-    from_wmm: bool,
+    model: Option<DeclinationModel>,
     resolved: bool,
     date: (i32, u16),
 }
 
 impl Declination {
-    pub fn new(cfg: &EstimatorConfig) -> Self {
+    pub fn new(cfg: &EstimatorConfig, model: Option<DeclinationModel>) -> Self {
         let date = crate::config::parse_date(&cfg.input.wmm_date).unwrap_or((2026, 182));
         match cfg.input.declination_deg {
             Some(d) => Self {
                 rad: d.to_radians(),
-                from_wmm: false,
+                model: None,
                 resolved: true,
                 date,
             },
             None => Self {
                 rad: 0.0,
-                from_wmm: true,
+                model,
                 resolved: false,
                 date,
             },
         }
     }
 
-    /// On the first fix, when the declination comes from the WMM: returns the change (rad) that
-    /// the caller rotates its yaw by.
+    /// On the first fix, when the declination comes from the model: returns the change (rad)
+    /// that the caller rotates its yaw by.
     pub fn on_fix(&mut self, fix: &GpsFix) -> Option<f64> {
-        if self.resolved || !self.from_wmm {
+        let model = self.model?;
+        if self.resolved {
             return None;
         }
         self.resolved = true;
-        let d = crate::wmm::declination_rad(fix.lat_deg, fix.lon_deg, fix.alt_m, self.date)?;
+        let d = model(fix.lat_deg, fix.lon_deg, fix.alt_m, self.date)?;
         let change = d - self.rad;
         self.rad = d;
         Some(change)

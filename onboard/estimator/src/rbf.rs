@@ -15,8 +15,9 @@
 //! finished, at a step boundary; the work done per call depends only on the data, so a replay
 //! is bit for bit the same.
 
-use crate::config::RbfConfig;
+use crate::params::{ParamError, invalid, positive};
 use nalgebra::{Cholesky, SMatrix};
+use serde::Deserialize;
 use serde::Serialize;
 
 /// Input dimension: gyro, accelerometer, magnetometer (3 each).
@@ -200,6 +201,70 @@ impl Job {
             sse_train: 0.0,
             best: None,
         }
+    }
+}
+
+/// RBF network (56)–(62).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RbfConfig {
+    /// Capacity of the training window (GPS epochs).
+    pub window: usize,
+    /// Candidate numbers of centres m; the one with the least held-out squared error is kept.
+    pub centre_candidates: Vec<usize>,
+    /// K-means iterations at most.
+    pub kmeans_iterations: usize,
+    /// Retrain this often while GPS works, s.
+    pub train_interval_s: f64,
+    /// Train only with at least this many samples in the window.
+    pub min_samples: usize,
+    /// Learning rate η of the online update (62) (normalised).
+    pub learning_rate: f64,
+    /// An output of the network is used only where its squared error on the held-out newest
+    /// quarter of the window is below this share of predicting no correction.
+    pub useful_sse_ratio: f64,
+}
+
+impl Default for RbfConfig {
+    fn default() -> Self {
+        Self {
+            window: 1000,
+            centre_candidates: vec![2, 3, 4, 6, 8, 12, 16],
+            kmeans_iterations: 15,
+            train_interval_s: 5.0,
+            min_samples: 20,
+            learning_rate: 0.05,
+            useful_sse_ratio: 0.5,
+        }
+    }
+}
+
+impl RbfConfig {
+    pub fn validate(&self) -> Result<(), ParamError> {
+        if !(self.useful_sse_ratio > 0.0 && self.useful_sse_ratio <= 1.0) {
+            return Err(invalid(
+                "useful_sse_ratio",
+                format!("expected 0 < ratio ≤ 1, got {}", self.useful_sse_ratio),
+            ));
+        }
+        positive("train_interval_s", self.train_interval_s)?;
+        positive("learning_rate", self.learning_rate)?;
+        if self.window < 10
+            || self.window > 20_000
+            || self.centre_candidates.is_empty()
+            || self
+                .centre_candidates
+                .iter()
+                .any(|&m| m == 0 || m > MAX_CENTRES)
+        {
+            return Err(invalid(
+                "window/centre_candidates",
+                format!(
+                    "expected 10 ≤ window ≤ 20000 and 1 ≤ m ≤ {MAX_CENTRES} for every candidate"
+                ),
+            ));
+        }
+        Ok(())
     }
 }
 

@@ -38,7 +38,7 @@ pub(super) const MIN_RESIDUAL_CORRELATION: f64 = 0.3;
 
 /// The upper `z`-quantile of χ²(k)/k.
 pub(super) fn chi2_upper_per_dof(k: f64, z: f64) -> f64 {
-    shared::stats::chi2_quantile(k, z) / k.max(0.5)
+    crate::chi2::chi2_quantile(k, z) / k.max(0.5)
 }
 
 /// The standard normal's 99.9 % point.

@@ -5,11 +5,39 @@ use crate::accmag::attitude_from_acc_mag;
 use crate::calibration::Calibrator;
 use crate::config::EstimatorConfig;
 use crate::estimator::{
-    Accepted, Declination, Estimate, Estimator, EstimatorStats, Frontend, MeasurementKind,
-    RejectReason, initial_attitude, rotate_yaw,
+    Accepted, Declination, DeclinationModel, Estimate, Estimator, EstimatorStats, Frontend,
+    MeasurementKind, RejectReason, initial_attitude, rotate_yaw,
 };
 use crate::math::{Quat, Vec3, quat_from_euler_zyx, quat_from_rotvec};
-use shared::SensorSample;
+use crate::params::{ParamError, non_negative};
+use crate::sample::SensorSample;
+use serde::{Deserialize, Serialize};
+
+/// Complementary filter gains (the `cf` baseline).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ComplementaryConfig {
+    /// Proportional gain on the accelerometer/magnetometer error, 1/s.
+    pub kp_per_s: f64,
+    /// Integral gain (gyro bias), 1/s².
+    pub ki_per_s2: f64,
+}
+
+impl Default for ComplementaryConfig {
+    fn default() -> Self {
+        Self {
+            kp_per_s: 1.0,
+            ki_per_s2: 0.01,
+        }
+    }
+}
+
+impl ComplementaryConfig {
+    pub fn validate(&self) -> Result<(), ParamError> {
+        non_negative("kp_per_s", self.kp_per_s)?;
+        non_negative("ki_per_s2", self.ki_per_s2)
+    }
+}
 
 /// Shared plumbing of the baselines: checks, calibration, declination, initialisation.
 struct Base {
@@ -20,10 +48,14 @@ struct Base {
 }
 
 impl Base {
-    fn new(cfg: &EstimatorConfig, calibrator: Calibrator) -> Self {
+    fn new(
+        cfg: &EstimatorConfig,
+        calibrator: Calibrator,
+        declination: Option<DeclinationModel>,
+    ) -> Self {
         Self {
             frontend: Frontend::new(calibrator, cfg),
-            declination: Declination::new(cfg),
+            declination: Declination::new(cfg, declination),
             initialised: false,
             estimate: Estimate::default(),
         }
@@ -53,9 +85,13 @@ pub struct GyroOnly {
 }
 
 impl GyroOnly {
-    pub fn new(cfg: &EstimatorConfig, calibrator: Calibrator) -> Self {
+    pub fn new(
+        cfg: &EstimatorConfig,
+        calibrator: Calibrator,
+        declination: Option<DeclinationModel>,
+    ) -> Self {
         Self {
-            base: Base::new(cfg, calibrator),
+            base: Base::new(cfg, calibrator, declination),
             q: Quat::identity(),
         }
     }
@@ -90,9 +126,13 @@ pub struct AccMag {
 }
 
 impl AccMag {
-    pub fn new(cfg: &EstimatorConfig, calibrator: Calibrator) -> Self {
+    pub fn new(
+        cfg: &EstimatorConfig,
+        calibrator: Calibrator,
+        declination: Option<DeclinationModel>,
+    ) -> Self {
         Self {
-            base: Base::new(cfg, calibrator),
+            base: Base::new(cfg, calibrator, declination),
             q: Quat::identity(),
         }
     }
@@ -134,9 +174,13 @@ pub struct Complementary {
 }
 
 impl Complementary {
-    pub fn new(cfg: &EstimatorConfig, calibrator: Calibrator) -> Self {
+    pub fn new(
+        cfg: &EstimatorConfig,
+        calibrator: Calibrator,
+        declination: Option<DeclinationModel>,
+    ) -> Self {
         Self {
-            base: Base::new(cfg, calibrator),
+            base: Base::new(cfg, calibrator, declination),
             q: Quat::identity(),
             bias_rad_s: Vec3::zeros(),
             kp: cfg.complementary.kp_per_s,

@@ -1,0 +1,363 @@
+//! The AUKF's parameters, one struct per section of the configuration, each validating itself.
+
+use crate::coning::{ConingCoefficients, GyroSamples, Subsampling};
+use crate::filter_core::Propagation;
+use crate::params::{ParamError, invalid, non_negative, positive};
+use serde::{Deserialize, Serialize};
+
+/// Process model (12)–(22).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ProcessConfig {
+    /// Gyro white-noise density (angle random walk), °/s/√Hz.
+    pub gyro_noise_density_deg_s_sqrt_hz: f64,
+    /// Steady-state σ of the first-order Gauss–Markov gyro bias (12)–(13), °/s.
+    pub gyro_bias_sigma_deg_s: f64,
+    /// Correlation time τ of the gyro bias (13), s.
+    pub gyro_bias_tau_s: f64,
+    /// Residual gyro scale-factor uncertainty (fraction). A change of rate Δω changes the
+    /// apparent bias by up to this fraction of Δω, so it drives the bias process noise.
+    pub gyro_scale_uncertainty: f64,
+    /// Initial roll/pitch σ (accelerometer tilt of one sample, possibly moving), °.
+    pub initial_tilt_sigma_deg: f64,
+    /// Initial yaw σ (magnetometer heading of one sample, or none), °.
+    pub initial_yaw_sigma_deg: f64,
+    /// Initial gyro bias σ (per axis), °/s.
+    pub initial_bias_sigma_deg_s: f64,
+    /// Initial σ of the spin-axis gyro's scale-factor error (fraction; a calibrated MEMS gyro
+    /// 5·10⁻⁴, an uncalibrated one 5·10⁻³).
+    pub initial_spin_scale_sigma: f64,
+    /// Random walk of that scale-factor error, per √s.
+    pub spin_scale_random_walk_per_sqrt_s: f64,
+    /// Remove Earth rate and transport rate (14) once GPS gives position and velocity.
+    pub earth_and_transport_rate: bool,
+    /// Coefficients of the coning term of (22).
+    pub coning: ConingCoefficients,
+    /// How the three subsamples of (22) are formed.
+    pub subsampling: Subsampling,
+    /// What a gyro sample is: the rate at its instant, or the mean over its period.
+    pub gyro_samples: GyroSamples,
+    /// How the covariance is carried between updates: `linearised` (analytic Jacobian, the
+    /// default) or `unscented` (sigma points through the model).
+    pub propagation: Propagation,
+}
+
+impl Default for ProcessConfig {
+    fn default() -> Self {
+        Self {
+            gyro_noise_density_deg_s_sqrt_hz: 0.02,
+            gyro_bias_sigma_deg_s: 0.1,
+            gyro_bias_tau_s: 300.0,
+            gyro_scale_uncertainty: 0.0,
+            initial_tilt_sigma_deg: 10.0,
+            initial_yaw_sigma_deg: 30.0,
+            initial_bias_sigma_deg_s: 0.5,
+            initial_spin_scale_sigma: 0.003,
+            spin_scale_random_walk_per_sqrt_s: 1e-5,
+            earth_and_transport_rate: true,
+            coning: ConingCoefficients::Paper,
+            subsampling: Subsampling::PolynomialFit,
+            gyro_samples: GyroSamples::Instantaneous,
+            propagation: Propagation::Linearised,
+        }
+    }
+}
+
+/// Low-dynamic measurement (23): roll and pitch from the accelerometer (5), yaw from the
+/// magnetometer (8)–(9), once per window from the window's mean specific force and field (both
+/// carried to the current body axes by the gyro), so that consecutive updates do not share
+/// their errors and R can be the error of one such measurement.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LowDynamicConfig {
+    /// σ of accelerometer roll/pitch from one window at rest (calibration residual), °.
+    pub tilt_sigma_deg: f64,
+    /// Added tilt σ per unit of motion: the spread of the specific force within the window
+    /// (per axis, m/s²) over g, times this factor, is the tilt error of its mean (a linear
+    /// acceleration correlated over τ averages down by √(τ/window)), rad per rad.
+    pub tilt_sigma_per_motion: f64,
+    /// Added tilt σ per m/s² of |‖f̄‖ − g| (a mean acceleration along gravity, or a
+    /// mis-scaled accelerometer), °/(m/s²).
+    pub tilt_sigma_per_accel_deg: f64,
+    /// σ of magnetometer yaw from one window in a clean field, °.
+    pub yaw_sigma_deg: f64,
+    /// The heading is updated from the magnetometer at most this often (its errors change
+    /// only as the body turns), s; the field is still judged every window.
+    pub yaw_interval_s: f64,
+    /// Added yaw σ per µT of deviation of the field norm from its learned value (within the
+    /// rejection threshold), °/µT.
+    pub yaw_sigma_per_field_ut_deg: f64,
+    /// Added yaw σ per degree of dip-angle deviation from its learned value, °/°.
+    pub yaw_sigma_per_dip_deg: f64,
+    /// Time constant of the learned field norm and dip, s.
+    pub field_learning_tau_s: f64,
+    /// The field is disturbed (heading held on the gyro) when its norm is off the learned
+    /// one by more than this fraction…
+    pub mag_norm_threshold: f64,
+    /// …or its dip by more than this, °; or when either changes by more than half of its
+    /// threshold from one window to the next.
+    pub mag_dip_threshold_deg: f64,
+    /// A disturbance that stays unchanged (norm and dip steady) this long is taken to be the
+    /// new field, s…
+    pub mag_new_field_s: f64,
+    /// …if the body turned meanwhile at this mean rate at least (a field fixed to the body —
+    /// a magnet on it — is steady only while the body does not turn), °/s.
+    pub mag_new_field_min_rate_deg_s: f64,
+    /// Updates with a normalised innovation squared above this are outliers: made with R
+    /// scaled up to put them on the gate.
+    pub nis_gate: f64,
+    /// The window: the accelerometer and magnetometer are averaged over it and one update is
+    /// made per window, s.
+    pub window_s: f64,
+    /// For this long after start the windows are a quarter as long (the initial error
+    /// dominates, so the filter converges quickly), s.
+    pub initial_convergence_s: f64,
+}
+
+impl Default for LowDynamicConfig {
+    fn default() -> Self {
+        Self {
+            tilt_sigma_deg: 0.5,
+            tilt_sigma_per_motion: 0.2,
+            tilt_sigma_per_accel_deg: 6.0,
+            yaw_sigma_deg: 2.0,
+            yaw_interval_s: 1.0,
+            yaw_sigma_per_field_ut_deg: 0.5,
+            yaw_sigma_per_dip_deg: 0.5,
+            field_learning_tau_s: 30.0,
+            mag_norm_threshold: 0.1,
+            mag_dip_threshold_deg: 10.0,
+            mag_new_field_s: 20.0,
+            mag_new_field_min_rate_deg_s: 20.0,
+            nis_gate: 25.0,
+            window_s: 1.0,
+            initial_convergence_s: 2.0,
+        }
+    }
+}
+
+/// High-dynamic measurement (24)–(26): specific force in NED from the GPS velocity derivative.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct HighDynamicConfig {
+    /// The velocity derivative is taken over this window (smoothing), s.
+    pub velocity_window_s: f64,
+    /// GPS velocity noise σ per axis, m/s.
+    pub gps_velocity_sigma_m_s: f64,
+    /// Specific-force noise σ that is not GPS noise (vibration, lever arm, timing), m/s².
+    pub specific_force_sigma_m_s2: f64,
+    /// GPS latency: the fix that arrives at t describes t − latency, s. `None`: estimated
+    /// online (0 to `max_gps_latency_s`) by matching the norm of the GPS-derived specific force,
+    /// which does not depend on attitude, against the IMU's over candidate delays.
+    pub gps_latency_s: Option<f64>,
+    /// Largest latency the online estimate considers, s.
+    pub max_gps_latency_s: f64,
+    /// No fix for this long counts as a GPS outage, s.
+    pub gps_timeout_s: f64,
+    /// Updates with a normalised innovation squared above this are outliers: made with R
+    /// scaled up to put them on the gate.
+    pub nis_gate: f64,
+    /// Also take yaw from the magnetometer in the high-dynamic mode (the paper does not).
+    pub use_magnetometer: bool,
+}
+
+impl Default for HighDynamicConfig {
+    fn default() -> Self {
+        Self {
+            velocity_window_s: 0.5,
+            gps_velocity_sigma_m_s: 0.05,
+            specific_force_sigma_m_s2: 0.15,
+            gps_latency_s: None,
+            max_gps_latency_s: 0.2,
+            gps_timeout_s: 0.5,
+            nis_gate: 30.0,
+            use_magnetometer: false,
+        }
+    }
+}
+
+/// Low/high-dynamic switching by the roll rate (Section 3.3).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SwitchingConfig {
+    /// Enter the high-dynamic mode above this filtered roll rate, °/s.
+    pub enter_high_deg_s: f64,
+    /// Leave it below this filtered roll rate (hysteresis), °/s.
+    pub exit_high_deg_s: f64,
+    /// Time constant of the roll-rate low-pass, s.
+    pub rate_filter_tau_s: f64,
+    /// Body axis that spins (0 = x, the roll axis).
+    pub roll_axis: usize,
+}
+
+impl Default for SwitchingConfig {
+    fn default() -> Self {
+        Self {
+            enter_high_deg_s: 180.0,
+            exit_high_deg_s: 90.0,
+            rate_filter_tau_s: 0.25,
+            roll_axis: 0,
+        }
+    }
+}
+
+/// Adaptive scale factor μ (39)–(55).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AdaptiveConfig {
+    /// Lower bound of μ (μ ≤ 1 always).
+    pub mu_min: f64,
+    /// Forgetting factor ρ of the residual covariance estimate M_k (42): a single residual is
+    /// a one-sample estimate, so M_k = ρ M_{k−1} + (1 − ρ) ε εᵀ.
+    pub residual_forgetting: f64,
+    /// μ never inflates the attitude σ beyond this, °.
+    pub max_attitude_sigma_deg: f64,
+}
+
+impl Default for AdaptiveConfig {
+    fn default() -> Self {
+        Self {
+            mu_min: 0.5,
+            residual_forgetting: 0.8,
+            max_attitude_sigma_deg: 3.0,
+        }
+    }
+}
+
+/// The attitude-only fallback of `aukf-fallback` during a GPS outage.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FallbackConfig {
+    /// σ of the accelerometer tilt in the high-dynamic mode (inflated), °.
+    pub tilt_sigma_deg: f64,
+}
+
+impl Default for FallbackConfig {
+    fn default() -> Self {
+        Self {
+            tilt_sigma_deg: 10.0,
+        }
+    }
+}
+
+impl ProcessConfig {
+    pub fn validate(&self) -> Result<(), ParamError> {
+        positive(
+            "gyro_noise_density_deg_s_sqrt_hz",
+            self.gyro_noise_density_deg_s_sqrt_hz,
+        )?;
+        positive("gyro_bias_sigma_deg_s", self.gyro_bias_sigma_deg_s)?;
+        positive("gyro_bias_tau_s", self.gyro_bias_tau_s)?;
+        non_negative("gyro_scale_uncertainty", self.gyro_scale_uncertainty)?;
+        positive("initial_tilt_sigma_deg", self.initial_tilt_sigma_deg)?;
+        positive("initial_yaw_sigma_deg", self.initial_yaw_sigma_deg)?;
+        positive("initial_bias_sigma_deg_s", self.initial_bias_sigma_deg_s)?;
+        positive("initial_spin_scale_sigma", self.initial_spin_scale_sigma)?;
+        positive(
+            "spin_scale_random_walk_per_sqrt_s",
+            self.spin_scale_random_walk_per_sqrt_s,
+        )?;
+        if self.initial_spin_scale_sigma > 0.1 {
+            return Err(invalid(
+                "initial_spin_scale_sigma",
+                format!(
+                    "expected at most 0.1 (10 %), got {}",
+                    self.initial_spin_scale_sigma
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
+
+impl LowDynamicConfig {
+    pub fn validate(&self) -> Result<(), ParamError> {
+        positive("tilt_sigma_deg", self.tilt_sigma_deg)?;
+        positive("yaw_sigma_deg", self.yaw_sigma_deg)?;
+        positive("field_learning_tau_s", self.field_learning_tau_s)?;
+        positive("window_s", self.window_s)?;
+        positive("yaw_interval_s", self.yaw_interval_s)?;
+        positive("mag_norm_threshold", self.mag_norm_threshold)?;
+        positive("mag_dip_threshold_deg", self.mag_dip_threshold_deg)?;
+        positive("mag_new_field_s", self.mag_new_field_s)?;
+        positive("nis_gate", self.nis_gate)?;
+        non_negative(
+            "mag_new_field_min_rate_deg_s",
+            self.mag_new_field_min_rate_deg_s,
+        )?;
+        non_negative("tilt_sigma_per_motion", self.tilt_sigma_per_motion)?;
+        non_negative("tilt_sigma_per_accel_deg", self.tilt_sigma_per_accel_deg)?;
+        non_negative(
+            "yaw_sigma_per_field_ut_deg",
+            self.yaw_sigma_per_field_ut_deg,
+        )?;
+        non_negative("yaw_sigma_per_dip_deg", self.yaw_sigma_per_dip_deg)?;
+        non_negative("initial_convergence_s", self.initial_convergence_s)?;
+        if self.window_s > 4.0 {
+            return Err(invalid(
+                "window_s",
+                format!(
+                    "expected at most 4 s (the gyro buffer holds 8 s at 2 kHz), got {}",
+                    self.window_s
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
+
+impl HighDynamicConfig {
+    pub fn validate(&self) -> Result<(), ParamError> {
+        positive("velocity_window_s", self.velocity_window_s)?;
+        positive("gps_velocity_sigma_m_s", self.gps_velocity_sigma_m_s)?;
+        positive("specific_force_sigma_m_s2", self.specific_force_sigma_m_s2)?;
+        positive("gps_timeout_s", self.gps_timeout_s)?;
+        positive("nis_gate", self.nis_gate)?;
+        let latency = self.gps_latency_s.unwrap_or(self.max_gps_latency_s);
+        if !(0.0..=0.5).contains(&latency) || self.velocity_window_s + latency > 2.0 {
+            return Err(invalid(
+                "gps_latency_s/max_gps_latency_s",
+                "expected a latency from 0 to 0.5 s and window + latency ≤ 2 s".into(),
+            ));
+        }
+        Ok(())
+    }
+}
+
+impl SwitchingConfig {
+    pub fn validate(&self) -> Result<(), ParamError> {
+        positive("enter_high_deg_s", self.enter_high_deg_s)?;
+        positive("rate_filter_tau_s", self.rate_filter_tau_s)?;
+        non_negative("exit_high_deg_s", self.exit_high_deg_s)?;
+        if self.exit_high_deg_s > self.enter_high_deg_s {
+            return Err(invalid(
+                "exit_high_deg_s",
+                "expected exit_high_deg_s ≤ enter_high_deg_s (hysteresis)".into(),
+            ));
+        }
+        if self.roll_axis > 2 {
+            return Err(invalid("roll_axis", "expected 0, 1 or 2".into()));
+        }
+        Ok(())
+    }
+}
+
+impl AdaptiveConfig {
+    pub fn validate(&self) -> Result<(), ParamError> {
+        positive("max_attitude_sigma_deg", self.max_attitude_sigma_deg)?;
+        let mu_ok = self.mu_min > 0.0 && self.mu_min <= 1.0;
+        if !((0.0..1.0).contains(&self.residual_forgetting) && mu_ok) {
+            return Err(invalid(
+                "mu_min/residual_forgetting",
+                "expected 0 < mu_min ≤ 1 and 0 ≤ residual_forgetting < 1".into(),
+            ));
+        }
+        Ok(())
+    }
+}
+
+impl FallbackConfig {
+    pub fn validate(&self) -> Result<(), ParamError> {
+        positive("tilt_sigma_deg", self.tilt_sigma_deg)
+    }
+}
