@@ -96,4 +96,3 @@ mod tests {
         assert_eq!(s.max_us, 5_000_000.0);
     }
 }
-

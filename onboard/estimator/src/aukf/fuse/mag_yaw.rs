@@ -1,0 +1,49 @@
+//! (8)–(9): heading from the magnetometer, tilt-compensated with the filter's own attitude.
+
+use super::{Measurement, wrapped};
+use crate::accmag::{mag_level_projection, yaw_from_mag};
+use crate::aukf::gate::Slot;
+use crate::aukf::{AttState, TangentCov};
+use crate::estimator::MeasurementKind;
+use crate::math::{Vec3, euler_zyx};
+use nalgebra::{SMatrix, SVector};
+
+fn yaw(x: &AttState) -> SVector<f64, 1> {
+    SVector::<f64, 1>::new(euler_zyx(&x.q_ned_from_body).z)
+}
+
+/// Yaw of the field `m_body_ut` (a window's mean) levelled with the estimate's roll and pitch
+/// (the accelerometer's are corrupted by vehicle acceleration when GPS is aiding). Its σ: the
+/// field's own `sigma_mag_rad` and the filter's tilt uncertainty, which enters the heading with
+/// the factor tan(dip) (a tilt error δ moves the level field by δ·B_z).
+pub(in crate::aukf) fn mag_yaw(
+    m_body_ut: &Vec3,
+    x: &AttState,
+    p: &TangentCov,
+    sigma_mag_rad: f64,
+    declination_rad: f64,
+) -> Measurement<1, fn(&AttState) -> SVector<f64, 1>> {
+    let m = *m_body_ut;
+    let e = euler_zyx(&x.q_ned_from_body);
+    let yaw_m = yaw_from_mag(&m, e.x, e.y, declination_rad);
+    let norm = m.norm();
+    let dip = (mag_level_projection(&m, e.x, e.y).z / norm.max(1e-9))
+        .clamp(-1.0, 1.0)
+        .asin();
+    let c = x.q_ned_from_body.to_rotation_matrix().into_inner();
+    let p_nav = c * p.fixed_view::<3, 3>(0, 0) * c.transpose();
+    let tilt_var = 0.5 * (p_nav[(0, 0)] + p_nav[(1, 1)]);
+    let k = dip.tan().abs().min(3.0);
+    let sigma_yaw = (sigma_mag_rad * sigma_mag_rad + k * k * tilt_var).sqrt();
+    let cos_p = e.y.cos().abs().max(0.1);
+    Measurement {
+        slot: Slot::Mag,
+        kind: MeasurementKind::MagYaw,
+        z: SVector::<f64, 1>::new(yaw_m),
+        r: SMatrix::<f64, 1, 1>::new((sigma_yaw / cos_p).powi(2)),
+        nis_r_scale: 1.0,
+        h: yaw,
+        residual: wrapped,
+        mask: None,
+    }
+}

@@ -1,0 +1,149 @@
+//! How each measurement is fused: every `fuse/*` file builds its [`Measurement`] (z, R, h,
+//! kind) from what the control gives it; [`AttitudeFilter::fuse`] puts it through the core with
+//! its slot's gate and adaptation and records the innovation.
+
+mod accmag;
+mod mag_yaw;
+mod rbf;
+mod specific_force;
+mod tilt_fallback;
+
+pub(super) use accmag::tilt;
+pub(super) use mag_yaw::mag_yaw;
+pub(super) use specific_force::{ForceWindow, gps_specific_force_ned, specific_force};
+pub(super) use tilt_fallback::tilt_fallback;
+
+use super::gate::Slot;
+use super::{AttState, AttitudeFilter, Tangent, deg};
+use crate::estimator::MeasurementKind;
+use crate::filter_core::FilterCore;
+use crate::math::{euler_zyx, wrap_pi};
+use crate::ukf::{Innovation, UkfError};
+use nalgebra::{SMatrix, SVector, Vector2};
+
+/// One measurement: z with its R and model h, and how the filter treats it.
+pub(super) struct Measurement<const M: usize, H: FnMut(&AttState) -> SVector<f64, M>> {
+    pub slot: Slot,
+    pub kind: MeasurementKind,
+    pub z: SVector<f64, M>,
+    /// R in the gain.
+    pub r: SMatrix<f64, M, M>,
+    /// R × this is the measurement's real error covariance, for the NIS and μ (less than 1
+    /// where R in the gain is inflated for measurements that share errors).
+    pub nis_r_scale: f64,
+    pub h: H,
+    /// a − b in measurement space (wraps angles).
+    pub residual: fn(&SVector<f64, M>, &SVector<f64, M>) -> SVector<f64, M>,
+    /// Each row of K multiplied by its entry (0 freezes that state).
+    pub mask: Option<Tangent>,
+}
+
+pub(super) fn wrapped<const M: usize>(a: &SVector<f64, M>, b: &SVector<f64, M>) -> SVector<f64, M> {
+    (a - b).map(wrap_pi)
+}
+
+pub(super) fn plain<const M: usize>(a: &SVector<f64, M>, b: &SVector<f64, M>) -> SVector<f64, M> {
+    a - b
+}
+
+pub(super) fn roll_pitch(x: &AttState) -> Vector2<f64> {
+    let e = euler_zyx(&x.q_ned_from_body);
+    Vector2::new(e.x, e.y)
+}
+
+impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
+    fn record_innovation<const M: usize>(&mut self, kind: MeasurementKind, inn: &Innovation<M, 7>) {
+        self.estimate.measurement = kind;
+        self.estimate.mu = inn.mu;
+        self.estimate.nis = inn.nis;
+        self.nis_tally.add(kind, inn.nis, M as u8);
+        self.estimate.dof = M as u8;
+        self.estimate.nis_dof = inn.nis / M as f64;
+        self.estimate.residual = [0.0; 3];
+        self.estimate.residual_var = [0.0; 3];
+        for i in 0..M.min(3) {
+            self.estimate.residual[i] = inn.residual[i];
+            self.estimate.residual_var[i] = inn.covariance[(i, i)];
+        }
+    }
+
+    /// One measurement update through the core, with the slot's adaptive scale factor;
+    /// records the innovation. Returns the correction applied.
+    ///
+    /// Outliers are down-weighted, not dropped: an update whose NIS exceeds the slot's gate is
+    /// made again with R scaled by NIS / gate (so that it would sit on the gate) and no
+    /// adaptation — a Huber-like bound on what one measurement can do, which neither lets a
+    /// wrong measurement through whole nor ignores a real change for ever. The NIS reported is
+    /// the first one (the consistency statistic).
+    pub(super) fn fuse<const M: usize, H: FnMut(&AttState) -> SVector<f64, M>>(
+        &mut self,
+        m: Measurement<M, H>,
+    ) -> Option<Tangent> {
+        let Measurement {
+            slot,
+            kind,
+            z,
+            r,
+            nis_r_scale,
+            mut h,
+            residual,
+            mask,
+        } = m;
+        let gate = slot.nis_gate(&self.cfg);
+        // "Model disturbance usually exists in the first stage of AUKF … μ_k is approximately
+        // set to 1" (Section 3.2): no adaptation while the filter converges from its start.
+        let adaptive = self.variant.adaptive() && !self.converging() && slot.adapts();
+        // Bounded: 1/μ never inflates the attitude σ beyond `max_attitude_sigma_deg` (an
+        // inflation compounds over updates; past a few degrees the sigma points leave the
+        // region where the models are near linear and the filter diverges).
+        let p = self.core.covariance();
+        let att_var_max = p[(0, 0)].max(p[(1, 1)]).max(p[(2, 2)]);
+        // Residuals of windows that share no epoch.
+        let lag = (1.0 / nis_r_scale.max(1e-3)).round() as usize;
+        let mu_floor =
+            (att_var_max / deg(self.cfg.adaptive.max_attitude_sigma_deg).powi(2)).clamp(0.0, 1.0);
+        let scale = &mut self.adaptive_high;
+        let result = self.core.update(
+            &z,
+            &r,
+            nis_r_scale,
+            gate,
+            &mut h,
+            residual,
+            |nis, pzz, r, e| {
+                if adaptive {
+                    scale.mu(lag, nis, pzz, r, e).max(mu_floor)
+                } else {
+                    1.0
+                }
+            },
+            mask.as_ref(),
+        );
+        let result = match result {
+            Err(UkfError::Outlier(nis)) => {
+                self.stats.outliers_rejected += 1;
+                let r_scaled = r * (nis / gate);
+                self.core
+                    .update(
+                        &z,
+                        &r_scaled,
+                        nis_r_scale,
+                        f64::INFINITY,
+                        &mut h,
+                        residual,
+                        |_, _, _, _| 1.0,
+                        mask.as_ref(),
+                    )
+                    .map(|inn| Innovation { nis, ..inn })
+            }
+            other => other,
+        };
+        match result {
+            Ok(inn) => {
+                self.record_innovation(kind, &inn);
+                Some(inn.correction)
+            }
+            Err(_) => None,
+        }
+    }
+}

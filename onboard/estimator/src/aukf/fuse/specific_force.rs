@@ -1,0 +1,68 @@
+//! (24)–(26): the specific force in NED from the GPS velocity, against the IMU's over the same
+//! window.
+
+use super::{Measurement, plain};
+use crate::aukf::AttState;
+use crate::aukf::gate::Slot;
+use crate::aukf::params::HighDynamicConfig;
+use crate::earth::{earth_rate_ned, transport_rate_ned};
+use crate::estimator::MeasurementKind;
+use crate::math::Vec3;
+use nalgebra::{Matrix3, Vector3};
+
+/// Z = F^n = V̇^n + (2ω_ie + ω_en) × V^n − g^n from two GPS velocities `t_s` apart.
+pub(in crate::aukf) fn gps_specific_force_ned(
+    v_end_ned_m_s: &Vec3,
+    v_start_ned_m_s: &Vec3,
+    t_s: f64,
+    lat_rad: f64,
+    alt_m: f64,
+    gravity_m_s2: f64,
+) -> Vec3 {
+    let v_mid = (v_end_ned_m_s + v_start_ned_m_s) * 0.5;
+    let w_ie = earth_rate_ned(lat_rad);
+    let w_en = transport_rate_ned(lat_rad, alt_m, &v_mid);
+    let g_ned = Vec3::new(0.0, 0.0, gravity_m_s2);
+    (v_end_ned_m_s - v_start_ned_m_s) / t_s + (2.0 * w_ie + w_en).cross(&v_mid) - g_ned
+}
+
+/// What the window of one specific-force update holds.
+pub(in crate::aukf) struct ForceWindow {
+    /// The GPS side, Z (NED), m/s².
+    pub z_ned_m_s2: Vec3,
+    /// The IMU's mean specific force over the window, in the current body axes, m/s².
+    pub f_body_mean_m_s2: Vec3,
+    /// The IMU's own white noise within the window (per axis), m/s².
+    pub imu_noise_m_s2: f64,
+    pub t_s: f64,
+    /// IMU samples in the window.
+    pub samples: f64,
+    /// Consecutive windows share all but one of this many epochs.
+    pub epochs: usize,
+}
+
+/// h(X) = C_b^n f^b. R of one window: the GPS velocity noise of its two ends, the rest of the
+/// specific force's error, and the IMU's own white noise (vibration) over √samples. One update
+/// per epoch over the last `epochs` epochs: consecutive windows share all but one epoch, so
+/// each counts 1/`epochs` of its information (R × epochs in the gain); the NIS uses R itself,
+/// the innovation's real predicted covariance.
+pub(in crate::aukf) fn specific_force(
+    w: &ForceWindow,
+    hc: &HighDynamicConfig,
+) -> Measurement<3, impl FnMut(&AttState) -> Vector3<f64>> {
+    let var = 2.0 * hc.gps_velocity_sigma_m_s.powi(2) / (w.t_s * w.t_s)
+        + hc.specific_force_sigma_m_s2.powi(2)
+        + w.imu_noise_m_s2.powi(2) / w.samples.max(1.0);
+    let overlap = w.epochs as f64;
+    let f_body = w.f_body_mean_m_s2;
+    Measurement {
+        slot: Slot::High,
+        kind: MeasurementKind::SpecificForce,
+        z: w.z_ned_m_s2,
+        r: Matrix3::from_diagonal(&Vector3::new(var, var, var)) * overlap,
+        nis_r_scale: 1.0 / overlap,
+        h: move |x: &AttState| x.q_ned_from_body * f_body,
+        residual: plain,
+        mask: None,
+    }
+}

@@ -1,0 +1,32 @@
+//! Which gate and which adaptation each kind of update gets.
+
+use crate::config::EstimatorConfig;
+
+/// Which measurement an update belongs to (each has its own gate).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum Slot {
+    Low,
+    Mag,
+    High,
+    Fallback,
+}
+
+impl Slot {
+    /// The NIS above which an update is an outlier, made with R scaled up to sit on the gate
+    /// (a Huber-like bound on what one measurement can do).
+    pub fn nis_gate(self, cfg: &EstimatorConfig) -> f64 {
+        match self {
+            Self::Low | Self::Mag | Self::Fallback => cfg.low_dynamic.nis_gate,
+            Self::High => cfg.high_dynamic.nis_gate,
+        }
+    }
+
+    /// μ only where an excess of the innovation can be a model error: the GPS specific force
+    /// (the paper's high-dynamic measurement). The accelerometer's tilt and the
+    /// magnetometer's heading are wrong exactly when the body accelerates or the field is
+    /// disturbed — adapting to their innovations would trust them most when they are worst
+    /// (a magnet near the sensor: 38° of heading error on a shared trial).
+    pub fn adapts(self) -> bool {
+        self == Self::High
+    }
+}
