@@ -3,7 +3,9 @@
 //! The `ekf` baseline is the AUKF's models with this one thing changed, so comparing them
 //! isolates what the unscented transform buys.
 
-use crate::ukf::{Innovation, Manifold, UkfCore, UkfError, UkfHealth, robust_cholesky};
+use crate::ukf::{
+    Innovation, Manifold, UkfCore, UkfError, UkfHealth, propagate_covariance, robust_cholesky,
+};
 use nalgebra::{Cholesky, SMatrix, SVector};
 use serde::{Deserialize, Serialize};
 
@@ -189,13 +191,7 @@ impl<S: Manifold<D>, const D: usize, const NQ: usize> FilterCore<S, D, NQ> for E
         self.x = x_next;
     }
     fn propagate_linear(&mut self, x_next: S, f: &SMatrix<f64, D, D>, q: &SMatrix<f64, D, D>) {
-        let p = f * self.p * f.transpose() + q;
-        if p.iter().all(|v| v.is_finite()) {
-            self.p = (p + p.transpose()) * 0.5;
-        } else {
-            self.health.covariance_resets += 1;
-            self.p = self.p_reset;
-        }
+        self.p = propagate_covariance(&self.p, f, q, &self.p_reset, &mut self.health);
         self.x = x_next;
     }
     fn update<const M: usize>(

@@ -131,6 +131,23 @@ pub fn robust_cholesky<const N: usize>(
     None
 }
 
+/// F P Fᵀ + Q, symmetrised; `p_reset` (counted) when it is not finite.
+pub fn propagate_covariance<const D: usize>(
+    p: &SMatrix<f64, D, D>,
+    f: &SMatrix<f64, D, D>,
+    q: &SMatrix<f64, D, D>,
+    p_reset: &SMatrix<f64, D, D>,
+    health: &mut UkfHealth,
+) -> SMatrix<f64, D, D> {
+    let p = f * p * f.transpose() + q;
+    if p.iter().all(|v| v.is_finite()) {
+        (p + p.transpose()) * 0.5
+    } else {
+        health.covariance_resets += 1;
+        *p_reset
+    }
+}
+
 /// The UKF state, covariance and the preallocated sigma points.
 #[derive(Debug, Clone)]
 pub struct UkfCore<
@@ -237,13 +254,7 @@ impl<S: Manifold<D>, const D: usize, const NQ: usize, const NA: usize, const NS:
     /// Time update by linearisation: `x_next` = f(x̂, 0), P ← F P Fᵀ + Q (F and Q in the tangent
     /// space). The sigma points are drawn afresh at the next update.
     pub fn propagate_linear(&mut self, x_next: S, f: &SMatrix<f64, D, D>, q: &SMatrix<f64, D, D>) {
-        let p = f * self.p * f.transpose() + q;
-        if p.iter().all(|v| v.is_finite()) {
-            self.p = (p + p.transpose()) * 0.5;
-        } else {
-            self.health.covariance_resets += 1;
-            self.p = self.p_reset;
-        }
+        self.p = propagate_covariance(&self.p, f, q, &self.p_reset, &mut self.health);
         self.x = x_next;
         self.sigma_valid = false;
     }

@@ -15,11 +15,13 @@ pub(super) use tilt_fallback::tilt_fallback;
 
 use super::gate::Slot;
 use super::{AttState, AttitudeFilter, Tangent, deg};
+use crate::accmag::tilt_from_accel;
 use crate::estimator::MeasurementKind;
 use crate::filter_core::FilterCore;
+use crate::math::Vec3;
 use crate::math::{euler_zyx, wrap_pi};
 use crate::ukf::{Innovation, UkfError};
-use nalgebra::{SMatrix, SVector, Vector2};
+use nalgebra::{Matrix2, SMatrix, SVector, Vector2};
 
 /// One measurement: z with its R and model h, and how the filter treats it.
 pub(super) struct Measurement<const M: usize, H: FnMut(&AttState) -> SVector<f64, M>> {
@@ -44,6 +46,20 @@ pub(super) fn wrapped<const M: usize>(a: &SVector<f64, M>, b: &SVector<f64, M>) 
 
 pub(super) fn plain<const M: usize>(a: &SVector<f64, M>, b: &SVector<f64, M>) -> SVector<f64, M> {
     a - b
+}
+
+/// Roll and pitch of the specific force `f_body_m_s2` with σ `sigma_rad` (roll's grows as
+/// 1/cos(pitch): the roll of a near-vertical body is ill defined).
+pub(super) fn tilt_of(f_body_m_s2: &Vec3, sigma_rad: f64) -> (Vector2<f64>, Matrix2<f64>) {
+    let (roll_m, pitch_m) = tilt_from_accel(f_body_m_s2);
+    let cos_p = pitch_m.cos().abs().max(0.1);
+    (
+        Vector2::new(roll_m, pitch_m),
+        Matrix2::from_diagonal(&Vector2::new(
+            (sigma_rad / cos_p).powi(2),
+            sigma_rad * sigma_rad,
+        )),
+    )
 }
 
 pub(super) fn roll_pitch(x: &AttState) -> Vector2<f64> {
