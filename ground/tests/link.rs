@@ -293,7 +293,10 @@ impl Cut {
 }
 
 #[test]
-fn a_link_cut_of_10_s_with_no_reset_loses_nothing_after_merge() {
+/// 14 s: past zenoh's 10 s lease, so the transport really dies and is reopened (a cut that
+/// ends as the lease runs out can leave the client's session dead: README, "Where this does not
+/// help").
+fn a_link_cut_of_14_s_with_no_reset_loses_nothing_after_merge() {
     let dir = tmp_dir("link-cut");
     let port = free_port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
@@ -332,7 +335,7 @@ fn a_link_cut_of_10_s_with_no_reset_loses_nothing_after_merge() {
         .unwrap();
     std::thread::sleep(Duration::from_secs(6));
     cut.set(true);
-    std::thread::sleep(Duration::from_secs(10));
+    std::thread::sleep(Duration::from_secs(14));
     cut.set(false);
     let out = run.wait_with_output().unwrap();
     assert!(out.status.success());

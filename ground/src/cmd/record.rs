@@ -1,0 +1,82 @@
+//! `ground record`: record telemetry to MCAP (and Rerun) until Ctrl-C / SIGTERM.
+
+use super::*;
+use anyhow::{Result, bail};
+use ground::record::{RecordOptions, Recorder, record};
+use ground::viz::ViewerTarget;
+use shared::net::ZenohArgs;
+use std::path::PathBuf;
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// A vehicle id, or `all`.
+    #[arg(long, default_value = "all")]
+    vehicle: String,
+    #[arg(long)]
+    out: Option<PathBuf>,
+    #[arg(long)]
+    rrd: Option<PathBuf>,
+    /// `spawn`, `none` or a rerun+http://HOST:PORT/proxy URL.
+    #[arg(long, default_value = "none")]
+    viewer: ViewerTarget,
+    /// Stop after this many seconds (default: at Ctrl-C / SIGTERM).
+    #[arg(long, value_parser = shared::cli::positive_seconds)]
+    duration_s: Option<f64>,
+    /// Print the summary as JSON on stdout at the end.
+    #[arg(long)]
+    json: bool,
+    /// Overwrite an existing --out file (refused otherwise).
+    #[arg(long)]
+    force: bool,
+    #[command(flatten)]
+    zenoh: ZenohArgs,
+}
+
+pub async fn run(a: Args) -> Result<()> {
+    let vehicle = if a.vehicle == "all" {
+        None
+    } else {
+        Some(a.vehicle.clone())
+    };
+    if let Some(v) = &vehicle
+        && !shared::keys::valid_vehicle_id(v)
+    {
+        bail!("vehicle id {v:?} must be one key chunk (no '/', '*', '$', '?', '#')");
+    }
+    let mcap = a
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(format!("recordings/{}-{}.mcap", a.vehicle, time_tag())));
+    let opts = RecordOptions {
+        prefix: a.zenoh.prefix.clone(),
+        vehicle,
+        mcap: mcap.clone(),
+        rrd: a.rrd.clone(),
+        viewer: a.viewer.clone(),
+        status: true,
+        force: a.force,
+    };
+    let session = zenoh::open(a.zenoh.to_config()?)
+        .await
+        .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+    let recorder = Recorder::new(&opts)?;
+    let duration = a.duration_s;
+    let stop = async move {
+        match duration {
+            Some(d) => {
+                tokio::select! { _ = tokio::time::sleep(std::time::Duration::from_secs_f64(d)) => {}, _ = shutdown_signal() => {} }
+            }
+            None => shutdown_signal().await,
+        }
+    };
+    let summary = record(&session, &opts, recorder, stop).await?;
+    print_summary(&summary, &mcap, a.rrd.as_deref());
+    if a.json {
+        println!("{}", serde_json::to_string(&summary)?);
+    }
+    session
+        .close()
+        .await
+        .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+    Ok(())
+}
