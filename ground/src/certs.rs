@@ -111,9 +111,16 @@ fn access_control(prefix: &str, vehicles: &[String]) -> serde_json::Value {
         json!({"id": "ground", "usernames": ["ground"]}),
         json!({"id": "viewer", "usernames": ["viewer"]}),
     ];
+    // A viewer's query may reach the vehicles (history, recovery), but never a parameter
+    // change: deny wins over allow for the keys it includes.
+    rules.push(
+        json!({"id": "viewer-sets-nothing", "messages": ["query"], "flows": ["ingress"],
+                      "permission": "deny", "key_exprs": [format!("{prefix}/*/param/set/**")]}),
+    );
     let mut policies = vec![
         json!({"rules": ["ground-all"], "subjects": ["ground"]}),
-        json!({"rules": ["viewer-asks", "viewer-hears"], "subjects": ["viewer"]}),
+        json!({"rules": ["viewer-asks", "viewer-hears", "viewer-sets-nothing"],
+               "subjects": ["viewer"]}),
     ];
     for v in vehicles {
         let own = json!([

@@ -41,6 +41,9 @@ enum Command {
     /// Mark a window in a live run: sent to the running recorder, which writes it into the
     /// recording and shows it in the viewer at once.
     Mark(cmd::mark::Args),
+    /// Read or change a running vehicle's estimator parameters (list, get KEY, set KEY VALUE):
+    /// applied between two steps, answered with the value in force, recorded with who set it.
+    Param(cmd::param::Args),
 }
 
 fn main() -> ExitCode {
@@ -68,6 +71,7 @@ fn main() -> ExitCode {
             Command::Certs(a) => cmd::certs::run(a),
             Command::Merge(a) => cmd::merge::run(a),
             Command::Mark(a) => cmd::mark::run(a).await,
+            Command::Param(a) => cmd::param::run(a).await,
         }
     });
     match result {

@@ -7,34 +7,17 @@ mod common;
 
 use common::*;
 use serde_json::Value;
-use std::process::Stdio;
 use std::time::Duration;
 
 #[test]
 fn a_window_marked_during_a_live_run_lands_in_the_recording_with_who_marked_it() {
-    let dir = tmp_dir("mark");
-    let port = free_port();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    let router = spawn_router(port);
-    std::thread::sleep(Duration::from_millis(800));
-    let mcap = dir.join("rec.mcap");
-    let rec = spawn_recorder(&endpoint, "car1", &mcap);
-    std::thread::sleep(Duration::from_millis(1500));
-    let run = onboard()
-        .args([
-            "run",
-            "--source",
-            "sim:high-dynamic:1",
-            "--vehicle",
-            "car1",
-            "--max-seconds",
-            "14",
-        ])
-        .args(["--mode", "client", "--connect", &endpoint, "--json"])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
+    let LiveRun {
+        endpoint,
+        mcap,
+        router,
+        recorder: rec,
+        onboard: run,
+    } = start_live_run("mark", "sim:high-dynamic:1", "14");
     std::thread::sleep(Duration::from_secs(7));
     // The last 3 s, as an engineer who just saw something would mark it.
     let mut c = ground();

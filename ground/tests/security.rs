@@ -103,7 +103,7 @@ fn tls_credentials_and_access_control_keep_outsiders_out_and_forgeries_off_the_r
             "--speed",
             "2",
             "--max-seconds",
-            "20",
+            "30",
             "--zenoh-config",
         ])
         .arg(certs.join("vehicle-car1.json5"))
@@ -185,6 +185,31 @@ fn tls_credentials_and_access_control_keep_outsiders_out_and_forgeries_off_the_r
     );
     assert!(car2["open_error"].is_null(), "{car2}");
     assert_eq!(car2["received"], 0, "a vehicle reads nothing: {car2}");
+    // Live parameters: the viewer's change never reaches the vehicle; the ground's is applied.
+    let set_as = |who: &str, value: &str| {
+        ground()
+            .args(["param", "car1", "set", "low_dynamic.window_s", value])
+            .args(["--timeout-s", "2", "--json", "--zenoh-config"])
+            .arg(certs.join(format!("{who}.json5")))
+            .args(["--connect", &tls])
+            .output()
+            .unwrap()
+    };
+    let by_viewer = set_as("viewer", "0.6");
+    assert!(
+        !by_viewer.status.success(),
+        "the viewer set a parameter: {}",
+        String::from_utf8_lossy(&by_viewer.stdout)
+    );
+    let by_ground = set_as("ground", "0.8");
+    assert!(
+        by_ground.status.success(),
+        "{}",
+        String::from_utf8_lossy(&by_ground.stderr)
+    );
+    let ack: Value = serde_json::from_slice(&by_ground.stdout).unwrap();
+    assert_eq!(ack["value"], 0.8, "{ack}");
+    assert_eq!(ack["previous"], 1.0, "{ack}");
     let published: Value = serde_json::from_slice(&run.wait_with_output().unwrap().stdout).unwrap();
     std::thread::sleep(Duration::from_millis(800));
     let _ = Command::new("kill")
@@ -215,6 +240,15 @@ fn tls_credentials_and_access_control_keep_outsiders_out_and_forgeries_off_the_r
     assert!(
         texts.contains(&"car2's own"),
         "car2 writes under its own keys: {texts:?}"
+    );
+    let changes: Vec<&&str> = texts
+        .iter()
+        .filter(|t| t.starts_with("parameter "))
+        .collect();
+    assert_eq!(changes.len(), 1, "{changes:?}");
+    assert!(
+        changes[0].starts_with("parameter low_dynamic.window_s = 0.8 (was 1.0), set by "),
+        "{changes:?}"
     );
     assert!(l.vehicles["car1"].rejected.is_empty());
 }

@@ -17,6 +17,7 @@ pub mod calibration;
 pub mod config;
 #[doc(hidden)]
 pub mod fuzzing;
+pub mod live_params;
 pub mod plot;
 pub mod wmm;
 

@@ -7,7 +7,11 @@
 //!   network side with `try_send` on a bounded channel — it never waits; a full queue drops the
 //!   message and counts it (`dropped` in every `state` message);
 //! - publishing (async, zenoh): one publisher per key, JSON encoding, a liveliness token; the
-//!   time from a sample's bytes arriving to its state being put is measured.
+//!   time from a sample's bytes arriving to its state being put is measured;
+//! - live parameters: a queryable on `<prefix>/<vehicle>/param/**` hands each request to the
+//!   estimation thread through a bounded channel; that thread answers it between two steps
+//!   (a change is validated, taken by the estimator or refused, published as an event and a new
+//!   `config` message) and the answer goes back to the query.
 
 use crate::calibration::Calibrator;
 use crate::config::ConfigFile;
@@ -712,6 +716,12 @@ pub async fn run_onboard(
         &stop,
     )?;
     let (tx_out, mut rx_out) = tokio::sync::mpsc::channel::<Outgoing>(opts.queue.max(16));
+    let (tx_param, rx_param) = std::sync::mpsc::sync_channel::<ParamRequest>(8);
+    let queryable = session
+        .declare_queryable(keys.params())
+        .await
+        .map_err(zerr)?;
+    let param_server = tokio::spawn(serve_params(queryable, keys.clone(), tx_param));
     let dropped = Arc::new(AtomicU64::new(0));
 
     // Estimation.
@@ -769,8 +779,13 @@ pub async fn run_onboard(
                         }
                     }
                 }
+                // Between two steps: the parameter requests that came meanwhile.
+                while let Ok(req) = rx_param.try_recv() {
+                    answer_param(req, estimator.as_mut(), &mut stage, &mut out);
+                }
                 send(&mut out, &mut published);
             }
+            drop(rx_param);
             let stamp = stage.last_stamp_ns;
             stage.event(
                 &mut out,
@@ -810,6 +825,7 @@ pub async fn run_onboard(
             latency.add(crate::source::mono_ns().saturating_sub(*rx));
         }
     }
+    param_server.abort();
     // A link still down at the end: wait a while for the ground to come back and recover the
     // end of the run from the caches (the heartbeat tells it what it missed).
     let linger_until =
@@ -845,6 +861,146 @@ pub async fn run_onboard(
         link_cache,
         black_box,
     })
+}
+
+/// A parameter request handed to the estimation thread, and where its answer goes.
+pub struct ParamRequest {
+    op: ParamOp,
+    reply: tokio::sync::oneshot::Sender<Result<serde_json::Value, String>>,
+}
+
+enum ParamOp {
+    List,
+    Get(String),
+    Set {
+        key: String,
+        value: String,
+        by: String,
+    },
+}
+
+/// How long a query waits for the estimation thread (a step boundary comes every sample).
+const PARAM_ANSWER_TIMEOUT: Duration = Duration::from_secs(3);
+
+fn parse_param_op(op: &str, payload: Option<&[u8]>) -> Result<ParamOp, String> {
+    if op == "list" {
+        return Ok(ParamOp::List);
+    }
+    if let Some(key) = op.strip_prefix("get/") {
+        return Ok(ParamOp::Get(key.to_string()));
+    }
+    if let Some(key) = op.strip_prefix("set/") {
+        let req: shared::messages::ParamSetRequest = payload
+            .ok_or_else(|| "a set needs a payload {\"value\": …, \"by\": …}".to_string())
+            .and_then(|p| serde_json::from_slice(p).map_err(|e| format!("set payload: {e}")))?;
+        return Ok(ParamOp::Set {
+            key: key.to_string(),
+            value: req.value,
+            by: req.by,
+        });
+    }
+    Err(format!(
+        "unknown parameter request {op:?}; expected list, get/KEY or set/KEY"
+    ))
+}
+
+/// The queryable's side: each query to the estimation thread and its answer back. Queries on
+/// wildcard keys (another's recovery or discovery) are not parameter requests: no reply.
+async fn serve_params(
+    queryable: zenoh::query::Queryable<zenoh::handlers::FifoChannelHandler<zenoh::query::Query>>,
+    keys: VehicleKeys,
+    tx: std::sync::mpsc::SyncSender<ParamRequest>,
+) {
+    while let Ok(q) = queryable.recv_async().await {
+        let key = q.key_expr().as_str().to_string();
+        if key.contains('*') {
+            continue;
+        }
+        let Some(op) = keys.param_op(&key) else {
+            continue;
+        };
+        let payload = q.payload().map(|p| p.to_bytes().into_owned());
+        let answer = match parse_param_op(op, payload.as_deref()) {
+            Err(e) => Err(e),
+            Ok(op) => {
+                let (reply, rx) = tokio::sync::oneshot::channel();
+                match tx.try_send(ParamRequest { op, reply }) {
+                    Err(std::sync::mpsc::TrySendError::Full(_)) => {
+                        Err("busy: too many parameter requests at once".to_string())
+                    }
+                    Err(std::sync::mpsc::TrySendError::Disconnected(_)) => {
+                        Err("the run has finished".to_string())
+                    }
+                    Ok(()) => match tokio::time::timeout(PARAM_ANSWER_TIMEOUT, rx).await {
+                        Ok(Ok(a)) => a,
+                        Ok(Err(_)) => Err("the run has finished".to_string()),
+                        Err(_) => Err("no step boundary within 3 s (source silent?)".to_string()),
+                    },
+                }
+            }
+        };
+        let _ = match answer {
+            Ok(v) => q.reply(&key, v.to_string()).await,
+            Err(e) => {
+                q.reply_err(serde_json::json!({ "error": e }).to_string())
+                    .await
+            }
+        };
+    }
+}
+
+/// The estimation thread's side, between two steps.
+fn answer_param(
+    req: ParamRequest,
+    estimator: &mut dyn crate::estimator::Estimator,
+    stage: &mut Stage,
+    out: &mut Vec<Outgoing>,
+) {
+    use crate::live_params;
+    let cfg = &stage.opts.cfg;
+    let answer = match req.op {
+        ParamOp::List => Ok(serde_json::json!({ "params": live_params::list(cfg) })),
+        ParamOp::Get(key) => live_params::get(cfg, &key)
+            .map(|value| serde_json::json!({ "key": key, "value": value }))
+            .map_err(|e| e.to_string()),
+        ParamOp::Set { key, value, by } => {
+            let stamp_ns = stage.last_stamp_ns;
+            let previous = live_params::get(cfg, &key).ok();
+            let applied = live_params::with_value(cfg, &key, &value)
+                .map_err(|e| e.to_string())
+                .and_then(|new| estimator.reconfigure(&new).map(|()| new));
+            match applied {
+                Ok(new) => {
+                    let now = live_params::get(&new, &key).unwrap_or_default();
+                    let was = previous.clone().unwrap_or_default();
+                    stage.opts.cfg = new;
+                    stage.event(
+                        out,
+                        stamp_ns,
+                        EventKind::ParamSet,
+                        Severity::Info,
+                        format!("parameter {key} = {now} (was {was}), set by {by}"),
+                    );
+                    let c = stage.config(stamp_ns);
+                    out.push(c);
+                    Ok(serde_json::json!({
+                        "key": key, "value": now, "previous": was, "by": by, "stamp_ns": stamp_ns
+                    }))
+                }
+                Err(e) => {
+                    stage.event(
+                        out,
+                        stamp_ns,
+                        EventKind::ParamRefused,
+                        Severity::Warn,
+                        format!("parameter {key} = {value} refused ({e}), asked by {by}"),
+                    );
+                    Err(e)
+                }
+            }
+        }
+    };
+    let _ = req.reply.send(answer);
 }
 
 /// The onboard black box: what is published, to MCAP (the recorder's channels and schemas,

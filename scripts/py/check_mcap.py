@@ -2,7 +2,8 @@
 
 Usage: check_mcap.py FILE.mcap [--truncated]
 Prints one JSON object: channels (topic -> count), schemas per channel, decode failures,
-annotations, per-topic sequence gaps, the last log_time, and whether a summary was found.
+annotations, events (kind, text), the configurations (TOML) of config messages, per-topic
+sequence gaps, the last log_time, and whether a summary was found.
 With --truncated the file is read linearly and reading stops at the first damaged record.
 """
 import json
@@ -15,7 +16,8 @@ def main():
     path = sys.argv[1]
     truncated = "--truncated" in sys.argv
     out = {"channels": {}, "schemas": {}, "decode_failures": 0, "annotations": [], "gaps": {},
-           "last_log_time": 0, "summary": False, "metadata": {}, "read_error": None}
+           "last_log_time": 0, "summary": False, "metadata": {}, "read_error": None,
+           "events": [], "configs": []}
     last_seq = {}
     with open(path, "rb") as f:
         reader = NonSeekingReader(f, validate_crcs=True) if truncated else make_reader(f)
@@ -47,6 +49,11 @@ def main():
                 last_seq[topic] = msg["seq"]
                 if topic.endswith("/annotation"):
                     out["annotations"].append(msg)
+                if topic.endswith("/event"):
+                    out["events"].append({"kind": msg.get("kind"), "text": msg.get("text"),
+                                          "stamp_ns": msg["stamp_ns"]})
+                if topic.endswith("/config"):
+                    out["configs"].append(msg.get("config_toml", ""))
                 out["last_log_time"] = max(out["last_log_time"], message.log_time)
         except Exception as e:  # a truncated file ends with a damaged record
             out["read_error"] = f"{type(e).__name__}: {e}"

@@ -24,6 +24,22 @@ impl VehicleKeys {
     pub fn topic(&self, topic: Topic) -> String {
         format!("{}/{}/{}", self.prefix, self.vehicle, topic.name())
     }
+    /// The vehicle's live parameters (its queryable): `…/param/list`, `…/param/get/KEY`,
+    /// `…/param/set/KEY` (payload [`crate::messages::ParamSetRequest`]).
+    pub fn params(&self) -> String {
+        format!("{}/{}/param/**", self.prefix, self.vehicle)
+    }
+    /// One parameter request: `op` is `list`, `get/KEY` or `set/KEY`.
+    pub fn param(&self, op: &str) -> String {
+        format!("{}/{}/param/{op}", self.prefix, self.vehicle)
+    }
+    /// What follows `…/param/` in a request's key, if it is one of this vehicle's.
+    pub fn param_op<'a>(&self, key: &'a str) -> Option<&'a str> {
+        key.strip_prefix(&self.prefix)?
+            .strip_prefix('/')?
+            .strip_prefix(&self.vehicle)?
+            .strip_prefix("/param/")
+    }
     /// The liveliness token of one run.
     pub fn alive(&self, run_id: u64) -> String {
         format!("{}/{}/alive/{run_id:016x}", self.prefix, self.vehicle)

@@ -220,6 +220,20 @@ pub enum EventKind {
     PayloadRejected,
     /// (recorder) Messages missed during a link loss were recovered from the publisher's cache.
     LinkRecovered,
+    /// A live parameter was changed (`ground param set`): the text says which, from what to
+    /// what, and who set it; a `config` message with the new configuration follows.
+    ParamSet,
+    /// A live parameter change was refused (the text says why and who asked).
+    ParamRefused,
+}
+
+/// The payload of a `…/param/set/KEY` query.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct ParamSetRequest {
+    /// The new value as text (JSON: a number, `true`, `null`, …; else a string).
+    pub value: String,
+    /// Who asks (user@host), recorded with the change.
+    pub by: String,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]

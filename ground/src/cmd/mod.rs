@@ -9,6 +9,7 @@ pub mod demo;
 pub mod info;
 pub mod mark;
 pub mod merge;
+pub mod param;
 pub mod record;
 pub mod replay;
 pub mod report;

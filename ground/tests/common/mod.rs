@@ -179,3 +179,41 @@ pub fn stop_term(c: Child) -> std::process::Output {
         .status();
     c.wait_with_output().unwrap()
 }
+
+/// A live run with real parts: a router on loopback, a recorder of `car1` into `DIR/rec.mcap`
+/// and an onboard publishing `source` for `max_seconds` (its stdout piped: `--json`).
+#[allow(dead_code)] // not every test binary uses it
+pub struct LiveRun {
+    pub endpoint: String,
+    pub mcap: PathBuf,
+    pub router: Child,
+    pub recorder: Child,
+    pub onboard: Child,
+}
+
+#[allow(dead_code)]
+pub fn start_live_run(name: &str, source: &str, max_seconds: &str) -> LiveRun {
+    let dir = tmp_dir(name);
+    let port = free_port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let router = spawn_router(port);
+    std::thread::sleep(std::time::Duration::from_millis(800));
+    let mcap = dir.join("rec.mcap");
+    let recorder = spawn_recorder(&endpoint, "car1", &mcap);
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    let onboard = onboard()
+        .args(["run", "--source", source, "--vehicle", "car1"])
+        .args(["--max-seconds", max_seconds])
+        .args(["--mode", "client", "--connect", &endpoint, "--json"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    LiveRun {
+        endpoint,
+        mcap,
+        router,
+        recorder,
+        onboard,
+    }
+}

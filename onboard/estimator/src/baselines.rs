@@ -232,4 +232,11 @@ impl Estimator for Complementary {
     fn stats(&self) -> EstimatorStats {
         self.base.frontend.stats
     }
+    /// The gains change between two steps (the rest of the configuration is not the
+    /// complementary filter's).
+    fn reconfigure(&mut self, cfg: &EstimatorConfig) -> Result<(), String> {
+        self.kp = cfg.complementary.kp_per_s;
+        self.ki = cfg.complementary.ki_per_s2;
+        Ok(())
+    }
 }

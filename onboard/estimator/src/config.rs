@@ -85,6 +85,33 @@ impl EstimatorConfig {
     }
 }
 
+/// The first parameter of `new` that differs from `old` and takes effect only when an estimator
+/// is made (sizes, sigma-point weights, the integrator, the input checks, the initial state);
+/// `None` when every change can be made between two steps.
+pub fn restart_needed(old: &EstimatorConfig, new: &EstimatorConfig) -> Option<&'static str> {
+    let (a, b) = (&old.process, &new.process);
+    if old.ukf != new.ukf {
+        Some("ukf (the sigma-point weights)")
+    } else if old.rbf != new.rbf {
+        Some("rbf (the network's buffers)")
+    } else if old.input != new.input {
+        Some("input (the input checks and the declination)")
+    } else if a.coning != b.coning
+        || a.subsampling != b.subsampling
+        || a.gyro_samples != b.gyro_samples
+    {
+        Some("process.coning/subsampling/gyro_samples (the integrator)")
+    } else if a.initial_tilt_sigma_deg != b.initial_tilt_sigma_deg
+        || a.initial_yaw_sigma_deg != b.initial_yaw_sigma_deg
+        || a.initial_bias_sigma_deg_s != b.initial_bias_sigma_deg_s
+        || a.initial_spin_scale_sigma != b.initial_spin_scale_sigma
+    {
+        Some("process.initial_* (the initial state)")
+    } else {
+        None
+    }
+}
+
 impl ParamError {
     /// The error as the configuration's, naming the section.
     pub fn in_section(self, section: &'static str) -> ConfigError {

@@ -277,6 +277,13 @@ pub trait Estimator: Send {
     fn nis_tally(&self) -> Option<NisTally> {
         None
     }
+    /// Takes a new, validated configuration between two steps (a live parameter change).
+    /// Refused, with the reason, where the change needs a new estimator
+    /// ([`crate::config::restart_needed`]) or the estimator has no such parameters.
+    fn reconfigure(&mut self, cfg: &EstimatorConfig) -> Result<(), String> {
+        let _ = cfg;
+        Err(format!("{} has no live parameters", self.name()))
+    }
 }
 
 /// A checked, calibrated sample.

@@ -508,6 +508,31 @@ impl<C: FilterCore<AttState, 7, 7> + Send> Estimator for AttitudeFilter<C> {
         Some(self.nis_tally)
     }
 
+    /// Between two steps: every parameter the filter reads as it runs (noise, windows,
+    /// σ, gates, switching thresholds, adaptation, the fallback); the coefficients derived from
+    /// them are recomputed, the adaptive factor and the latency estimate restarted if their own
+    /// parameters changed. Refused where [`crate::config::restart_needed`] says so.
+    fn reconfigure(&mut self, cfg: &EstimatorConfig) -> Result<(), String> {
+        if let Some(what) = crate::config::restart_needed(&self.cfg, cfg) {
+            return Err(format!(
+                "{what} takes effect only when the estimator starts: restart the run"
+            ));
+        }
+        if cfg.adaptive != self.cfg.adaptive {
+            self.adaptive_high =
+                AdaptiveScale::new(cfg.adaptive.residual_forgetting, cfg.adaptive.mu_min);
+        }
+        if cfg.high_dynamic.max_gps_latency_s != self.cfg.high_dynamic.max_gps_latency_s {
+            self.latency = LatencyEstimator::new(cfg.high_dynamic.max_gps_latency_s);
+        }
+        self.gyro_noise_density_rad_s = deg(cfg.process.gyro_noise_density_deg_s_sqrt_hz);
+        self.bias_sigma_rad_s = deg(cfg.process.gyro_bias_sigma_deg_s);
+        self.enter_high_rad_s = deg(cfg.switching.enter_high_deg_s);
+        self.exit_high_rad_s = deg(cfg.switching.exit_high_deg_s);
+        self.cfg = cfg.clone();
+        Ok(())
+    }
+
     fn stats(&self) -> EstimatorStats {
         let h = self.core.health();
         EstimatorStats {
