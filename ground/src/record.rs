@@ -36,6 +36,9 @@ pub struct RecordOptions {
     pub status: bool,
     /// Overwrite an existing file (otherwise refused).
     pub force: bool,
+    /// Lines on standard input mark windows: Enter starts one (the text typed is its label),
+    /// Enter again ends it (the text is its note).
+    pub terminal_marks: bool,
 }
 
 /// Per-run tracking: GPS windows, link loss, sequence numbers. A run is one `onboard run` of
@@ -147,6 +150,8 @@ pub struct Recorder {
     /// Shared with the sample-miss listener.
     pub unrecovered: std::sync::Arc<std::sync::atomic::AtomicU64>,
     next_annotation_id: u64,
+    /// A window opened in the terminal: its label and each live run's onboard time at the start.
+    terminal_window: Option<(String, Vec<(String, u64)>)>,
     started: Instant,
     started_unix_ns: u64,
     last_status: Instant,
@@ -195,6 +200,7 @@ impl Recorder {
             recovered: 0,
             unrecovered: Default::default(),
             next_annotation_id: 1,
+            terminal_window: None,
             started: Instant::now(),
             started_unix_ns: unix_ns(),
             last_status: Instant::now(),
@@ -373,6 +379,69 @@ impl Recorder {
         }
         self.annotations.push((vehicle.to_string(), a));
         Ok(())
+    }
+
+    /// A line typed in the recorder's terminal: opens a window at every live run's latest
+    /// onboard time (the text its label), or closes the open one (the text its note, with who
+    /// marked it). Returns what to tell the engineer.
+    pub fn terminal_mark(&mut self, line: &str) -> Result<String, RecordError> {
+        let text = line.trim().to_string();
+        let Some((label, starts)) = self.terminal_window.take() else {
+            let starts: Vec<(String, u64)> = self
+                .tracks
+                .iter()
+                .filter(|(_, t)| t.latest_state.is_some() && !t.finished)
+                .map(|(run, t)| (run.clone(), t.last_stamp_ns))
+                .collect();
+            if starts.is_empty() {
+                return Ok("no live run to mark yet".into());
+            }
+            let label = if text.is_empty() {
+                "marked".into()
+            } else {
+                text
+            };
+            let msg = format!(
+                "window {label:?} started at {} (Enter ends it; text typed first is its note)",
+                starts
+                    .iter()
+                    .map(|(r, s)| format!("{r} {:.2} s", *s as f64 * 1e-9))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            );
+            self.terminal_window = Some((label, starts));
+            return Ok(msg);
+        };
+        let by = format!(
+            "marked in the recorder's terminal by {}",
+            crate::mark::who()
+        );
+        let note = if text.is_empty() {
+            by
+        } else {
+            format!("{text} ({by})")
+        };
+        let mut done = Vec::new();
+        for (run, start_ns) in starts {
+            let end_ns = self
+                .tracks
+                .get(&run)
+                .map_or(start_ns, |t| t.last_stamp_ns.max(start_ns));
+            self.annotate_with_note(
+                &run,
+                AnnotationKind::User,
+                start_ns,
+                end_ns,
+                label.clone(),
+                note.clone(),
+            )?;
+            done.push(format!(
+                "{run} {:.2}–{:.2} s",
+                start_ns as f64 * 1e-9,
+                end_ns as f64 * 1e-9
+            ));
+        }
+        Ok(format!("window {label:?} recorded: {}", done.join(", ")))
     }
 
     /// Liveliness of a vehicle's run changed (a token `<prefix>/<vehicle>/alive/<run>`). A
@@ -813,9 +882,33 @@ pub async fn record(
         .map_err(zerr)?;
     tokio::pin!(stop);
     let mut flush = tokio::time::interval(Duration::from_millis(500));
+    let mut lines = opts.terminal_marks.then(|| {
+        let (tx, rx) = tokio::sync::mpsc::channel::<String>(16);
+        std::thread::spawn(move || {
+            use std::io::BufRead as _;
+            for line in std::io::stdin().lock().lines() {
+                let Ok(line) = line else { break };
+                if tx.blocking_send(line).is_err() {
+                    break;
+                }
+            }
+        });
+        rx
+    });
     loop {
+        let next_line = async {
+            match lines.as_mut() {
+                Some(rx) => rx.recv().await,
+                None => std::future::pending().await,
+            }
+        };
         tokio::select! {
             _ = &mut stop => break,
+            line = next_line => match line {
+                Some(l) => eprintln!("{}", recorder.terminal_mark(&l)?),
+                // Standard input closed: no more marks.
+                None => lines = None,
+            },
             s = data.recv_async() => {
                 let Ok(sample) = s else { break };
                 let payload = sample.payload().to_bytes();

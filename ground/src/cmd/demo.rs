@@ -68,6 +68,7 @@ pub async fn run(a: Args) -> Result<()> {
         status: true,
         // A new file name each time (the time tag).
         force: false,
+        terminal_marks: false,
     };
     let source = a
         .source

@@ -7,6 +7,13 @@ use ground::viz::ViewerTarget;
 use shared::net::ZenohArgs;
 use std::path::PathBuf;
 
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum MarkKeys {
+    Auto,
+    On,
+    Off,
+}
+
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// A vehicle id, or `all`.
@@ -28,6 +35,10 @@ pub struct Args {
     /// Overwrite an existing --out file (refused otherwise).
     #[arg(long)]
     force: bool,
+    /// Mark windows from this terminal: Enter starts one (text typed first: its label), Enter
+    /// again ends it (text: its note). `auto`: when standard input is a terminal.
+    #[arg(long, value_enum, default_value_t = MarkKeys::Auto)]
+    mark_keys: MarkKeys,
     #[command(flatten)]
     zenoh: ZenohArgs,
 }
@@ -55,7 +66,15 @@ pub async fn run(a: Args) -> Result<()> {
         viewer: a.viewer.clone(),
         status: true,
         force: a.force,
+        terminal_marks: match a.mark_keys {
+            MarkKeys::On => true,
+            MarkKeys::Off => false,
+            MarkKeys::Auto => std::io::IsTerminal::is_terminal(&std::io::stdin()),
+        },
     };
+    if opts.terminal_marks {
+        eprintln!("Enter marks a window (type its label first); Enter again ends it");
+    }
     let session = zenoh::open(a.zenoh.to_config()?)
         .await
         .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
