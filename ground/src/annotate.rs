@@ -554,6 +554,8 @@ fn rewrite(
         write_annotation(&mut out, p)?;
         written += 1;
     }
+    // The Foxglove messages are derived again from what was written (the new windows too).
+    let derived: u64 = out.foxglove_counts().values().sum();
     out.finish()?;
-    Ok(written)
+    Ok(written + derived)
 }

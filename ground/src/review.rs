@@ -338,7 +338,7 @@ pub fn format_info(i: &Info, l: &Loaded, show_config: bool) -> String {
     for c in &i.channels {
         let _ = writeln!(
             out,
-            "    {:<34} {:<18} {:>9} msgs {:>9.1} Hz",
+            "    {:<34} {:<23} {:>9} msgs {:>9.1} Hz",
             c.key, c.schema, c.messages, c.rate_hz
         );
     }

@@ -547,3 +547,107 @@ fn the_committed_sample_recording_opens() {
     run_ok(c);
     assert!(dir.join("report/report.html").exists());
 }
+
+fn check_foxglove(rec: &Path, layout: &Path) -> Value {
+    let out = std::process::Command::new(python())
+        .arg(workspace().join("scripts/py/check_foxglove.py"))
+        .arg(rec)
+        .arg(workspace().join("shared/foxglove-schemas"))
+        .arg("--layout")
+        .arg(layout)
+        .output()
+        .expect("run check_foxglove.py");
+    assert!(
+        out.status.success(),
+        "check_foxglove.py: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("check_foxglove.py prints JSON")
+}
+
+/// The recording's Foxglove channels, read back with the Python `mcap` reader: every message
+/// valid against Foxglove's official JSON Schemas (@foxglove/schemas 1.6.4) and the embedded
+/// schemas those; the body transform the state's attitude and the error the state minus the
+/// reference (recomputed in Python), one log line per event and window; every path, topic and
+/// frame of `docs/foxglove-layout.json` present. An edit by `annotate` keeps all of it.
+#[test]
+fn foxglove_channels_follow_the_official_schemas_and_the_layout_resolves() {
+    let layout = workspace().join("docs/foxglove-layout.json");
+    let rec = copy_of(paper_recording(), "foxglove");
+    let check = |rec: &Path| {
+        let v = check_foxglove(rec, &layout);
+        let ours = check_mcap(rec, false);
+        for (suffix, schema) in [
+            ("tf", "foxglove.FrameTransform"),
+            ("log", "foxglove.Log"),
+            ("consistency", "spinatt.Consistency"),
+        ] {
+            let c = &v["channels"][format!("spinatt/demo/foxglove/{suffix}")];
+            assert_eq!(c["schema"], schema, "{v}");
+            assert_eq!(c["invalid"], 0, "{suffix}: {}", c["first_error"]);
+            assert_eq!(c["official_schema"], true, "{suffix}");
+            assert!(c["messages"].as_u64().unwrap() > 0, "{suffix}");
+        }
+        let states = ours["channels"]["spinatt/demo/state"].as_u64().unwrap();
+        let refs = ours["channels"]["spinatt/demo/reference"].as_u64().unwrap();
+        assert!(states > 9000, "{states}");
+        let ch = &v["channels"];
+        assert_eq!(
+            ch["spinatt/demo/foxglove/tf"]["messages"].as_u64().unwrap(),
+            states + refs + 1
+        );
+        assert_eq!(v["body_transforms"].as_u64().unwrap(), states);
+        assert_eq!(v["body_mismatches"], 0);
+        assert_eq!(v["consistency"]["messages"].as_u64().unwrap(), states);
+        assert_eq!(v["consistency"]["with_error"].as_u64().unwrap(), refs);
+        assert_eq!(v["consistency"]["mismatches"], 0, "{}", v["consistency"]);
+        let logs = ch["spinatt/demo/foxglove/log"]["messages"]
+            .as_u64()
+            .unwrap();
+        let events = ours["events"].as_array().unwrap().len();
+        let windows = ours["annotations"].as_array().unwrap().len();
+        assert_eq!(logs as usize, events + windows);
+        assert_eq!(
+            v["frames"],
+            serde_json::json!([
+                ["enu", "ned"],
+                ["ned", "demo/body"],
+                ["ned", "demo/reference"]
+            ])
+        );
+        // The outage's warning and the info lines.
+        assert_eq!(v["log_levels"], serde_json::json!([2, 3]));
+        assert!(v["layout"]["names"].as_u64().unwrap() >= 25);
+        assert_eq!(v["layout"]["unresolved"], serde_json::json!([]));
+        (logs, windows)
+    };
+    let (logs, windows) = check(&rec);
+    let mut c = ground();
+    c.arg("annotate")
+        .arg(&rec)
+        .args(["add", "--from", "30", "--to", "31", "--label", "wobble"]);
+    run_ok(c);
+    assert_eq!(check(&rec), (logs + 1, windows + 1));
+    // The check can fail: a layout naming a field and a frame the recording lacks.
+    let text = std::fs::read_to_string(&layout)
+        .unwrap()
+        .replace("error_deg.roll", "error_deg.rol")
+        .replace("\"demo/body\"", "\"demo/bdy\"");
+    let broken = tmp_dir("foxglove-layout").join("layout.json");
+    std::fs::write(&broken, text).unwrap();
+    let v = check_foxglove(&rec, &broken);
+    let unresolved: Vec<&str> = v["layout"]["unresolved"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|u| u.as_str().unwrap())
+        .collect();
+    assert_eq!(
+        unresolved,
+        [
+            "3D!body: frame demo/bdy",
+            "Plot!error: spinatt/demo/foxglove/consistency.error_deg.rol"
+        ],
+        "{unresolved:?}"
+    );
+}

@@ -3,7 +3,8 @@
 Usage: check_mcap.py FILE.mcap [--truncated]
 Prints one JSON object: channels (topic -> count), schemas per channel, decode failures,
 annotations, events (kind, text), the configurations (TOML) of config messages, per-topic
-sequence gaps, the last log_time, and whether a summary was found.
+sequence gaps, the last log_time, whether a summary was found, and the count of messages on
+each derived Foxglove channel (`…/foxglove/…`; those are not checked for stamp_ns/seq).
 With --truncated the file is read linearly and reading stops at the first damaged record.
 """
 import json
@@ -17,7 +18,7 @@ def main():
     truncated = "--truncated" in sys.argv
     out = {"channels": {}, "schemas": {}, "decode_failures": 0, "annotations": [], "gaps": {},
            "last_log_time": 0, "summary": False, "metadata": {}, "read_error": None,
-           "events": [], "configs": []}
+           "events": [], "configs": [], "foxglove": {}}
     last_seq = {}
     with open(path, "rb") as f:
         reader = NonSeekingReader(f, validate_crcs=True) if truncated else make_reader(f)
@@ -38,6 +39,11 @@ def main():
                     s = json.loads(schema.data)
                     out["schemas"][topic] = {"name": schema.name, "encoding": schema.encoding,
                                              "has_properties": "properties" in s}
+                if "/foxglove/" in topic:
+                    # Foxglove's messages (derived from ours): their own shape, checked by
+                    # check_foxglove.py.
+                    out["foxglove"][topic] = out["foxglove"].get(topic, 0) + 1
+                    continue
                 try:
                     msg = json.loads(message.data)
                     assert "stamp_ns" in msg and "seq" in msg

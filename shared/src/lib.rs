@@ -5,6 +5,7 @@
 //! is a sample time in integer nanoseconds since the start of the run.
 
 pub mod cli;
+pub mod foxglove;
 #[doc(hidden)]
 pub mod fuzzing;
 pub mod keys;

@@ -1,6 +1,10 @@
 //! The MCAP side of the recorder: one channel per key, a JSON Schema per message type, zstd
 //! chunks closed at least every second so a killed recorder loses at most the last second.
+//! Every `state`, `reference`, `event` and `annotation` written also gives its Foxglove
+//! messages ([`crate::foxglove`]) on the vehicle's `foxglove/tf`, `foxglove/log` and
+//! `foxglove/consistency` channels.
 
+use crate::foxglove::Deriver;
 use crate::messages::Topic;
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
@@ -30,9 +34,13 @@ pub enum McapOutError {
 pub struct McapOut {
     path: PathBuf,
     writer: mcap::Writer<BufWriter<File>>,
-    schemas: HashMap<Topic, u16>,
+    /// Schema ids by name.
+    schemas: HashMap<&'static str, u16>,
     channels: HashMap<String, u16>,
     counts: BTreeMap<String, u64>,
+    /// Derived messages per key, and what derives them.
+    foxglove_counts: BTreeMap<String, u64>,
+    deriver: Deriver,
     last_flush: Instant,
     flush_every: Duration,
 }
@@ -86,6 +94,8 @@ impl McapOut {
             schemas: HashMap::new(),
             channels: HashMap::new(),
             counts: BTreeMap::new(),
+            foxglove_counts: BTreeMap::new(),
+            deriver: Deriver::default(),
             last_flush: Instant::now(),
             flush_every: Duration::from_secs(1),
         })
@@ -99,21 +109,27 @@ impl McapOut {
     }
 
     fn channel(&mut self, key: &str, topic: Topic) -> Result<u16, McapOutError> {
+        self.channel_with(key, topic.schema_name(), || topic.json_schema())
+    }
+
+    /// The channel of `key`, added (with its schema, added once per name) on first use.
+    fn channel_with<S: AsRef<[u8]>>(
+        &mut self,
+        key: &str,
+        schema_name: &'static str,
+        schema: impl FnOnce() -> S,
+    ) -> Result<u16, McapOutError> {
         if let Some(id) = self.channels.get(key) {
             return Ok(*id);
         }
-        let schema = match self.schemas.get(&topic) {
+        let schema = match self.schemas.get(schema_name) {
             Some(id) => *id,
             None => {
                 let id = self
                     .writer
-                    .add_schema(
-                        topic.schema_name(),
-                        "jsonschema",
-                        topic.json_schema().as_bytes(),
-                    )
+                    .add_schema(schema_name, "jsonschema", schema().as_ref())
                     .map_err(|e| self.err(e))?;
-                self.schemas.insert(topic, id);
+                self.schemas.insert(schema_name, id);
                 id
             }
         };
@@ -147,11 +163,54 @@ impl McapOut {
             .write_to_known_channel(&header, data)
             .map_err(|e| self.err(e))?;
         *self.counts.entry(key.to_string()).or_insert(0) += 1;
+        self.write_foxglove(key, topic, log_time_ns, publish_time_ns, data)?;
         if self.last_flush.elapsed() >= self.flush_every {
             self.flush()?;
             return Ok(true);
         }
         Ok(false)
+    }
+
+    /// The Foxglove messages of one of ours, at its times.
+    fn write_foxglove(
+        &mut self,
+        key: &str,
+        topic: Topic,
+        log_time_ns: u64,
+        publish_time_ns: u64,
+        data: &[u8],
+    ) -> Result<(), McapOutError> {
+        if !matches!(
+            topic,
+            Topic::State | Topic::Reference | Topic::Event | Topic::Annotation
+        ) {
+            return Ok(());
+        }
+        let Some((base, _)) = key.rsplit_once('/') else {
+            return Ok(());
+        };
+        for (c, msg) in self.deriver.derive(key, topic, data) {
+            let fkey = format!("{base}/{}", c.suffix());
+            let channel_id = self.channel_with(&fkey, c.schema_name(), || c.schema())?;
+            let n = self.foxglove_counts.entry(fkey).or_insert(0);
+            let header = mcap::records::MessageHeader {
+                channel_id,
+                sequence: *n as u32,
+                log_time: log_time_ns,
+                publish_time: publish_time_ns,
+            };
+            *n += 1;
+            let bytes = serde_json::to_vec(&msg).unwrap_or_default();
+            self.writer
+                .write_to_known_channel(&header, &bytes)
+                .map_err(|e| self.err(e))?;
+        }
+        Ok(())
+    }
+
+    /// Foxglove messages written, per key.
+    pub fn foxglove_counts(&self) -> &BTreeMap<String, u64> {
+        &self.foxglove_counts
     }
 
     /// The file's size on disk (what the closed chunks take).

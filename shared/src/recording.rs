@@ -615,6 +615,8 @@ pub struct Loaded {
     pub vehicles: BTreeMap<String, VehicleData>,
     /// Messages on keys that are not `<prefix>/<vehicle>/<topic>` of ours, or not JSON.
     pub foreign_messages: u64,
+    /// Messages on the Foxglove channels derived from ours (`crate::foxglove`).
+    pub foxglove_messages: u64,
     pub problems: Problems,
 }
 
@@ -727,6 +729,11 @@ pub fn load_bytes(path: &str, buf: &[u8]) -> Result<Loaded, RecordingError> {
             c.last_stamp_ns = c.last_stamp_ns.max(m.publish_time_ns);
             c.messages - 1
         };
+        if crate::foxglove::is_foxglove_key(m.key) {
+            // Derived from ours as they were written (and again by any rewrite).
+            loaded.foxglove_messages += 1;
+            return true;
+        }
         let Some((prefix, vehicle, topic)) = split_key(m.key).filter(|_| m.encoding == "json")
         else {
             loaded.foreign_messages += 1;
