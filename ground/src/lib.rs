@@ -4,6 +4,7 @@
 
 pub mod annotate;
 pub mod certs;
+pub mod fleet;
 #[doc(hidden)]
 pub mod fuzzing;
 pub mod mark;

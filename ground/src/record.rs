@@ -2,6 +2,7 @@
 //! GPS-outage and link-loss windows, streams to Rerun and prints a live status line.
 
 use crate::viz::{ViewerTarget, Viz, VizError};
+use shared::foxglove::Source;
 use shared::keys::{VehicleKeys, alive_subscription, parse_alive, parse_key, subscription};
 use shared::mcap_out::{McapOut, McapOutError};
 use shared::messages::{
@@ -79,6 +80,12 @@ struct Track {
     /// its stamps advance against wall time (a replay may run faster than real time).
     first_state: Option<(u64, u64)>,
     latest_state: Option<(u64, u64)>,
+    /// The estimator's mode (`low`, `high`) in its latest state.
+    mode: String,
+    /// Since the last fleet status: states, and the sum and count of their live latencies.
+    window_states: u64,
+    window_latency_ns: u64,
+    window_latency_n: u64,
 }
 
 /// A link-loss window whose link is back: the messages stamped within it are counted as they
@@ -158,7 +165,14 @@ pub struct Recorder {
     status_count: u64,
     status: bool,
     status_every: Duration,
+    /// Recording every vehicle: the viewer shows a fleet status panel, rebuilt every
+    /// [`FLEET_EVERY`] by [`Recorder::tick`].
+    fleet: bool,
+    last_fleet: Instant,
 }
+
+/// How often the fleet status panel is rebuilt.
+const FLEET_EVERY: Duration = Duration::from_secs(1);
 
 fn unix_ns() -> u64 {
     onboard::telemetry::unix_ns()
@@ -186,7 +200,11 @@ impl Recorder {
         );
         mcap.metadata("recording", meta)?;
         mcap.flush()?;
-        let viz = Viz::open("spinatt", &opts.viewer, opts.rrd.as_deref())?;
+        let mut viz = Viz::open("spinatt", &opts.viewer, opts.rrd.as_deref())?;
+        let fleet = opts.vehicle.is_none();
+        if fleet && let Some(v) = viz.as_mut() {
+            v.set_fleet(true);
+        }
         Ok(Self {
             prefix: opts.prefix.clone(),
             mcap,
@@ -206,6 +224,8 @@ impl Recorder {
             last_status: Instant::now(),
             status_count: 0,
             status: opts.status,
+            fleet,
+            last_fleet: Instant::now(),
             status_every: {
                 use std::io::IsTerminal as _;
                 Duration::from_secs(if std::io::stderr().is_terminal() {
@@ -565,8 +585,21 @@ impl Recorder {
         } else {
             VehicleKeys::new(&self.prefix, &run).topic(topic)
         };
-        self.mcap
-            .write(&out_key, topic, seq, receive_unix_ns, stamp, payload)?;
+        let source = match &decoded {
+            Decoded::State(m) => Some(Source::State(m)),
+            Decoded::Reference(m) => Some(Source::Reference(m)),
+            Decoded::Event(m) => Some(Source::Event(m)),
+            _ => None,
+        };
+        self.mcap.write_decoded(
+            &out_key,
+            topic,
+            seq,
+            receive_unix_ns,
+            stamp,
+            payload,
+            source,
+        )?;
         self.status_count += 1;
         // Sequence gaps are link loss (never a GPS outage).
         let mut gap = None;
@@ -635,14 +668,19 @@ impl Recorder {
             Decoded::State(m) => {
                 // Latency is that of live delivery: not of what was recovered after a link
                 // drop, nor of the history of what was acquired before this recorder started.
-                if m.acquired_unix_ns > 0
+                let live_latency_ns = (m.acquired_unix_ns > 0
                     && receive_unix_ns >= m.acquired_unix_ns
                     && !recovered
-                    && m.acquired_unix_ns >= self.started_unix_ns
-                {
-                    self.latency.add(receive_unix_ns - m.acquired_unix_ns);
-                }
+                    && m.acquired_unix_ns >= self.started_unix_ns)
+                    .then(|| receive_unix_ns - m.acquired_unix_ns);
                 let track = self.tracks.entry(run.clone()).or_default();
+                if let Some(l) = live_latency_ns {
+                    self.latency.add(l);
+                    track.window_latency_ns += l;
+                    track.window_latency_n += 1;
+                }
+                track.window_states += 1;
+                track.mode = format!("{:?}", m.mode).to_lowercase();
                 if m.acquired_unix_ns > 0 {
                     let at = (m.acquired_unix_ns, m.stamp_ns);
                     track.first_state.get_or_insert(at);
@@ -719,6 +757,59 @@ impl Recorder {
         }
         if self.status && self.last_status.elapsed() >= self.status_every {
             self.print_status();
+        }
+        Ok(())
+    }
+
+    /// Every half second: flushes the MCAP and, when recording a fleet, rebuilds the fleet
+    /// status panel every [`FLEET_EVERY`] (so a vehicle gone silent shows so).
+    pub fn tick(&mut self) -> Result<(), RecordError> {
+        self.mcap.flush()?;
+        if self.fleet && self.last_fleet.elapsed() >= FLEET_EVERY {
+            self.fleet_status()?;
+        }
+        Ok(())
+    }
+
+    /// The fleet status rows since the last (rates and latencies over that interval).
+    pub fn fleet_rows(&mut self) -> Vec<crate::fleet::FleetRow> {
+        use crate::fleet::{FleetRow, Link};
+        let dt = self.last_fleet.elapsed().as_secs_f64().max(1e-3);
+        self.last_fleet = Instant::now();
+        let now = unix_ns();
+        self.tracks
+            .iter_mut()
+            .map(|(run, t)| {
+                let silent_s = if t.last_receive_unix_ns > 0 {
+                    now.saturating_sub(t.last_receive_unix_ns) as f64 * 1e-9
+                } else {
+                    0.0
+                };
+                let row = FleetRow {
+                    run: run.clone(),
+                    link: Link::of(t.alive, t.finished, t.link_lost_at_ns.is_some(), silent_s),
+                    silent_s,
+                    gps: t.gps_status.clone(),
+                    mode: t.mode.clone(),
+                    estimator: t.estimator.clone().unwrap_or_default(),
+                    state_rate_hz: t.window_states as f64 / dt,
+                    latency_ms: (t.window_latency_n > 0)
+                        .then(|| t.window_latency_ns as f64 / t.window_latency_n as f64 * 1e-6),
+                    dropped: t.dropped,
+                };
+                t.window_states = 0;
+                t.window_latency_ns = 0;
+                t.window_latency_n = 0;
+                row
+            })
+            .collect()
+    }
+
+    fn fleet_status(&mut self) -> Result<(), RecordError> {
+        let rows = self.fleet_rows();
+        if let Some(viz) = self.viz.as_mut() {
+            let utc = shared::time::format_utc(unix_ns() as i64);
+            viz.fleet_status(crate::fleet::markdown(&rows, &utc))?;
         }
         Ok(())
     }
@@ -921,7 +1012,7 @@ pub async fn record(
                     recorder.liveliness(vehicle, run, is_alive)?;
                 }
             }
-            _ = flush.tick() => recorder.mcap.flush()?,
+            _ = flush.tick() => recorder.tick()?,
         }
     }
     // Drain what already arrived.

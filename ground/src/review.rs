@@ -146,7 +146,12 @@ pub struct ChannelInfo {
 
 #[derive(Debug, Clone, Serialize)]
 pub struct VehicleInfo {
+    /// The recorded run name: the vehicle id, `~N` for its N-th run in this file.
     pub id: String,
+    /// The vehicle id (`car1` for `car1~2`).
+    pub vehicle: String,
+    /// The onboard run id (hex), from its configuration or states.
+    pub run_id: Option<String>,
     pub estimator: Option<String>,
     pub source: Option<String>,
     pub onboard_software_version: Option<String>,
@@ -165,6 +170,46 @@ pub struct VehicleInfo {
     pub config_toml: Option<String>,
 }
 
+/// One vehicle's runs in a recording.
+#[derive(Debug, Clone, Serialize)]
+pub struct VehicleRuns {
+    pub vehicle: String,
+    /// Recorded run names (`car1`, `car1~2`, …), in order.
+    pub runs: Vec<String>,
+}
+
+/// The vehicle id of a recorded run name (`car1~2` → `car1`).
+pub fn vehicle_of_run(run: &str) -> &str {
+    match run.rsplit_once('~') {
+        Some((v, n)) if !v.is_empty() && n.parse::<u32>().is_ok() => v,
+        _ => run,
+    }
+}
+
+/// Groups run names by vehicle id, each vehicle's runs by their number (`car1` before `car1~2`
+/// before `car1~10`).
+pub fn runs_per_vehicle<'a>(runs: impl IntoIterator<Item = &'a str>) -> Vec<VehicleRuns> {
+    let mut by: BTreeMap<String, Vec<(u32, String)>> = BTreeMap::new();
+    for r in runs {
+        let n = r
+            .rsplit_once('~')
+            .and_then(|(_, n)| n.parse::<u32>().ok())
+            .unwrap_or(1);
+        by.entry(vehicle_of_run(r).to_string())
+            .or_default()
+            .push((n, r.to_string()));
+    }
+    by.into_iter()
+        .map(|(vehicle, mut rs)| {
+            rs.sort();
+            VehicleRuns {
+                vehicle,
+                runs: rs.into_iter().map(|(_, r)| r).collect(),
+            }
+        })
+        .collect()
+}
+
 /// What `ground info` prints.
 #[derive(Debug, Clone, Serialize)]
 pub struct Info {
@@ -178,6 +223,8 @@ pub struct Info {
     pub duration_s: f64,
     pub channels: Vec<ChannelInfo>,
     pub vehicles: Vec<VehicleInfo>,
+    /// Per vehicle id, its recorded runs in order.
+    pub runs: Vec<VehicleRuns>,
     pub foreign_messages: u64,
     pub decode_problems: shared::recording::Problems,
 }
@@ -225,6 +272,12 @@ pub fn info(l: &Loaded) -> Info {
             let config = v.configs.last().map(|c| &c.msg);
             VehicleInfo {
                 id: id.clone(),
+                vehicle: vehicle_of_run(id).to_string(),
+                run_id: config
+                    .map(|c| c.run_id)
+                    .or_else(|| v.states.first().map(|m| m.msg.run_id))
+                    .filter(|r| *r != 0)
+                    .map(|r| format!("{r:016x}")),
                 estimator: v.estimator().map(str::to_string),
                 source: config.map(|c| c.source.clone()),
                 onboard_software_version: config.map(|c| c.software_version.clone()),
@@ -269,6 +322,7 @@ pub fn info(l: &Loaded) -> Info {
                 rate_hz: c.rate_hz(),
             })
             .collect(),
+        runs: runs_per_vehicle(vehicles.iter().map(|v| v.id.as_str())),
         vehicles,
         foreign_messages: l.foreign_messages,
         decode_problems: l.problems.clone(),
@@ -334,6 +388,31 @@ pub fn format_info(i: &Info, l: &Loaded, show_config: bool) -> String {
                 format_utc(t as i64)
             ))
     );
+    let _ = writeln!(out, "  runs per vehicle:");
+    for vr in &i.runs {
+        let runs: Vec<String> = vr
+            .runs
+            .iter()
+            .filter_map(|r| i.vehicles.iter().find(|v| &v.id == r))
+            .map(|v| {
+                format!(
+                    "{} (run {}, {}, {:.1} s)",
+                    v.id,
+                    v.run_id.as_deref().unwrap_or("?"),
+                    v.estimator.as_deref().unwrap_or("?"),
+                    v.duration_s
+                )
+            })
+            .collect();
+        let _ = writeln!(
+            out,
+            "    {}: {} run{} — {}",
+            vr.vehicle,
+            runs.len(),
+            if runs.len() == 1 { "" } else { "s" },
+            runs.join(", ")
+        );
+    }
     let _ = writeln!(out, "  channels:");
     for c in &i.channels {
         let _ = writeln!(
@@ -430,7 +509,8 @@ pub struct ViewSummary {
     pub windows: u64,
 }
 
-/// Streams the recording into Rerun: the entities and blueprint of the live station.
+/// Streams the recording into Rerun: the entities and blueprint of the live station (with
+/// several vehicles, a tab each).
 pub fn view(l: &Loaded, opts: &ViewOptions) -> Result<ViewSummary, ReviewError> {
     let Some(mut viz) = Viz::open("spinatt", &opts.viewer, opts.rrd.as_deref())? else {
         return Err(ReviewError::Input(
@@ -438,6 +518,10 @@ pub fn view(l: &Loaded, opts: &ViewOptions) -> Result<ViewSummary, ReviewError> 
         ));
     };
     viz = viz.batched();
+    if l.vehicles.len() > 1 {
+        // A tab per vehicle (no status panel: that is the live station's view now).
+        viz.set_fleet(false);
+    }
     let total: u64 = l
         .vehicles
         .values()
@@ -520,6 +604,22 @@ pub fn default_rrd(mcap: &Path) -> PathBuf {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn runs_group_by_vehicle_in_run_order() {
+        let g = runs_per_vehicle(["car2", "car1~10", "car1", "car1~2", "odd~x"]);
+        let got: Vec<(String, Vec<String>)> = g.into_iter().map(|v| (v.vehicle, v.runs)).collect();
+        let want = [
+            ("car1", vec!["car1", "car1~2", "car1~10"]),
+            ("car2", vec!["car2"]),
+            ("odd~x", vec!["odd~x"]),
+        ];
+        assert_eq!(got.len(), want.len());
+        for ((v, rs), (wv, wrs)) in got.iter().zip(want) {
+            assert_eq!(v, wv);
+            assert_eq!(rs, &wrs);
+        }
+    }
 
     #[test]
     fn utc_round_trips() {

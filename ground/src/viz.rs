@@ -88,12 +88,22 @@ pub fn viewer_can_spawn() -> bool {
 pub struct Viz {
     rec: rerun::RecordingStream,
     blueprint_sent: HashSet<String>,
+    /// Vehicles in order of appearance, and whether the layout is the fleet's (tabs, and the
+    /// status panel when live).
+    vehicles: Vec<String>,
+    fleet: Option<FleetLayout>,
     last_ref: HashMap<String, ReferenceMsg>,
     last_lane: HashMap<(String, &'static str), String>,
     /// Converting a file: time series are gathered into columns and sent in bulk (the same
     /// entities and components as live, ~20× faster than one log call per value).
     batch: Option<Batch>,
     now: (u64, u64),
+}
+
+/// The fleet layout's options.
+#[derive(Debug, Clone, Copy)]
+struct FleetLayout {
+    status: bool,
 }
 
 /// Columns gathered for `send_columns`: per entity, (onboard ns, receive unix ns) and values.
@@ -145,16 +155,15 @@ impl<T> Column<T> {
 /// Rows gathered before the batch is sent (bounds the memory of a long conversion).
 const BATCH_ROWS: usize = 2_000_000;
 
-/// The default layout for one vehicle: the body in 3D, the state lanes (GPS, mode, annotated
-/// windows) and the event log on the left; roll, pitch/yaw, the error against the reference and
-/// the filter's health (residuals, μ, NIS / bias / σ) on the right; onboard time selected.
-pub fn blueprint(vehicle: &str) -> rerun::blueprint::Blueprint {
+/// One vehicle's views: the body in 3D, the state lanes (GPS, mode, annotated windows) and the
+/// event log on the left; roll, pitch/yaw, the error against the reference and the filter's
+/// health (residuals, μ, NIS / bias / σ) on the right.
+fn vehicle_views(vehicle: &str) -> rerun::blueprint::Horizontal {
     use rerun::blueprint::{
-        Blueprint, Horizontal, Spatial3DView, StateTimelineView, Tabs, TextLogView, TimePanel,
-        TimeSeriesView, Vertical,
+        Horizontal, Spatial3DView, StateTimelineView, Tabs, TextLogView, TimeSeriesView, Vertical,
     };
     let v = vehicle;
-    Blueprint::new(Horizontal::new([
+    Horizontal::new([
         Vertical::new([
             Spatial3DView::new(format!("{v}: body (NED)"))
                 .with_origin(format!("/{v}/world"))
@@ -198,9 +207,42 @@ pub fn blueprint(vehicle: &str) -> rerun::blueprint::Blueprint {
             .into(),
         ])
         .into(),
-    ]))
-    .with_auto_views(false)
-    .with_time_panel(TimePanel::new().with_timeline("onboard_time"))
+    ])
+}
+
+/// The default layout for one vehicle ([`vehicle_views`]); onboard time selected.
+pub fn blueprint(vehicle: &str) -> rerun::blueprint::Blueprint {
+    use rerun::blueprint::{Blueprint, TimePanel};
+    Blueprint::new(vehicle_views(vehicle))
+        .with_auto_views(false)
+        .with_time_panel(TimePanel::new().with_timeline("onboard_time"))
+}
+
+/// The default layout for a fleet: the fleet status panel (`/fleet/status`, when `status`) on
+/// top, then one tab per vehicle (in order of appearance, the first shown) with its views.
+pub fn fleet_blueprint(vehicles: &[String], status: bool) -> rerun::blueprint::Blueprint {
+    use rerun::blueprint::{Blueprint, Tabs, TextDocumentView, TimePanel, Vertical};
+    let tabs = Tabs::new(
+        vehicles
+            .iter()
+            .map(|v| vehicle_views(v).with_name(v.clone()).into()),
+    )
+    .with_name("vehicles");
+    let root: rerun::blueprint::ContainerLike = if status {
+        Vertical::new([
+            TextDocumentView::new("fleet status")
+                .with_origin("/fleet/status")
+                .into(),
+            tabs.into(),
+        ])
+        .with_row_shares([2.0, 7.0])
+        .into()
+    } else {
+        tabs.into()
+    };
+    Blueprint::new(root)
+        .with_auto_views(false)
+        .with_time_panel(TimePanel::new().with_timeline("onboard_time"))
 }
 
 impl Viz {
@@ -244,6 +286,8 @@ impl Viz {
         Ok(Some(Self {
             rec,
             blueprint_sent: HashSet::new(),
+            vehicles: Vec::new(),
+            fleet: None,
             last_ref: HashMap::new(),
             last_lane: HashMap::new(),
             batch: None,
@@ -288,17 +332,38 @@ impl Viz {
             .set_timestamp_nanos_since_epoch("receive_time", receive_unix_ns as i64);
     }
 
+    /// Lay the vehicles out as a fleet: a tab each, and with `status` the fleet status panel
+    /// ([`Viz::fleet_status`]) above them.
+    pub fn set_fleet(&mut self, status: bool) {
+        self.fleet = Some(FleetLayout { status });
+    }
+
+    /// The fleet status panel's text (Markdown), replacing the last: static, so it shows
+    /// whatever time is selected (it is the station's view now, not of one vehicle's time).
+    pub fn fleet_status(&mut self, markdown: String) -> Result<(), VizError> {
+        self.rec
+            .log_static(
+                "fleet/status",
+                &rerun::TextDocument::from_markdown(markdown),
+            )
+            .map_err(rr)
+    }
+
     fn ensure_vehicle(&mut self, v: &str) -> Result<(), VizError> {
         if self.blueprint_sent.insert(v.to_string()) {
-            blueprint(v)
-                .send(
-                    &self.rec,
-                    rerun::blueprint::BlueprintActivation {
-                        make_active: true,
-                        make_default: true,
-                    },
-                )
-                .map_err(rr)?;
+            self.vehicles.push(v.to_string());
+            match self.fleet {
+                Some(f) => fleet_blueprint(&self.vehicles, f.status),
+                None => blueprint(v),
+            }
+            .send(
+                &self.rec,
+                rerun::blueprint::BlueprintActivation {
+                    make_active: true,
+                    make_default: true,
+                },
+            )
+            .map_err(rr)?;
             self.rec
                 .log_static(format!("{v}/world"), &rerun::ViewCoordinates::FRD())
                 .map_err(rr)?;

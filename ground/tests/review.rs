@@ -12,13 +12,14 @@ use std::process::Stdio;
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
-/// One recording of the paper scenario (seed 1, 100 s at 50× real time), made once per run.
+/// One recording of the paper scenario (seed 1, 100 s at 25× real time: at 50× a loaded
+/// machine made the recorder fall behind and lose messages), made once per run.
 fn paper_recording() -> &'static Path {
     static REC: OnceLock<PathBuf> = OnceLock::new();
     REC.get_or_init(|| {
         let dir = tmp_dir("review-fixture");
         let out = ground()
-            .args(["demo", "--speed", "50", "--viewer", "none", "--out-dir"])
+            .args(["demo", "--speed", "25", "--viewer", "none", "--out-dir"])
             .arg(&dir)
             .output()
             .expect("ground demo");

@@ -231,10 +231,34 @@ fn a_corrupt_chunk_is_repaired_only_when_asked_keeping_every_readable_chunk() {
     assert_eq!(std::fs::read(&bak).unwrap(), bytes, "the original is kept");
     let repaired = info(&path);
     assert_eq!(repaired["closed_cleanly"], true, "{repaired}");
+    // Our messages: every readable one and the new window. The Foxglove messages are derived
+    // again from them (a derived message lost with the damaged chunk whose source survived in
+    // the chunk before comes back; one whose source was lost goes).
+    let ours = |i: &serde_json::Value| -> u64 {
+        i["channels"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|c| !c["key"].as_str().unwrap().contains("/foxglove/"))
+            .map(|c| c["messages"].as_u64().unwrap())
+            .sum()
+    };
+    let on = |i: &serde_json::Value, key: &str| -> u64 {
+        i["channels"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|c| c["key"] == key)
+            .map_or(0, |c| c["messages"].as_u64().unwrap())
+    };
     assert_eq!(
-        repaired["messages"].as_u64().unwrap(),
-        read + 1,
+        ours(&repaired),
+        ours(&damaged) + 1,
         "every readable message and the new window"
+    );
+    assert_eq!(
+        on(&repaired, "spinatt/c1/foxglove/tf"),
+        on(&repaired, "spinatt/c1/state") + on(&repaired, "spinatt/c1/reference") + 1
     );
     let v = check_mcap(&path, false);
     assert!(

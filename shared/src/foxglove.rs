@@ -16,7 +16,9 @@
 //! reader of our channels skips them. Timestamps are onboard time, as our `publish_time`.
 
 use crate::messages::{AnnotationMsg, EventMsg, ReferenceMsg, Severity, StateMsg, Topic};
-use serde_json::{Map, Value, json};
+use serde::Serialize;
+#[cfg(test)]
+use serde_json::Value;
 use std::collections::{HashMap, HashSet};
 
 /// `foxglove.FrameTransform`, from `@foxglove/schemas` 1.6.4 (`shared/foxglove-schemas/`).
@@ -71,17 +73,61 @@ pub fn is_foxglove_key(key: &str) -> bool {
     })
 }
 
-fn time(stamp_ns: u64) -> Value {
-    json!({ "sec": stamp_ns / 1_000_000_000, "nsec": stamp_ns % 1_000_000_000 })
+/// `time` of Foxglove's schemas.
+#[derive(Debug, Clone, Copy, Serialize)]
+struct Time {
+    sec: u64,
+    nsec: u64,
 }
 
-fn transform(stamp_ns: u64, parent: &str, child: &str, q_wxyz: [f64; 4]) -> Value {
-    json!({
-        "timestamp": time(stamp_ns),
-        "parent_frame_id": parent,
-        "child_frame_id": child,
-        "translation": { "x": 0.0, "y": 0.0, "z": 0.0 },
-        "rotation": { "x": q_wxyz[1], "y": q_wxyz[2], "z": q_wxyz[3], "w": q_wxyz[0] },
+fn time(stamp_ns: u64) -> Time {
+    Time {
+        sec: stamp_ns / 1_000_000_000,
+        nsec: stamp_ns % 1_000_000_000,
+    }
+}
+
+#[derive(Debug, Serialize)]
+struct Vector3 {
+    x: f64,
+    y: f64,
+    z: f64,
+}
+
+#[derive(Debug, Serialize)]
+struct Quaternion {
+    x: f64,
+    y: f64,
+    z: f64,
+    w: f64,
+}
+
+/// `foxglove.FrameTransform`.
+#[derive(Debug, Serialize)]
+struct FrameTransform<'a> {
+    timestamp: Time,
+    parent_frame_id: &'a str,
+    child_frame_id: &'a str,
+    translation: Vector3,
+    rotation: Quaternion,
+}
+
+fn transform(stamp_ns: u64, parent: &str, child: &str, q_wxyz: [f64; 4]) -> Vec<u8> {
+    to_json(&FrameTransform {
+        timestamp: time(stamp_ns),
+        parent_frame_id: parent,
+        child_frame_id: child,
+        translation: Vector3 {
+            x: 0.0,
+            y: 0.0,
+            z: 0.0,
+        },
+        rotation: Quaternion {
+            x: q_wxyz[1],
+            y: q_wxyz[2],
+            z: q_wxyz[3],
+            w: q_wxyz[0],
+        },
     })
 }
 
@@ -93,15 +139,32 @@ const Q_ENU_FROM_NED: [f64; 4] = [
     0.0,
 ];
 
-fn log(stamp_ns: u64, level: u8, name: String, message: String) -> Value {
-    json!({
-        "timestamp": time(stamp_ns),
-        "level": level,
-        "message": message,
-        "name": name,
-        "file": "",
-        "line": 0,
+/// `foxglove.Log`.
+#[derive(Debug, Serialize)]
+struct Log {
+    timestamp: Time,
+    level: u8,
+    message: String,
+    name: String,
+    file: &'static str,
+    line: u32,
+}
+
+fn log(stamp_ns: u64, level: u8, name: String, message: String) -> Vec<u8> {
+    to_json(&Log {
+        timestamp: time(stamp_ns),
+        level,
+        message,
+        name,
+        file: "",
+        line: 0,
     })
+}
+
+/// Our messages serialise without fail (no maps with non-string keys; non-finite floats are
+/// written as `null`, which the schemas then refuse — [`consistency`] leaves them out).
+fn to_json<T: Serialize>(v: &T) -> Vec<u8> {
+    serde_json::to_vec(v).unwrap_or_default()
 }
 
 /// Angle difference wrapped to [−180, 180), °.
@@ -109,56 +172,115 @@ fn wrap_deg(a: f64) -> f64 {
     (a + 180.0).rem_euclid(360.0) - 180.0
 }
 
+#[derive(Debug, Serialize)]
+struct Angles {
+    roll: f64,
+    pitch: f64,
+    yaw: f64,
+}
+
+#[derive(Debug, Default, Serialize)]
+struct Band {
+    #[serde(skip_serializing_if = "Option::is_none")]
+    roll_hi: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    roll_lo: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pitch_hi: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pitch_lo: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    yaw_hi: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    yaw_lo: Option<f64>,
+}
+
+#[derive(Debug, Serialize)]
+struct Nis<'a> {
+    measurement: &'a str,
+    dof: u32,
+    nis_dof: f64,
+    chi2_95_lo_dof: f64,
+    chi2_95_hi_dof: f64,
+}
+
+/// `spinatt.Consistency`.
+#[derive(Debug, Serialize)]
+struct Consistency<'a> {
+    timestamp: Time,
+    mu: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    error_deg: Option<Angles>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    band_95_deg: Option<Band>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    nis: Option<Nis<'a>>,
+}
+
 /// The `spinatt.Consistency` message of a state (`reference`: the vehicle's reference at the
-/// same stamp, if any). JSON has no NaN: a non-finite figure leaves its field out.
-pub fn consistency(m: &StateMsg, reference: Option<&ReferenceMsg>) -> Value {
-    let mut out = Map::new();
-    out.insert("timestamp".into(), time(m.stamp_ns));
-    out.insert(
-        "mu".into(),
-        json!(if m.mu.is_finite() { m.mu } else { 1.0 }),
-    );
-    if let Some(r) = reference.filter(|r| r.stamp_ns == m.stamp_ns) {
-        let e = [
-            wrap_deg(m.roll_deg - r.roll_deg),
-            wrap_deg(m.pitch_deg - r.pitch_deg),
-            wrap_deg(m.yaw_deg - r.yaw_deg),
-        ];
-        if e.iter().all(|x| x.is_finite()) {
-            out.insert(
-                "error_deg".into(),
-                json!({ "roll": e[0], "pitch": e[1], "yaw": e[2] }),
-            );
-        }
-    }
-    let mut band = Map::new();
-    for (i, axis) in ["roll", "pitch", "yaw"].iter().enumerate() {
+/// same stamp, if any), JSON. JSON has no NaN: a non-finite figure leaves its field out.
+pub fn consistency(m: &StateMsg, reference: Option<&ReferenceMsg>) -> Vec<u8> {
+    let error_deg = reference
+        .filter(|r| r.stamp_ns == m.stamp_ns)
+        .map(|r| Angles {
+            roll: wrap_deg(m.roll_deg - r.roll_deg),
+            pitch: wrap_deg(m.pitch_deg - r.pitch_deg),
+            yaw: wrap_deg(m.yaw_deg - r.yaw_deg),
+        })
+        .filter(|e| e.roll.is_finite() && e.pitch.is_finite() && e.yaw.is_finite());
+    let half = |i: usize| {
         let b = 1.96 * m.attitude_sigma_deg[i];
-        if b > 0.0 && b <= MAX_BAND_DEG {
-            band.insert(format!("{axis}_hi"), json!(b));
-            band.insert(format!("{axis}_lo"), json!(-b));
-        }
-    }
-    if !band.is_empty() {
-        out.insert("band_95_deg".into(), Value::Object(band));
-    }
-    if m.measurement != "none"
-        && m.nis_dof.is_finite()
-        && let Some((lo, hi)) = crate::stats::chi2_95(m.dof)
-    {
-        let dof = f64::from(m.dof);
-        out.insert(
-            "nis".into(),
-            json!({
-                "measurement": m.measurement,
-                "dof": m.dof,
-                "nis_dof": m.nis_dof.max(0.0),
-                "chi2_95_lo_dof": lo / dof,
-                "chi2_95_hi_dof": hi / dof,
-            }),
-        );
-    }
-    Value::Object(out)
+        (b > 0.0 && b <= MAX_BAND_DEG).then_some(b)
+    };
+    let (r, p, y) = (half(0), half(1), half(2));
+    let band = Band {
+        roll_hi: r,
+        roll_lo: r.map(|b| -b),
+        pitch_hi: p,
+        pitch_lo: p.map(|b| -b),
+        yaw_hi: y,
+        yaw_lo: y.map(|b| -b),
+    };
+    let nis = if m.measurement != "none" && m.nis_dof.is_finite() {
+        crate::stats::chi2_95(m.dof).map(|(lo, hi)| {
+            let dof = f64::from(m.dof);
+            Nis {
+                measurement: &m.measurement,
+                dof: m.dof,
+                nis_dof: m.nis_dof.max(0.0),
+                chi2_95_lo_dof: lo / dof,
+                chi2_95_hi_dof: hi / dof,
+            }
+        })
+    } else {
+        None
+    };
+    to_json(&Consistency {
+        timestamp: time(m.stamp_ns),
+        mu: if m.mu.is_finite() { m.mu } else { 1.0 },
+        error_deg,
+        band_95_deg: (r.is_some() || p.is_some() || y.is_some()).then_some(band),
+        nis,
+    })
+}
+
+/// A message of ours the derivation reads (decoded once by whoever writes it).
+#[derive(Debug, Clone, Copy)]
+pub enum Source<'a> {
+    State(&'a StateMsg),
+    Reference(&'a ReferenceMsg),
+    Event(&'a EventMsg),
+    Annotation(&'a AnnotationMsg),
+}
+
+/// The derived messages of one of ours: their channel and JSON.
+pub type Derived = Vec<(FoxgloveChannel, Vec<u8>)>;
+
+fn kind_name<T: Serialize>(kind: T) -> String {
+    serde_json::to_value(kind)
+        .ok()
+        .and_then(|v| v.as_str().map(str::to_string))
+        .unwrap_or_default()
 }
 
 /// Derives the Foxglove messages of one file's stream of our messages: remembers which
@@ -171,24 +293,40 @@ pub struct Deriver {
 }
 
 impl Deriver {
-    /// The Foxglove messages one of our messages gives (`key`: `<prefix>/<vehicle>/<topic>`).
-    pub fn derive(
-        &mut self,
-        key: &str,
-        topic: Topic,
-        data: &[u8],
-    ) -> Vec<(FoxgloveChannel, Value)> {
+    /// The Foxglove messages one of our messages gives (`key`: `<prefix>/<vehicle>/<topic>`),
+    /// decoding it from `data` (nothing for a topic without any, or what does not decode).
+    pub fn derive(&mut self, key: &str, topic: Topic, data: &[u8]) -> Derived {
+        fn de<T: serde::de::DeserializeOwned>(d: &[u8]) -> Option<T> {
+            serde_json::from_slice(d).ok()
+        }
+        match topic {
+            Topic::State => de::<StateMsg>(data)
+                .map(|m| self.derive_from(key, Source::State(&m)))
+                .unwrap_or_default(),
+            Topic::Reference => de::<ReferenceMsg>(data)
+                .map(|m| self.derive_from(key, Source::Reference(&m)))
+                .unwrap_or_default(),
+            Topic::Event => de::<EventMsg>(data)
+                .map(|m| self.derive_from(key, Source::Event(&m)))
+                .unwrap_or_default(),
+            Topic::Annotation => de::<AnnotationMsg>(data)
+                .map(|m| self.derive_from(key, Source::Annotation(&m)))
+                .unwrap_or_default(),
+            _ => Vec::new(),
+        }
+    }
+
+    /// The Foxglove messages of one of ours, already decoded.
+    pub fn derive_from(&mut self, key: &str, msg: Source<'_>) -> Derived {
         let Some((base, _)) = key.rsplit_once('/') else {
             return Vec::new();
         };
         let vehicle = base.rsplit_once('/').map_or(base, |(_, v)| v);
-        match topic {
-            Topic::State => {
-                let Ok(m) = serde_json::from_slice::<StateMsg>(data) else {
-                    return Vec::new();
-                };
+        match msg {
+            Source::State(m) => {
                 let mut out = Vec::with_capacity(3);
-                if self.started.insert(base.to_string()) {
+                if !self.started.contains(base) {
+                    self.started.insert(base.to_string());
                     out.push((
                         FoxgloveChannel::Tf,
                         transform(m.stamp_ns, "enu", "ned", Q_ENU_FROM_NED),
@@ -205,68 +343,64 @@ impl Deriver {
                 ));
                 out.push((
                     FoxgloveChannel::Consistency,
-                    consistency(&m, self.last_reference.get(base)),
+                    consistency(m, self.last_reference.get(base)),
                 ));
                 out
             }
-            Topic::Reference => {
-                let Ok(m) = serde_json::from_slice::<ReferenceMsg>(data) else {
-                    return Vec::new();
-                };
+            Source::Reference(m) => {
                 let tf = transform(
                     m.stamp_ns,
                     "ned",
                     &format!("{vehicle}/reference"),
                     m.q_ned_from_body,
                 );
-                self.last_reference.insert(base.to_string(), m);
+                match self.last_reference.get_mut(base) {
+                    Some(r) => *r = m.clone(),
+                    None => {
+                        self.last_reference.insert(base.to_string(), m.clone());
+                    }
+                }
                 vec![(FoxgloveChannel::Tf, tf)]
             }
-            Topic::Event => serde_json::from_slice::<EventMsg>(data)
-                .map(|m| {
-                    let level = match m.severity {
-                        Severity::Info => 2,
-                        Severity::Warn => 3,
-                        Severity::Error => 4,
-                    };
-                    let kind = serde_json::to_value(m.kind)
-                        .ok()
-                        .and_then(|v| v.as_str().map(str::to_string))
-                        .unwrap_or_default();
-                    vec![(
-                        FoxgloveChannel::Log,
-                        log(m.stamp_ns, level, format!("{vehicle}/{kind}"), m.text),
-                    )]
-                })
-                .unwrap_or_default(),
-            Topic::Annotation => serde_json::from_slice::<AnnotationMsg>(data)
-                .map(|m| {
-                    let kind = serde_json::to_value(m.kind)
-                        .ok()
-                        .and_then(|v| v.as_str().map(str::to_string))
-                        .unwrap_or_default();
-                    let note = if m.note.is_empty() {
-                        String::new()
-                    } else {
-                        format!(" ({})", m.note)
-                    };
-                    vec![(
-                        FoxgloveChannel::Log,
-                        log(
-                            m.stamp_ns,
-                            2,
-                            format!("{vehicle}/window/{kind}"),
-                            format!(
-                                "window {kind} {:.3}–{:.3} s: {}{note}",
-                                m.start_ns as f64 * 1e-9,
-                                m.end_ns as f64 * 1e-9,
-                                m.label
-                            ),
+            Source::Event(m) => {
+                let level = match m.severity {
+                    Severity::Info => 2,
+                    Severity::Warn => 3,
+                    Severity::Error => 4,
+                };
+                let kind = kind_name(m.kind);
+                vec![(
+                    FoxgloveChannel::Log,
+                    log(
+                        m.stamp_ns,
+                        level,
+                        format!("{vehicle}/{kind}"),
+                        m.text.clone(),
+                    ),
+                )]
+            }
+            Source::Annotation(m) => {
+                let kind = kind_name(m.kind);
+                let note = if m.note.is_empty() {
+                    String::new()
+                } else {
+                    format!(" ({})", m.note)
+                };
+                vec![(
+                    FoxgloveChannel::Log,
+                    log(
+                        m.stamp_ns,
+                        2,
+                        format!("{vehicle}/window/{kind}"),
+                        format!(
+                            "window {kind} {:.3}–{:.3} s: {}{note}",
+                            m.start_ns as f64 * 1e-9,
+                            m.end_ns as f64 * 1e-9,
+                            m.label
                         ),
-                    )]
-                })
-                .unwrap_or_default(),
-            _ => Vec::new(),
+                    ),
+                )]
+            }
         }
     }
 }
@@ -366,7 +500,11 @@ mod tests {
     #[test]
     fn consistency_wraps_the_error_and_bounds_nis_per_dof() {
         let m = state(5_000_000_000, [1.0, -2.0, 179.0]);
-        let c = consistency(&m, Some(&reference(5_000_000_000, [0.5, -2.5, -179.0])));
+        let c: Value = serde_json::from_slice(&consistency(
+            &m,
+            Some(&reference(5_000_000_000, [0.5, -2.5, -179.0])),
+        ))
+        .unwrap();
         assert!((c["error_deg"]["roll"].as_f64().unwrap() - 0.5).abs() < 1e-12);
         assert!((c["error_deg"]["pitch"].as_f64().unwrap() - 0.5).abs() < 1e-12);
         assert!((c["error_deg"]["yaw"].as_f64().unwrap() + 2.0).abs() < 1e-9);
@@ -383,7 +521,11 @@ mod tests {
         // A reference of another stamp gives no error; a step without update no NIS.
         let mut none = m.clone();
         none.measurement = "none".into();
-        let c = consistency(&none, Some(&reference(4_990_000_000, [0.0; 3])));
+        let c: Value = serde_json::from_slice(&consistency(
+            &none,
+            Some(&reference(4_990_000_000, [0.0; 3])),
+        ))
+        .unwrap();
         assert!(c.get("error_deg").is_none());
         assert!(c.get("nis").is_none());
     }
@@ -404,14 +546,15 @@ mod tests {
                 FoxgloveChannel::Consistency
             ]
         );
-        assert_eq!(first[0].1["child_frame_id"], "ned");
-        assert_eq!(first[1].1["child_frame_id"], "a/body");
-        assert!((first[2].1["error_deg"]["yaw"].as_f64().unwrap() - 2.0).abs() < 1e-12);
+        let json = |d: &[u8]| serde_json::from_slice::<Value>(d).unwrap();
+        assert_eq!(json(&first[0].1)["child_frame_id"], "ned");
+        assert_eq!(json(&first[1].1)["child_frame_id"], "a/body");
+        assert!((json(&first[2].1)["error_deg"]["yaw"].as_f64().unwrap() - 2.0).abs() < 1e-12);
         // The second state of `a` has no `enu`; vehicle `b`'s first has, and no reference.
         assert_eq!(d.derive("p/a/state", Topic::State, &s).len(), 2);
         let b = d.derive("p/b/state", Topic::State, &s);
         assert_eq!(b.len(), 3);
-        assert!(b[2].1.get("error_deg").is_none());
+        assert!(json(&b[2].1).get("error_deg").is_none());
         // Not our JSON: nothing, and no panic.
         assert!(d.derive("p/a/state", Topic::State, b"{").is_empty());
     }

@@ -4,7 +4,7 @@
 //! messages ([`crate::foxglove`]) on the vehicle's `foxglove/tf`, `foxglove/log` and
 //! `foxglove/consistency` channels.
 
-use crate::foxglove::Deriver;
+use crate::foxglove::{Derived, Deriver, Source};
 use crate::messages::Topic;
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
@@ -142,7 +142,8 @@ impl McapOut {
     }
 
     /// Writes one message: `log_time` is the receive time, `publish_time` the onboard sample
-    /// time (both ns). True when this write closed a chunk (at least once a second).
+    /// time (both ns). True when this write closed a chunk (at least once a second). Its
+    /// Foxglove messages are derived from `data` (decoded for that).
     pub fn write(
         &mut self,
         key: &str,
@@ -151,6 +152,52 @@ impl McapOut {
         log_time_ns: u64,
         publish_time_ns: u64,
         data: &[u8],
+    ) -> Result<bool, McapOutError> {
+        let derived = self.deriver.derive(key, topic, data);
+        self.write_with(
+            key,
+            topic,
+            seq,
+            (log_time_ns, publish_time_ns),
+            data,
+            derived,
+        )
+    }
+
+    /// [`McapOut::write`] of a message the caller has decoded already (the recorder: the
+    /// derivation then costs no second decode).
+    #[allow(clippy::too_many_arguments)]
+    pub fn write_decoded(
+        &mut self,
+        key: &str,
+        topic: Topic,
+        seq: u64,
+        log_time_ns: u64,
+        publish_time_ns: u64,
+        data: &[u8],
+        decoded: Option<Source<'_>>,
+    ) -> Result<bool, McapOutError> {
+        let derived = decoded
+            .map(|m| self.deriver.derive_from(key, m))
+            .unwrap_or_default();
+        self.write_with(
+            key,
+            topic,
+            seq,
+            (log_time_ns, publish_time_ns),
+            data,
+            derived,
+        )
+    }
+
+    fn write_with(
+        &mut self,
+        key: &str,
+        topic: Topic,
+        seq: u64,
+        (log_time_ns, publish_time_ns): (u64, u64),
+        data: &[u8],
+        derived: Derived,
     ) -> Result<bool, McapOutError> {
         let channel_id = self.channel(key, topic)?;
         let header = mcap::records::MessageHeader {
@@ -163,49 +210,30 @@ impl McapOut {
             .write_to_known_channel(&header, data)
             .map_err(|e| self.err(e))?;
         *self.counts.entry(key.to_string()).or_insert(0) += 1;
-        self.write_foxglove(key, topic, log_time_ns, publish_time_ns, data)?;
+        if !derived.is_empty()
+            && let Some((base, _)) = key.rsplit_once('/')
+        {
+            for (c, bytes) in derived {
+                let fkey = format!("{base}/{}", c.suffix());
+                let channel_id = self.channel_with(&fkey, c.schema_name(), || c.schema())?;
+                let n = self.foxglove_counts.entry(fkey).or_insert(0);
+                let header = mcap::records::MessageHeader {
+                    channel_id,
+                    sequence: *n as u32,
+                    log_time: log_time_ns,
+                    publish_time: publish_time_ns,
+                };
+                *n += 1;
+                self.writer
+                    .write_to_known_channel(&header, &bytes)
+                    .map_err(|e| self.err(e))?;
+            }
+        }
         if self.last_flush.elapsed() >= self.flush_every {
             self.flush()?;
             return Ok(true);
         }
         Ok(false)
-    }
-
-    /// The Foxglove messages of one of ours, at its times.
-    fn write_foxglove(
-        &mut self,
-        key: &str,
-        topic: Topic,
-        log_time_ns: u64,
-        publish_time_ns: u64,
-        data: &[u8],
-    ) -> Result<(), McapOutError> {
-        if !matches!(
-            topic,
-            Topic::State | Topic::Reference | Topic::Event | Topic::Annotation
-        ) {
-            return Ok(());
-        }
-        let Some((base, _)) = key.rsplit_once('/') else {
-            return Ok(());
-        };
-        for (c, msg) in self.deriver.derive(key, topic, data) {
-            let fkey = format!("{base}/{}", c.suffix());
-            let channel_id = self.channel_with(&fkey, c.schema_name(), || c.schema())?;
-            let n = self.foxglove_counts.entry(fkey).or_insert(0);
-            let header = mcap::records::MessageHeader {
-                channel_id,
-                sequence: *n as u32,
-                log_time: log_time_ns,
-                publish_time: publish_time_ns,
-            };
-            *n += 1;
-            let bytes = serde_json::to_vec(&msg).unwrap_or_default();
-            self.writer
-                .write_to_known_channel(&header, &bytes)
-                .map_err(|e| self.err(e))?;
-        }
-        Ok(())
     }
 
     /// Foxglove messages written, per key.
