@@ -772,7 +772,7 @@ impl Recorder {
     }
 
     /// The fleet status rows since the last (rates and latencies over that interval).
-    pub fn fleet_rows(&mut self) -> Vec<crate::fleet::FleetRow> {
+    fn fleet_rows(&mut self) -> Vec<crate::fleet::FleetRow> {
         use crate::fleet::{FleetRow, Link};
         let dt = self.last_fleet.elapsed().as_secs_f64().max(1e-3);
         self.last_fleet = Instant::now();

@@ -14,9 +14,6 @@ use shared::messages::{
 use std::collections::{HashMap, HashSet};
 use std::path::Path;
 
-/// The ±1.96 σ band around the error is drawn only where it is narrower than this, °.
-pub const MAX_BAND_DEG: f64 = 5.0;
-
 /// How long [`Viz::flush`] waits for the sinks (a viewer that went away must not hold the
 /// station for ever).
 const FLUSH_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(30);
@@ -465,20 +462,17 @@ impl Viz {
             .filter(|r| r.stamp_ns == m.stamp_ns)
             .cloned()
         {
-            let wrap = |a: f64| (a + 180.0).rem_euclid(360.0) - 180.0;
-            self.scalar(format!("{v}/error/roll"), wrap(m.roll_deg - r.roll_deg))?;
-            self.scalar(format!("{v}/error/pitch"), wrap(m.pitch_deg - r.pitch_deg))?;
-            self.scalar(format!("{v}/error/yaw"), wrap(m.yaw_deg - r.yaw_deg))?;
+            let [roll, pitch, yaw] = m.error_deg(&r);
+            self.scalar(format!("{v}/error/roll"), roll)?;
+            self.scalar(format!("{v}/error/pitch"), pitch)?;
+            self.scalar(format!("{v}/error/yaw"), yaw)?;
             // The estimator's own 95 % band around zero: the error should stay inside. Left
-            // out while it is wider than `MAX_BAND_DEG` (the first seconds, from the initial
+            // out while wider than `shared::messages::MAX_BAND_DEG` (the first seconds, from the initial
             // 30° of yaw σ), which would set the view's scale.
-            if m.attitude_sigma_deg.iter().any(|s| *s > 0.0) {
-                for (i, axis) in ["roll", "pitch", "yaw"].iter().enumerate() {
-                    let b = 1.96 * m.attitude_sigma_deg[i];
-                    if b <= MAX_BAND_DEG {
-                        self.scalar(format!("{v}/error/band_95/{axis}_hi"), b)?;
-                        self.scalar(format!("{v}/error/band_95/{axis}_lo"), -b)?;
-                    }
+            for (b, axis) in m.band_95_deg().into_iter().zip(["roll", "pitch", "yaw"]) {
+                if let Some(b) = b {
+                    self.scalar(format!("{v}/error/band_95/{axis}_hi"), b)?;
+                    self.scalar(format!("{v}/error/band_95/{axis}_lo"), -b)?;
                 }
             }
         }

@@ -34,7 +34,9 @@ def stamp(t):
 
 
 def wrap(a):
-    return (a + 180.0) % 360.0 - 180.0
+    """To (-180, 180], as the recorder."""
+    w = (a + 180.0) % 360.0 - 180.0
+    return 180.0 if w == -180.0 else w
 
 
 def check_consistency(cons, states, refs):

@@ -28,10 +28,6 @@ pub const LOG_SCHEMA: &str = include_str!("../foxglove-schemas/Log.json");
 /// `spinatt.Consistency`: ours, documented in its schema.
 pub const CONSISTENCY_SCHEMA: &str = include_str!("../foxglove-schemas/spinatt.Consistency.json");
 
-/// The ±1.96 σ band is left out while it is wider than this, ° (the first seconds, from the
-/// initial yaw σ, would set a plot's scale); the Rerun viewer does the same.
-pub const MAX_BAND_DEG: f64 = 5.0;
-
 /// The derived channels, by the last chunks of their keys.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum FoxgloveChannel {
@@ -167,11 +163,6 @@ fn to_json<T: Serialize>(v: &T) -> Vec<u8> {
     serde_json::to_vec(v).unwrap_or_default()
 }
 
-/// Angle difference wrapped to [−180, 180), °.
-fn wrap_deg(a: f64) -> f64 {
-    (a + 180.0).rem_euclid(360.0) - 180.0
-}
-
 #[derive(Debug, Serialize)]
 struct Angles {
     roll: f64,
@@ -222,17 +213,10 @@ struct Consistency<'a> {
 pub fn consistency(m: &StateMsg, reference: Option<&ReferenceMsg>) -> Vec<u8> {
     let error_deg = reference
         .filter(|r| r.stamp_ns == m.stamp_ns)
-        .map(|r| Angles {
-            roll: wrap_deg(m.roll_deg - r.roll_deg),
-            pitch: wrap_deg(m.pitch_deg - r.pitch_deg),
-            yaw: wrap_deg(m.yaw_deg - r.yaw_deg),
-        })
-        .filter(|e| e.roll.is_finite() && e.pitch.is_finite() && e.yaw.is_finite());
-    let half = |i: usize| {
-        let b = 1.96 * m.attitude_sigma_deg[i];
-        (b > 0.0 && b <= MAX_BAND_DEG).then_some(b)
-    };
-    let (r, p, y) = (half(0), half(1), half(2));
+        .map(|r| m.error_deg(r))
+        .filter(|e| e.iter().all(|x| x.is_finite()))
+        .map(|[roll, pitch, yaw]| Angles { roll, pitch, yaw });
+    let [r, p, y] = m.band_95_deg();
     let band = Band {
         roll_hi: r,
         roll_lo: r.map(|b| -b),

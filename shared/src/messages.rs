@@ -103,6 +103,31 @@ pub struct StateMsg {
     pub stale: bool,
 }
 
+/// The ±1.96 σ band around the error is shown only where it is narrower than this, ° (the
+/// first seconds, from the initial yaw σ, would set a plot's scale and hide the error).
+pub const MAX_BAND_DEG: f64 = 5.0;
+
+impl StateMsg {
+    /// Estimate minus `reference`, roll/pitch/yaw, wrapped to (−180, 180] °.
+    pub fn error_deg(&self, reference: &ReferenceMsg) -> [f64; 3] {
+        let wrap = |a: f64| spinatt_estimator::math::wrap_pi(a.to_radians()).to_degrees();
+        [
+            wrap(self.roll_deg - reference.roll_deg),
+            wrap(self.pitch_deg - reference.pitch_deg),
+            wrap(self.yaw_deg - reference.yaw_deg),
+        ]
+    }
+
+    /// The 95 % half-width (1.96 σ) of roll, pitch and yaw, °, where σ is known and the band
+    /// no wider than [`MAX_BAND_DEG`].
+    pub fn band_95_deg(&self) -> [Option<f64>; 3] {
+        self.attitude_sigma_deg.map(|sigma| {
+            let b = 1.96 * sigma;
+            (b > 0.0 && b <= MAX_BAND_DEG).then_some(b)
+        })
+    }
+}
+
 /// `<prefix>/<vehicle>/imu`: a raw sensor sample as acquired, before calibration (every
 /// `decimation`-th; with decimation 1 a recording can be re-estimated).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]

@@ -174,12 +174,9 @@ pub fn analyse(l: &Loaded, vehicle: Option<&str>) -> Result<RunReport, ReportErr
         }
         // The band is left out while wider than the viewer leaves it out (the first seconds:
         // it would set the plot's scale and hide the error).
-        if m.attitude_sigma_deg.iter().any(|v| *v > 0.0) {
-            for i in 0..3 {
-                let b = 1.96 * m.attitude_sigma_deg[i];
-                if b <= crate::viz::MAX_BAND_DEG {
-                    s.sigma[i].push((t, b));
-                }
+        for (i, b) in m.band_95_deg().into_iter().enumerate() {
+            if let Some(b) = b {
+                s.sigma[i].push((t, b));
             }
         }
         if m.measurement != "none" {
