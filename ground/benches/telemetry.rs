@@ -57,7 +57,7 @@ fn main() {
         let g = zenoh::open(ZenohArgs::listening_on(&endpoint).to_config().unwrap()).await.unwrap();
         let o = zenoh::open(ZenohArgs::connecting_to(&endpoint).to_config().unwrap()).await.unwrap();
         let dir = std::env::temp_dir().join(format!("spinatt-bench-{}", std::process::id()));
-        let opts = RecordOptions { prefix: "spinatt".into(), vehicle: Some("bench".into()), mcap: dir.join("bench.mcap"), rrd: None, viewer: ViewerTarget::None, status: false, force: true, terminal_marks: false };
+        let opts = RecordOptions { prefix: "spinatt".into(), vehicle: Some("bench".into()), mcap: dir.join("bench.mcap"), rrd: None, viewer: ViewerTarget::None, status: false, force: true, terminal_marks: false, web: None, foxglove: None };
         let recorder = Recorder::new(&opts).unwrap();
         let (tx, rx) = tokio::sync::oneshot::channel::<()>();
         let o2 = opts.clone();

@@ -5,6 +5,7 @@
 pub mod annotate;
 pub mod certs;
 pub mod fleet;
+pub mod foxglove_ws;
 #[doc(hidden)]
 pub mod fuzzing;
 pub mod mark;
@@ -16,6 +17,7 @@ pub mod replay;
 pub mod report;
 pub mod review;
 pub mod viz;
+pub mod web;
 
 /// How the ground station names itself in the files it writes.
 pub const WRITER: &str = concat!("spinatt-ground ", env!("CARGO_PKG_VERSION"));

@@ -64,7 +64,7 @@ fn main() -> ExitCode {
             Command::Record(a) => cmd::record::run(a).await,
             Command::Router(a) => cmd::router::run(a).await,
             Command::Info(a) => cmd::info::run(a),
-            Command::View(a) => cmd::view::run(a),
+            Command::View(a) => cmd::view::run(a).await,
             Command::Annotate(a) => cmd::annotate::run(a),
             Command::Report(a) => cmd::report::run(a),
             Command::Replay(a) => cmd::replay::run(a).await,

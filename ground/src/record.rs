@@ -40,6 +40,10 @@ pub struct RecordOptions {
     /// Lines on standard input mark windows: Enter starts one (the text typed is its label),
     /// Enter again ends it (the text is its note).
     pub terminal_marks: bool,
+    /// The served web viewer (`--web`) the stream also goes to.
+    pub web: Option<std::sync::Arc<crate::web::WebStation>>,
+    /// The live Foxglove server (`--foxglove-ws`) every message written is also served on.
+    pub foxglove: Option<std::sync::Arc<crate::foxglove_ws::FoxgloveLive>>,
 }
 
 /// Per-run tracking: GPS windows, link loss, sequence numbers. A run is one `onboard run` of
@@ -200,7 +204,15 @@ impl Recorder {
         );
         mcap.metadata("recording", meta)?;
         mcap.flush()?;
-        let mut viz = Viz::open("spinatt", &opts.viewer, opts.rrd.as_deref())?;
+        if let Some(live) = &opts.foxglove {
+            mcap.set_tap(live.tap());
+        }
+        let mut viz = Viz::open(
+            "spinatt",
+            &opts.viewer,
+            opts.rrd.as_deref(),
+            opts.web.as_deref(),
+        )?;
         let fleet = opts.vehicle.is_none();
         if fleet && let Some(v) = viz.as_mut() {
             v.set_fleet(true);

@@ -498,6 +498,8 @@ pub struct ViewOptions {
     pub from: Option<TimeArg>,
     pub to: Option<TimeArg>,
     pub progress: bool,
+    /// The served web viewer (`--web`) the recording also goes to.
+    pub web: Option<std::sync::Arc<crate::web::WebStation>>,
 }
 
 /// Counts of a conversion.
@@ -512,9 +514,15 @@ pub struct ViewSummary {
 /// Streams the recording into Rerun: the entities and blueprint of the live station (with
 /// several vehicles, a tab each).
 pub fn view(l: &Loaded, opts: &ViewOptions) -> Result<ViewSummary, ReviewError> {
-    let Some(mut viz) = Viz::open("spinatt", &opts.viewer, opts.rrd.as_deref())? else {
+    let Some(mut viz) = Viz::open(
+        "spinatt",
+        &opts.viewer,
+        opts.rrd.as_deref(),
+        opts.web.as_deref(),
+    )?
+    else {
         return Err(ReviewError::Input(
-            "nothing to send to: give --rrd FILE or --viewer spawn|URL".into(),
+            "nothing to send to: give --rrd FILE, --viewer spawn|URL or --web".into(),
         ));
     };
     viz = viz.batched();

@@ -243,13 +243,17 @@ pub fn fleet_blueprint(vehicles: &[String], status: bool) -> rerun::blueprint::B
 }
 
 impl Viz {
-    /// Opens the stream to a viewer, a file, or both.
+    /// Opens the stream to a viewer, a file, the served web viewer, or several.
     pub fn open(
         application: &'static str,
         viewer: &ViewerTarget,
         rrd: Option<&Path>,
+        web: Option<&crate::web::WebStation>,
     ) -> Result<Option<Self>, VizError> {
         let mut sinks: Vec<Box<dyn rerun::sink::LogSink>> = Vec::new();
+        if let Some(w) = web {
+            sinks.push(w.sink());
+        }
         match viewer {
             ViewerTarget::None => {}
             ViewerTarget::Spawn => {

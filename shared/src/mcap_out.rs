@@ -30,6 +30,20 @@ pub enum McapOutError {
     },
 }
 
+/// Is handed every message as it is written, ours and the derived Foxglove ones (the live
+/// Foxglove server of `ground record --foxglove-ws`). `schema` gives the channel's JSON Schema
+/// (only worth calling the first time a key is seen).
+pub trait Tap: Send {
+    fn message(
+        &mut self,
+        key: &str,
+        schema_name: &str,
+        schema: &dyn Fn() -> Vec<u8>,
+        log_time_ns: u64,
+        data: &[u8],
+    );
+}
+
 /// A recording being written.
 pub struct McapOut {
     path: PathBuf,
@@ -41,6 +55,7 @@ pub struct McapOut {
     /// Derived messages per key, and what derives them.
     foxglove_counts: BTreeMap<String, u64>,
     deriver: Deriver,
+    tap: Option<Box<dyn Tap>>,
     last_flush: Instant,
     flush_every: Duration,
 }
@@ -96,9 +111,15 @@ impl McapOut {
             counts: BTreeMap::new(),
             foxglove_counts: BTreeMap::new(),
             deriver: Deriver::default(),
+            tap: None,
             last_flush: Instant::now(),
             flush_every: Duration::from_secs(1),
         })
+    }
+
+    /// Hands every message written from now on to `tap` as well.
+    pub fn set_tap(&mut self, tap: Box<dyn Tap>) {
+        self.tap = Some(tap);
     }
 
     fn err(&self, source: mcap::McapError) -> McapOutError {
@@ -210,13 +231,22 @@ impl McapOut {
             .write_to_known_channel(&header, data)
             .map_err(|e| self.err(e))?;
         *self.counts.entry(key.to_string()).or_insert(0) += 1;
+        if let Some(tap) = self.tap.as_mut() {
+            tap.message(
+                key,
+                topic.schema_name(),
+                &|| topic.json_schema().into_bytes(),
+                log_time_ns,
+                data,
+            );
+        }
         if !derived.is_empty()
             && let Some((base, _)) = key.rsplit_once('/')
         {
             for (c, bytes) in derived {
                 let fkey = format!("{base}/{}", c.suffix());
                 let channel_id = self.channel_with(&fkey, c.schema_name(), || c.schema())?;
-                let n = self.foxglove_counts.entry(fkey).or_insert(0);
+                let n = self.foxglove_counts.entry(fkey.clone()).or_insert(0);
                 let header = mcap::records::MessageHeader {
                     channel_id,
                     sequence: *n as u32,
@@ -227,6 +257,15 @@ impl McapOut {
                 self.writer
                     .write_to_known_channel(&header, &bytes)
                     .map_err(|e| self.err(e))?;
+                if let Some(tap) = self.tap.as_mut() {
+                    tap.message(
+                        &fkey,
+                        c.schema_name(),
+                        &|| c.schema().as_bytes().to_vec(),
+                        log_time_ns,
+                        &bytes,
+                    );
+                }
             }
         }
         if self.last_flush.elapsed() >= self.flush_every {

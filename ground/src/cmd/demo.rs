@@ -30,10 +30,14 @@ pub struct Args {
     /// Where the recordings go.
     #[arg(long, default_value = "recordings")]
     out_dir: PathBuf,
-    /// `spawn`, `none` or a rerun+http URL; default: spawn when `rerun` is on PATH and there
-    /// is a display.
+    /// `spawn`, `none` or a rerun+http URL; default: spawn when `rerun` is on PATH, there
+    /// is a display and no --web.
     #[arg(long)]
     viewer: Option<ViewerTarget>,
+    #[command(flatten)]
+    web: WebArgs,
+    #[command(flatten)]
+    foxglove: FoxgloveArgs,
 }
 
 pub async fn run(a: Args) -> Result<()> {
@@ -53,11 +57,16 @@ pub async fn run(a: Args) -> Result<()> {
     let tag = time_tag();
     let mcap = a.out_dir.join(format!("demo-{tag}.mcap"));
     let rrd = a.out_dir.join(format!("demo-{tag}.rrd"));
-    let viewer = a.viewer.clone().unwrap_or(if viewer_can_spawn() {
-        ViewerTarget::Spawn
-    } else {
-        ViewerTarget::None
-    });
+    let web = a.web.start()?;
+    let foxglove = a.foxglove.start().await?;
+    let viewer = a
+        .viewer
+        .clone()
+        .unwrap_or(if web.is_none() && viewer_can_spawn() {
+            ViewerTarget::Spawn
+        } else {
+            ViewerTarget::None
+        });
     let vehicle = "demo".to_string();
     let opts = RecordOptions {
         prefix: ground_args.prefix.clone(),
@@ -69,6 +78,8 @@ pub async fn run(a: Args) -> Result<()> {
         // A new file name each time (the time tag).
         force: false,
         terminal_marks: false,
+        web: web.clone(),
+        foxglove: foxglove.clone(),
     };
     let source = a
         .source
@@ -112,6 +123,7 @@ pub async fn run(a: Args) -> Result<()> {
     tokio::time::sleep(std::time::Duration::from_millis(500)).await;
     let _ = done_tx.send(());
     let rsummary = recorder_task.await.context("recorder task")??;
+    stop_foxglove(foxglove).await;
     onboard_session
         .close()
         .await
@@ -128,5 +140,6 @@ pub async fn run(a: Args) -> Result<()> {
         "{}",
         ground::report::format_text(std::slice::from_ref(&run))
     );
+    linger(web).await;
     Ok(())
 }

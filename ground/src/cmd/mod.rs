@@ -16,6 +16,102 @@ pub mod report;
 pub mod router;
 pub mod view;
 
+/// Serving the Rerun web viewer (`record`, `demo`, `view`).
+#[derive(Debug, Clone, clap::Args)]
+pub struct WebArgs {
+    /// Serve the Rerun web viewer with the stream: open the address it prints in a browser
+    /// (any number of them; one that comes late gets the history).
+    #[arg(long)]
+    pub web: bool,
+    /// The viewer page's port.
+    #[arg(long, default_value_t = 9090, requires = "web")]
+    web_port: u16,
+    /// The stream's port (gRPC-web: the browser connects there too).
+    #[arg(long, default_value_t = 9876, requires = "web")]
+    grpc_port: u16,
+    /// The address both bind to. Loopback by default: reach it through an SSH tunnel or a
+    /// reverse proxy with TLS (README); 0.0.0.0 exposes it, unencrypted, to the network.
+    #[arg(long, default_value = "127.0.0.1", requires = "web")]
+    bind: std::net::IpAddr,
+    /// History kept for browsers that come late (MB; beyond it the oldest goes first).
+    #[arg(long, default_value_t = 1024, requires = "web")]
+    web_history_mb: u64,
+    /// A page origin allowed besides localhost (behind a reverse proxy:
+    /// https://ground.example.org); repeatable, `*` globs.
+    #[arg(long, requires = "web")]
+    web_origin: Vec<String>,
+    /// The stream's address as browsers reach it (behind a reverse proxy:
+    /// rerun+https://ground.example.org:9877/proxy).
+    #[arg(long, requires = "web")]
+    grpc_url: Option<String>,
+}
+
+impl WebArgs {
+    /// Starts the servers when `--web` is given, and says where to point a browser.
+    pub fn start(&self) -> Result<Option<std::sync::Arc<ground::web::WebStation>>> {
+        if !self.web {
+            return Ok(None);
+        }
+        let station = ground::web::WebStation::start(&ground::web::WebOptions {
+            bind: self.bind,
+            web_port: self.web_port,
+            grpc_port: self.grpc_port,
+            history_bytes: self.web_history_mb.saturating_mul(1 << 20),
+            origins: self.web_origin.clone(),
+            grpc_url: self.grpc_url.clone(),
+        })?;
+        eprintln!(
+            "web viewer: open {}  (stream {})",
+            station.page_url(),
+            station.grpc_url()
+        );
+        Ok(Some(station))
+    }
+}
+
+/// `--foxglove-ws [ADDR:]PORT` (`record`, `demo`).
+#[derive(Debug, Clone, clap::Args)]
+pub struct FoxgloveArgs {
+    /// Serve the recorded channels live over the Foxglove WebSocket protocol (Foxglove app:
+    /// Open connection → Foxglove WebSocket → ws://ADDR:PORT). PORT alone binds loopback.
+    #[arg(long, value_name = "[ADDR:]PORT", value_parser = parse_foxglove_address)]
+    foxglove_ws: Option<std::net::SocketAddr>,
+}
+
+fn parse_foxglove_address(s: &str) -> Result<std::net::SocketAddr, String> {
+    ground::foxglove_ws::parse_address(s).map_err(|e| e.to_string())
+}
+
+impl FoxgloveArgs {
+    pub async fn start(&self) -> Result<Option<std::sync::Arc<ground::foxglove_ws::FoxgloveLive>>> {
+        let Some(addr) = self.foxglove_ws else {
+            return Ok(None);
+        };
+        let live = ground::foxglove_ws::FoxgloveLive::start(addr).await?;
+        eprintln!("foxglove websocket: {}", live.url());
+        Ok(Some(std::sync::Arc::new(live)))
+    }
+}
+
+/// Disconnects the Foxglove clients at the end.
+pub async fn stop_foxglove(live: Option<std::sync::Arc<ground::foxglove_ws::FoxgloveLive>>) {
+    if let Some(l) = live {
+        l.stop().await;
+    }
+}
+
+/// Keeps a served web viewer up after the work is done, until Ctrl-C / SIGTERM (a browser can
+/// still open the whole run).
+pub async fn linger(web: Option<std::sync::Arc<ground::web::WebStation>>) {
+    if let Some(w) = web {
+        eprintln!(
+            "web viewer: still serving {} — Ctrl-C to stop",
+            w.page_url()
+        );
+        shutdown_signal().await;
+    }
+}
+
 /// `YYYYMMDD-HHMMSS` (UTC) for file names.
 pub fn time_tag() -> String {
     let utc = shared::time::format_utc(onboard::telemetry::unix_ns() as i64);

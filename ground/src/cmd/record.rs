@@ -40,6 +40,10 @@ pub struct Args {
     #[arg(long, value_enum, default_value_t = MarkKeys::Auto)]
     mark_keys: MarkKeys,
     #[command(flatten)]
+    web: WebArgs,
+    #[command(flatten)]
+    foxglove: FoxgloveArgs,
+    #[command(flatten)]
     zenoh: ZenohArgs,
 }
 
@@ -66,6 +70,8 @@ pub async fn run(a: Args) -> Result<()> {
         viewer: a.viewer.clone(),
         status: true,
         force: a.force,
+        web: a.web.start()?,
+        foxglove: a.foxglove.start().await?,
         terminal_marks: match a.mark_keys {
             MarkKeys::On => true,
             MarkKeys::Off => false,
@@ -89,6 +95,7 @@ pub async fn run(a: Args) -> Result<()> {
         }
     };
     let summary = record(&session, &opts, recorder, stop).await?;
+    stop_foxglove(opts.foxglove.clone()).await;
     print_summary(&summary, &mcap, a.rrd.as_deref());
     if a.json {
         println!("{}", serde_json::to_string(&summary)?);

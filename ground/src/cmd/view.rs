@@ -22,22 +22,27 @@ pub struct Args {
     /// End: seconds from the recording start, or a UTC time.
     #[arg(long)]
     to: Option<TimeArg>,
+    #[command(flatten)]
+    web: WebArgs,
 }
 
-pub fn run(a: Args) -> Result<()> {
+pub async fn run(a: Args) -> Result<()> {
     let t0 = std::time::Instant::now();
     let l = load(&a.recording)?;
-    let viewer = a
-        .viewer
-        .clone()
-        .unwrap_or(if a.rrd.is_none() && viewer_can_spawn() {
-            ViewerTarget::Spawn
-        } else {
-            ViewerTarget::None
-        });
+    let web = a.web.start()?;
+    let viewer =
+        a.viewer
+            .clone()
+            .unwrap_or(if a.rrd.is_none() && web.is_none() && viewer_can_spawn() {
+                ViewerTarget::Spawn
+            } else {
+                ViewerTarget::None
+            });
     let rrd = match (&a.rrd, &viewer) {
         (Some(p), _) => Some(p.clone()),
-        (None, ViewerTarget::None) => Some(ground::review::default_rrd(&a.recording)),
+        (None, ViewerTarget::None) if web.is_none() => {
+            Some(ground::review::default_rrd(&a.recording))
+        }
         (None, _) => None,
     };
     let load_s = t0.elapsed().as_secs_f64();
@@ -47,6 +52,7 @@ pub fn run(a: Args) -> Result<()> {
         from: a.from,
         to: a.to,
         progress: true,
+        web: web.clone(),
     };
     let s = ground::review::view(&l, &opts)?;
     eprintln!(
@@ -63,5 +69,6 @@ pub fn run(a: Args) -> Result<()> {
     if let Some(r) = rrd {
         eprintln!("rerun recording {}", r.display());
     }
+    linger(web).await;
     Ok(())
 }
