@@ -8,9 +8,10 @@
 
 use foxglove::{Context, PartialMetadata, RawChannel, Schema, WebSocketServerHandle};
 use shared::foxglove::FoxgloveChannel;
+use shared::keys::VehicleKeys;
 use shared::mcap_out::Tap;
 use shared::messages::Topic;
-use std::collections::{HashMap, HashSet};
+use std::collections::HashMap;
 use std::net::{IpAddr, Ipv4Addr, SocketAddr};
 use std::sync::Arc;
 
@@ -83,7 +84,6 @@ impl FoxgloveLive {
         Box::new(LiveTap {
             context: self.context.clone(),
             channels: HashMap::new(),
-            vehicles: HashSet::new(),
         })
     }
 
@@ -103,7 +103,6 @@ impl FoxgloveLive {
 struct LiveTap {
     context: Arc<Context>,
     channels: HashMap<String, Option<Arc<RawChannel>>>,
-    vehicles: HashSet<String>,
 }
 
 impl LiveTap {
@@ -129,14 +128,18 @@ impl LiveTap {
             .unwrap_or(key)
     }
 
+    /// Every channel of the vehicle (those there already are kept).
     fn advertise_vehicle(&mut self, base: &str) {
-        for t in Topic::ALL {
-            self.channel(&format!("{base}/{}", t.name()), t.schema_name(), &|| {
-                t.json_schema().into_bytes()
-            });
+        if let Some((prefix, vehicle)) = base.rsplit_once('/') {
+            let keys = VehicleKeys::new(prefix, vehicle);
+            for t in Topic::ALL {
+                self.channel(&keys.topic(t), t.schema_name(), &|| {
+                    t.json_schema().into_bytes()
+                });
+            }
         }
         for c in FoxgloveChannel::ALL {
-            self.channel(&format!("{base}/{}", c.suffix()), c.schema_name(), &|| {
+            self.channel(&c.key(base), c.schema_name(), &|| {
                 c.schema().as_bytes().to_vec()
             });
         }
@@ -152,12 +155,11 @@ impl Tap for LiveTap {
         log_time_ns: u64,
         data: &[u8],
     ) {
-        let base = Self::vehicle_base(key);
-        if !self.vehicles.contains(base) {
-            self.vehicles.insert(base.to_string());
-            self.advertise_vehicle(base);
+        if !self.channels.contains_key(key) {
+            // A key not seen yet: its vehicle's first message (or one outside its channels).
+            self.advertise_vehicle(Self::vehicle_base(key));
+            self.channel(key, schema_name, schema);
         }
-        self.channel(key, schema_name, schema);
         if let Some(Some(c)) = self.channels.get(key) {
             c.log_with_meta(
                 data,

@@ -84,8 +84,8 @@ struct Track {
     /// its stamps advance against wall time (a replay may run faster than real time).
     first_state: Option<(u64, u64)>,
     latest_state: Option<(u64, u64)>,
-    /// The estimator's mode (`low`, `high`) in its latest state.
-    mode: String,
+    /// The estimator's mode in its latest state.
+    mode: Option<shared::messages::Mode>,
     /// Since the last fleet status: states, and the sum and count of their live latencies.
     window_states: u64,
     window_latency_ns: u64,
@@ -597,12 +597,6 @@ impl Recorder {
         } else {
             VehicleKeys::new(&self.prefix, &run).topic(topic)
         };
-        let source = match &decoded {
-            Decoded::State(m) => Some(Source::State(m)),
-            Decoded::Reference(m) => Some(Source::Reference(m)),
-            Decoded::Event(m) => Some(Source::Event(m)),
-            _ => None,
-        };
         self.mcap.write_decoded(
             &out_key,
             topic,
@@ -610,7 +604,7 @@ impl Recorder {
             receive_unix_ns,
             stamp,
             payload,
-            source,
+            Source::of(&decoded),
         )?;
         self.status_count += 1;
         // Sequence gaps are link loss (never a GPS outage).
@@ -692,7 +686,7 @@ impl Recorder {
                     track.window_latency_n += 1;
                 }
                 track.window_states += 1;
-                track.mode = format!("{:?}", m.mode).to_lowercase();
+                track.mode = Some(m.mode);
                 if m.acquired_unix_ns > 0 {
                     let at = (m.acquired_unix_ns, m.stamp_ns);
                     track.first_state.get_or_insert(at);
@@ -802,7 +796,7 @@ impl Recorder {
                     link: Link::of(t.alive, t.finished, t.link_lost_at_ns.is_some(), silent_s),
                     silent_s,
                     gps: t.gps_status.clone(),
-                    mode: t.mode.clone(),
+                    mode: t.mode.map_or("", |m| m.name()).to_string(),
                     estimator: t.estimator.clone().unwrap_or_default(),
                     state_rate_hz: t.window_states as f64 / dt,
                     latency_ms: (t.window_latency_n > 0)

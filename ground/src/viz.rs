@@ -66,10 +66,17 @@ impl std::str::FromStr for ViewerTarget {
     }
 }
 
+/// The executable `name` on PATH, if there is one.
+pub fn find_on_path(name: &str) -> Option<std::path::PathBuf> {
+    let paths = std::env::var_os("PATH")?;
+    std::env::split_paths(&paths)
+        .map(|d| d.join(name))
+        .find(|p| p.is_file())
+}
+
 /// Is a `rerun` executable on PATH?
 pub fn rerun_on_path() -> bool {
-    std::env::var_os("PATH")
-        .is_some_and(|paths| std::env::split_paths(&paths).any(|p| p.join("rerun").is_file()))
+    find_on_path("rerun").is_some()
 }
 
 /// Can a spawned viewer show anything: `rerun` on PATH and, on Linux, a display (without

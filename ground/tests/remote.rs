@@ -29,12 +29,7 @@ fn chromium() -> PathBuf {
     if let Some(p) = std::env::var_os("SPINATT_CHROMIUM") {
         return PathBuf::from(p);
     }
-    let found = std::env::var_os("PATH").and_then(|paths| {
-        std::env::split_paths(&paths)
-            .map(|d| d.join("chromium"))
-            .find(|p| p.is_file())
-    });
-    found.expect(
+    ground::viz::find_on_path("chromium").expect(
         "no chromium on PATH: run the tests with `bash scripts/test` (scripts/deb installs it)",
     )
 }
@@ -138,19 +133,25 @@ fn browser(page: &str, out: &Path, profile: &Path) -> Child {
 }
 
 /// Pixels within 40 (per channel) of each of the body's axis colours (red x, green y, blue z,
-/// as `ground::viz` draws them).
+/// as `ground::viz` draws them), counted where the layout puts the 3D view (top of the left
+/// column, right of Rerun's blueprint panel): there a viewer without our data has none of them
+/// (measured: 0, 0, 0), while the whole window of one has ~4000 blue pixels of its own.
 fn axis_pixels(png_path: &Path) -> [usize; 3] {
     let decoder = png::Decoder::new(BufReader::new(std::fs::File::open(png_path).unwrap()));
     let mut reader = decoder.read_info().unwrap();
     let mut buf = vec![0; reader.output_buffer_size().unwrap()];
     let info = reader.next_frame(&mut buf).unwrap();
     let channels = info.color_type.samples();
+    let (w, h) = (info.width as usize, info.height as usize);
     let axes = [[230i32, 60, 60], [60, 200, 60], [60, 100, 230]];
     let mut counts = [0usize; 3];
-    for px in buf[..info.buffer_size()].chunks(channels) {
-        for (k, c) in axes.iter().enumerate() {
-            if (0..3).all(|i| (px[i] as i32 - c[i]).abs() <= 40) {
-                counts[k] += 1;
+    for y in h * 5 / 100..h * 39 / 100 {
+        for x in w * 125 / 1000..w * 47 / 100 {
+            let px = &buf[(y * w + x) * channels..][..3];
+            for (k, c) in axes.iter().enumerate() {
+                if (0..3).all(|i| (px[i] as i32 - c[i]).abs() <= 40) {
+                    counts[k] += 1;
+                }
             }
         }
     }

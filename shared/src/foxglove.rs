@@ -15,7 +15,7 @@
 //! recording (the recorder, `annotate`, `merge`, the onboard black box) carries them, and a
 //! reader of our channels skips them. Timestamps are onboard time, as our `publish_time`.
 
-use crate::messages::{AnnotationMsg, EventMsg, ReferenceMsg, Severity, StateMsg, Topic};
+use crate::messages::{AnnotationMsg, Decoded, EventMsg, ReferenceMsg, Severity, StateMsg, Topic};
 use serde::Serialize;
 #[cfg(test)]
 use serde_json::Value;
@@ -38,6 +38,11 @@ pub enum FoxgloveChannel {
 
 impl FoxgloveChannel {
     pub const ALL: [Self; 3] = [Self::Tf, Self::Log, Self::Consistency];
+    /// The channel's key for the vehicle whose keys start `base` (`<prefix>/<vehicle>`).
+    pub fn key(self, base: &str) -> String {
+        format!("{base}/{}", self.suffix())
+    }
+
     pub fn suffix(self) -> &'static str {
         match self {
             Self::Tf => "foxglove/tf",
@@ -257,6 +262,27 @@ pub enum Source<'a> {
     Annotation(&'a AnnotationMsg),
 }
 
+impl<'a> Source<'a> {
+    /// The topics whose messages give Foxglove ones.
+    pub const TOPICS: [Topic; 4] = [
+        Topic::State,
+        Topic::Reference,
+        Topic::Event,
+        Topic::Annotation,
+    ];
+
+    /// The derivation's view of a decoded message (none for the other topics).
+    pub fn of(d: &'a Decoded) -> Option<Self> {
+        match d {
+            Decoded::State(m) => Some(Self::State(m)),
+            Decoded::Reference(m) => Some(Self::Reference(m)),
+            Decoded::Event(m) => Some(Self::Event(m)),
+            Decoded::Annotation(m) => Some(Self::Annotation(m)),
+            _ => None,
+        }
+    }
+}
+
 /// The derived messages of one of ours: their channel and JSON.
 pub type Derived = Vec<(FoxgloveChannel, Vec<u8>)>;
 
@@ -280,24 +306,15 @@ impl Deriver {
     /// The Foxglove messages one of our messages gives (`key`: `<prefix>/<vehicle>/<topic>`),
     /// decoding it from `data` (nothing for a topic without any, or what does not decode).
     pub fn derive(&mut self, key: &str, topic: Topic, data: &[u8]) -> Derived {
-        fn de<T: serde::de::DeserializeOwned>(d: &[u8]) -> Option<T> {
-            serde_json::from_slice(d).ok()
+        if !Source::TOPICS.contains(&topic) {
+            return Vec::new();
         }
-        match topic {
-            Topic::State => de::<StateMsg>(data)
-                .map(|m| self.derive_from(key, Source::State(&m)))
-                .unwrap_or_default(),
-            Topic::Reference => de::<ReferenceMsg>(data)
-                .map(|m| self.derive_from(key, Source::Reference(&m)))
-                .unwrap_or_default(),
-            Topic::Event => de::<EventMsg>(data)
-                .map(|m| self.derive_from(key, Source::Event(&m)))
-                .unwrap_or_default(),
-            Topic::Annotation => de::<AnnotationMsg>(data)
-                .map(|m| self.derive_from(key, Source::Annotation(&m)))
-                .unwrap_or_default(),
-            _ => Vec::new(),
-        }
+        Decoded::from_json(topic, data)
+            .ok()
+            .as_ref()
+            .and_then(Source::of)
+            .map(|m| self.derive_from(key, m))
+            .unwrap_or_default()
     }
 
     /// The Foxglove messages of one of ours, already decoded.

@@ -244,7 +244,7 @@ impl McapOut {
             && let Some((base, _)) = key.rsplit_once('/')
         {
             for (c, bytes) in derived {
-                let fkey = format!("{base}/{}", c.suffix());
+                let fkey = c.key(base);
                 let channel_id = self.channel_with(&fkey, c.schema_name(), || c.schema())?;
                 let n = self.foxglove_counts.entry(fkey.clone()).or_insert(0);
                 let header = mcap::records::MessageHeader {

@@ -26,6 +26,16 @@ pub enum Mode {
     High,
 }
 
+impl Mode {
+    /// `low` or `high`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Mode::Low => "low",
+            Mode::High => "high",
+        }
+    }
+}
+
 /// GPS aiding status of the estimator.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "kebab-case")]
