@@ -194,8 +194,10 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
             FieldVerdict::Clean {
                 norm_dev_ut,
                 dip_dev_deg,
+                residual_rad,
             } => Some(
-                deg(lc.yaw_sigma_deg)
+                deg(lc.yaw_sigma_floor_deg)
+                    .hypot(residual_rad)
                     .hypot(deg(lc.yaw_sigma_per_field_ut_deg) * norm_dev_ut)
                     .hypot(deg(lc.yaw_sigma_per_dip_deg) * dip_dev_deg),
             ),
@@ -243,9 +245,22 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
             return;
         }
         self.last_yaw_update_ns = Some(now_ns);
+        // The heading error of a magnetometer (iron residuals) is a function of the
+        // orientation: updates from orientations closer than `yaw_error_correlation_deg` share
+        // it, and the gain counts them as that fraction of one (the NIS does not).
+        let turned = std::mem::take(&mut self.turned_since_yaw_rad);
+        let shared = (deg(self.cfg.low_dynamic.yaw_error_correlation_deg) / turned.max(1e-6))
+            .clamp(1.0, self.cfg.low_dynamic.yaw_max_shared);
         let x = *self.core.state();
         let p = *self.core.covariance();
-        self.fuse(fuse::mag_yaw(&m, &x, &p, sigma_mag, self.declination.rad));
+        self.fuse(fuse::mag_yaw(
+            &m,
+            &x,
+            &p,
+            sigma_mag,
+            self.declination.rad,
+            shared,
+        ));
     }
 
     /// (24)–(26): Z = F^n = V̇^n + (2ω_ie + ω_en) × V^n − g^n from the GPS velocity over a

@@ -14,6 +14,9 @@ pub struct MagField {
     /// A candidate new field, since when it has been steady, and how far the body has turned
     /// since (rad).
     pub(super) candidate: Option<(f64, f64, u64, f64)>,
+    /// Mean square of the clean windows' norm deviations from the learned norm (µT²), from the
+    /// prior `yaw_sigma_deg` × B_h when the field is first learned.
+    pub(super) residual_ms_ut2: f64,
     /// The last window was disturbed.
     pub disturbed: bool,
     /// Windows judged disturbed, since start.
@@ -25,8 +28,13 @@ pub struct MagField {
 pub enum FieldVerdict {
     /// Not learned yet (converging): use it with the clean-field σ.
     Unlearned,
-    /// Clean: use it, σ grown by the deviations (µT, °) within the thresholds.
-    Clean { norm_dev_ut: f64, dip_dev_deg: f64 },
+    /// Clean: use it, σ grown by the deviations (µT, °) within the thresholds; the learned
+    /// heading residual (rad).
+    Clean {
+        norm_dev_ut: f64,
+        dip_dev_deg: f64,
+        residual_rad: f64,
+    },
     /// Disturbed: hold the heading.
     Disturbed,
 }
@@ -50,10 +58,12 @@ impl MagField {
             return FieldVerdict::Unlearned;
         }
         if !self.known {
+            let prior_ut = cfg.yaw_sigma_deg.to_radians() * norm_ut * dip_rad.cos();
             *self = Self {
                 norm_ut,
                 dip_rad,
                 known: true,
+                residual_ms_ut2: prior_ut * prior_ut,
                 ..*self
             };
         }
@@ -85,6 +95,7 @@ impl MagField {
                         return FieldVerdict::Clean {
                             norm_dev_ut: 0.0,
                             dip_dev_deg: 0.0,
+                            residual_rad: self.residual_rad(),
                         };
                     }
                 }
@@ -98,9 +109,93 @@ impl MagField {
         let a = (cfg.window_s / cfg.field_learning_tau_s).min(1.0);
         self.norm_ut += a * dn;
         self.dip_rad += a * dd;
+        self.residual_ms_ut2 += a * (dn * dn - self.residual_ms_ut2);
         FieldVerdict::Clean {
             norm_dev_ut: dn.abs(),
             dip_dev_deg: dd.abs().to_degrees(),
+            residual_rad: self.residual_rad(),
         }
+    }
+
+    /// The learned heading residual: the RMS norm deviation over the horizontal field, rad.
+    pub(super) fn residual_rad(&self) -> f64 {
+        let h_ut = (self.norm_ut * self.dip_rad.cos()).abs().max(1.0);
+        self.residual_ms_ut2.max(0.0).sqrt() / h_ut
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::LowDynamicConfig;
+
+    const NORM_UT: f64 = 50.0;
+    const DIP_DEG: f64 = 60.0;
+
+    fn learned(cfg: &LowDynamicConfig) -> MagField {
+        let mut f = MagField::default();
+        f.judge(cfg, NORM_UT, DIP_DEG.to_radians(), 0, true, 0.0);
+        f
+    }
+
+    #[test]
+    fn the_heading_residual_starts_at_its_prior() {
+        let cfg = LowDynamicConfig::default();
+        let f = learned(&cfg);
+        // The first window is clean by definition and weighs window / τ of the mean square.
+        let a = cfg.window_s / cfg.field_learning_tau_s;
+        let want = cfg.yaw_sigma_deg.to_radians() * (1.0 - a).sqrt();
+        assert!((f.residual_rad() - want).abs() < 1e-9 * want);
+    }
+
+    /// A norm that swings by ±δ as the body turns (an iron residual) is learned as an RMS of
+    /// δ/√2 over the horizontal field B cos(dip).
+    #[test]
+    fn the_heading_residual_is_the_rms_norm_deviation_over_the_horizontal_field() {
+        let cfg = LowDynamicConfig::default();
+        let mut f = learned(&cfg);
+        let delta_ut = 0.4;
+        let mut verdict = None;
+        for k in 1..2000u64 {
+            let norm = NORM_UT + delta_ut * (k as f64 * 0.7).sin();
+            verdict = Some(f.judge(
+                &cfg,
+                norm,
+                DIP_DEG.to_radians(),
+                k * 1_000_000_000,
+                true,
+                0.1,
+            ));
+        }
+        let Some(FieldVerdict::Clean { residual_rad, .. }) = verdict else {
+            panic!("a steady field must be clean, got {verdict:?}");
+        };
+        let want = delta_ut / 2f64.sqrt() / (NORM_UT * DIP_DEG.to_radians().cos());
+        assert!(
+            (residual_rad / want - 1.0).abs() < 0.15,
+            "residual {:.4}° against {:.4}°",
+            residual_rad.to_degrees(),
+            want.to_degrees()
+        );
+    }
+
+    /// Disturbed windows teach the residual nothing.
+    #[test]
+    fn a_disturbance_does_not_grow_the_heading_residual() {
+        let cfg = LowDynamicConfig::default();
+        let mut f = learned(&cfg);
+        let before = f.residual_rad();
+        for k in 1..50u64 {
+            let v = f.judge(
+                &cfg,
+                1.5 * NORM_UT,
+                DIP_DEG.to_radians(),
+                k * 1_000_000_000,
+                true,
+                0.0,
+            );
+            assert_eq!(v, FieldVerdict::Disturbed);
+        }
+        assert_eq!(f.residual_rad(), before);
     }
 }

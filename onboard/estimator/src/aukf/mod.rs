@@ -119,6 +119,8 @@ pub struct AttitudeFilter<C: FilterCore<AttState, 7, 7> = AttitudeUkf> {
     field: MagField,
     /// How far the body has turned since the field was last judged, rad.
     turned_since_field_rad: f64,
+    /// How far the body has turned since the last magnetometer heading update, rad.
+    turned_since_yaw_rad: f64,
     latency: LatencyEstimator,
     now_ns: u64,
     start_ns: u64,
@@ -227,6 +229,7 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
             last_outage_aid_ns: 0,
             field: MagField::default(),
             turned_since_field_rad: 0.0,
+            turned_since_yaw_rad: 0.0,
             latency: LatencyEstimator::new(cfg.high_dynamic.max_gps_latency_s),
             now_ns: 0,
             start_ns: 0,
@@ -445,6 +448,7 @@ impl<C: FilterCore<AttState, 7, 7> + Send> AttitudeFilter<C> {
         let w = self.corrected_rate(&w_raw, &x);
         let increment = self.integrator.push(&w, dt);
         self.turned_since_field_rad += w.norm() * dt;
+        self.turned_since_yaw_rad += w.norm() * dt;
         // (12)–(13) low-dynamic: one rotation per sample, no coning term, the rate taken at the
         // middle of the period (trapezoid).
         let single = match self.cfg.process.gyro_samples {

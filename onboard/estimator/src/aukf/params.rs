@@ -79,8 +79,20 @@ pub struct LowDynamicConfig {
     /// Added tilt σ per m/s² of |‖f̄‖ − g| (a mean acceleration along gravity, or a
     /// mis-scaled accelerometer), °/(m/s²).
     pub tilt_sigma_per_accel_deg: f64,
-    /// σ of magnetometer yaw from one window in a clean field, °.
+    /// σ of magnetometer yaw from one window in a clean field before its residual is learned
+    /// (the prior of the learned residual, which takes over within `field_learning_tau_s`), °.
     pub yaw_sigma_deg: f64,
+    /// The least σ of magnetometer yaw from one window (noise, a window's own errors), °. Above
+    /// it the σ is the learned field residual: the RMS of the field norm's deviations from the
+    /// learned norm over the horizontal field (a hard or soft iron residual that moves the norm
+    /// by δ as the body turns moves the heading by about δ / B_h).
+    pub yaw_sigma_floor_deg: f64,
+    /// Heading updates from orientations closer than this share their error (it is a function
+    /// of the orientation); the gain counts an update made after turning less as a fraction of
+    /// one, °.
+    pub yaw_error_correlation_deg: f64,
+    /// At most this many updates are taken to share one error.
+    pub yaw_max_shared: f64,
     /// The heading is updated from the magnetometer at most this often (its errors change
     /// only as the body turns), s; the field is still judged every window.
     pub yaw_interval_s: f64,
@@ -121,6 +133,9 @@ impl Default for LowDynamicConfig {
             tilt_sigma_per_motion: 0.2,
             tilt_sigma_per_accel_deg: 6.0,
             yaw_sigma_deg: 2.0,
+            yaw_sigma_floor_deg: 0.3,
+            yaw_error_correlation_deg: 120.0,
+            yaw_max_shared: 10.0,
             yaw_interval_s: 1.0,
             yaw_sigma_per_field_ut_deg: 0.5,
             yaw_sigma_per_dip_deg: 0.5,
@@ -274,6 +289,14 @@ impl LowDynamicConfig {
     pub fn validate(&self) -> Result<(), ParamError> {
         positive("tilt_sigma_deg", self.tilt_sigma_deg)?;
         positive("yaw_sigma_deg", self.yaw_sigma_deg)?;
+        positive("yaw_sigma_floor_deg", self.yaw_sigma_floor_deg)?;
+        non_negative("yaw_error_correlation_deg", self.yaw_error_correlation_deg)?;
+        if !(self.yaw_max_shared >= 1.0 && self.yaw_max_shared <= 1000.0) {
+            return Err(invalid(
+                "yaw_max_shared",
+                format!("expected 1 to 1000, got {}", self.yaw_max_shared),
+            ));
+        }
         positive("field_learning_tau_s", self.field_learning_tau_s)?;
         positive("window_s", self.window_s)?;
         positive("yaw_interval_s", self.yaw_interval_s)?;
