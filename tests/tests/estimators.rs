@@ -280,8 +280,8 @@ fn uncalibrated_sensor_shows_what_adaptation_buys_during_the_outage() {
     eprintln!(
         "uncalibrated, outage total error, median of seeds 1–5: ukf {ukf:.2}°, aukf-rbf {ours:.2}°"
     );
-    // Measured: 0.61 since the learned heading σ made `ukf` itself better here (1.89° from
-    // ~2.3°, the 10 µT hard iron now shows as a large heading σ); `aukf-rbf` 1.16°.
+    // The learned heading σ made `ukf` itself better here (the 10 µT hard iron now shows as a
+    // large heading σ): ukf 3.60° → 1.89°, aukf-rbf 1.29° → 1.16°, the ratio 0.36 → 0.61.
     assert!(
         ours < 0.7 * ukf,
         "aukf-rbf outage {ours:.2}° vs ukf {ukf:.2}°: {totals:?}"

@@ -508,6 +508,37 @@ mod tests {
         });
     }
 
+    /// A measurement whose error four updates share: the gain is the Kalman gain with R × 4,
+    /// the NIS the one of R itself (εᵀ (H P Hᵀ + R)⁻¹ ε), the innovation covariance H P Hᵀ + 4R.
+    #[test]
+    fn shared_errors_weigh_the_gain_and_leave_the_nis_to_the_real_r() {
+        let p0 = Matrix2::new(2.0, 0.3, 0.3, 1.0);
+        let x0 = Vector2::new(0.5, -1.0);
+        let r_gain = Matrix2::new(0.8, 0.0, 0.0, 0.4);
+        let z = Vector2::new(1.7, -0.2);
+        let mut ukf =
+            UkfCore::<Vector2<f64>, 2, 2, 4, 9>::new(x0, p0, &UkfParams::default()).expect("ok");
+        let inn = ukf
+            .update(
+                &z,
+                &r_gain,
+                0.25,
+                f64::INFINITY,
+                |s| *s,
+                |a, b| a - b,
+                |_, _, _, _| 1.0,
+                None,
+            )
+            .expect("update");
+        let eps = z - x0;
+        let s_gain = p0 + r_gain;
+        let k = p0 * s_gain.try_inverse().expect("S invertible");
+        let nis = eps.dot(&((p0 + r_gain * 0.25).try_inverse().expect("S₀ invertible") * eps));
+        assert!((inn.correction - k * eps).abs().max() < 1e-9, "{inn:?}");
+        assert!((inn.covariance - s_gain).abs().max() < 1e-9, "{inn:?}");
+        assert!((inn.nis - nis).abs() < 1e-9 * nis, "{} vs {nis}", inn.nis);
+    }
+
     #[test]
     fn broken_covariance_is_repaired_or_reset_not_a_panic() {
         let mut ukf = UkfCore::<Vector2<f64>, 2, 2, 4, 9>::new(

@@ -189,15 +189,15 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
         let dip = (m_ned.z / norm).clamp(-1.0, 1.0).asin();
         let learn = !self.converging();
         let turned = std::mem::take(&mut self.turned_since_field_rad);
+        self.turned_since_yaw_rad += turned;
         match self.field.judge(&lc, norm, dip, now_ns, learn, turned) {
             FieldVerdict::Unlearned => Some(deg(lc.yaw_sigma_deg)),
             FieldVerdict::Clean {
                 norm_dev_ut,
                 dip_dev_deg,
-                residual_rad,
             } => Some(
                 deg(lc.yaw_sigma_floor_deg)
-                    .hypot(residual_rad)
+                    .hypot(self.field.residual_rad())
                     .hypot(deg(lc.yaw_sigma_per_field_ut_deg) * norm_dev_ut)
                     .hypot(deg(lc.yaw_sigma_per_dip_deg) * dip_dev_deg),
             ),

@@ -28,13 +28,8 @@ pub struct MagField {
 pub enum FieldVerdict {
     /// Not learned yet (converging): use it with the clean-field σ.
     Unlearned,
-    /// Clean: use it, σ grown by the deviations (µT, °) within the thresholds; the learned
-    /// heading residual (rad).
-    Clean {
-        norm_dev_ut: f64,
-        dip_dev_deg: f64,
-        residual_rad: f64,
-    },
+    /// Clean: use it, σ grown by the deviations (µT, °) within the thresholds.
+    Clean { norm_dev_ut: f64, dip_dev_deg: f64 },
     /// Disturbed: hold the heading.
     Disturbed,
 }
@@ -95,7 +90,6 @@ impl MagField {
                         return FieldVerdict::Clean {
                             norm_dev_ut: 0.0,
                             dip_dev_deg: 0.0,
-                            residual_rad: self.residual_rad(),
                         };
                     }
                 }
@@ -113,7 +107,6 @@ impl MagField {
         FieldVerdict::Clean {
             norm_dev_ut: dn.abs(),
             dip_dev_deg: dd.abs().to_degrees(),
-            residual_rad: self.residual_rad(),
         }
     }
 
@@ -167,9 +160,11 @@ mod tests {
                 0.1,
             ));
         }
-        let Some(FieldVerdict::Clean { residual_rad, .. }) = verdict else {
-            panic!("a steady field must be clean, got {verdict:?}");
-        };
+        assert!(
+            matches!(verdict, Some(FieldVerdict::Clean { .. })),
+            "a steady field must be clean, got {verdict:?}"
+        );
+        let residual_rad = f.residual_rad();
         let want = delta_ut / 2f64.sqrt() / (NORM_UT * DIP_DEG.to_radians().cos());
         assert!(
             (residual_rad / want - 1.0).abs() < 0.15,

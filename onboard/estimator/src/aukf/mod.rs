@@ -119,7 +119,8 @@ pub struct AttitudeFilter<C: FilterCore<AttState, 7, 7> = AttitudeUkf> {
     field: MagField,
     /// How far the body has turned since the field was last judged, rad.
     turned_since_field_rad: f64,
-    /// How far the body has turned since the last magnetometer heading update, rad.
+    /// How far the body has turned since the last magnetometer heading update (the sum of the
+    /// judged windows' turns), rad.
     turned_since_yaw_rad: f64,
     latency: LatencyEstimator,
     now_ns: u64,
@@ -448,7 +449,6 @@ impl<C: FilterCore<AttState, 7, 7> + Send> AttitudeFilter<C> {
         let w = self.corrected_rate(&w_raw, &x);
         let increment = self.integrator.push(&w, dt);
         self.turned_since_field_rad += w.norm() * dt;
-        self.turned_since_yaw_rad += w.norm() * dt;
         // (12)–(13) low-dynamic: one rotation per sample, no coning term, the rate taken at the
         // middle of the period (trapezoid).
         let single = match self.cfg.process.gyro_samples {

@@ -26,7 +26,7 @@ pub(in crate::aukf) fn tilt(
         kind: MeasurementKind::Tilt,
         z,
         r,
-        nis_r_scale: 1.0,
+        shared: 1.0,
         h: roll_pitch,
         residual: wrapped,
         mask: None,

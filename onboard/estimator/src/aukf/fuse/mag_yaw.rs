@@ -16,7 +16,7 @@ fn yaw(x: &AttState) -> SVector<f64, 1> {
 /// (the accelerometer's are corrupted by vehicle acceleration when GPS is aiding). Its σ: the
 /// field's own `sigma_mag_rad` and the filter's tilt uncertainty, which enters the heading with
 /// the factor tan(dip) (a tilt error δ moves the level field by δ·B_z). `shared`: how many
-/// updates share its error (R × that in the gain, R itself in the NIS).
+/// updates share its error.
 pub(in crate::aukf) fn mag_yaw(
     m_body_ut: &Vec3,
     x: &AttState,
@@ -42,8 +42,8 @@ pub(in crate::aukf) fn mag_yaw(
         slot: Slot::Mag,
         kind: MeasurementKind::MagYaw,
         z: SVector::<f64, 1>::new(yaw_m),
-        r: SMatrix::<f64, 1, 1>::new((sigma_yaw / cos_p).powi(2) * shared),
-        nis_r_scale: 1.0 / shared,
+        r: SMatrix::<f64, 1, 1>::new((sigma_yaw / cos_p).powi(2)),
+        shared,
         h: yaw,
         residual: wrapped,
         mask: None,
@@ -55,24 +55,19 @@ mod tests {
     use super::*;
     use crate::math::Quat;
 
-    /// Updates that share their error: R × the count in the gain, R itself in the NIS.
+    /// Level, no tilt uncertainty to speak of: the heading of the field and R = σ².
     #[test]
-    fn a_shared_error_inflates_the_gain_r_and_not_the_nis_r() {
+    fn a_level_field_gives_its_heading_with_the_fields_own_sigma() {
         let x = AttState {
             q_ned_from_body: Quat::identity(),
             gyro_bias_rad_s: Vec3::zeros(),
             spin_scale: 0.0,
         };
         let p = TangentCov::identity() * 1e-12;
-        let m_body_ut = Vec3::new(20.0, 5.0, 45.0);
-        let one = mag_yaw(&m_body_ut, &x, &p, 0.01, 0.0, 1.0);
-        let four = mag_yaw(&m_body_ut, &x, &p, 0.01, 0.0, 4.0);
-        assert_eq!(one.z, four.z);
-        assert!((four.r[(0, 0)] / one.r[(0, 0)] - 4.0).abs() < 1e-12);
-        assert!((four.r[(0, 0)] * four.nis_r_scale - one.r[(0, 0)]).abs() < 1e-15);
-        // Level, no tilt uncertainty to speak of: R is the field's own σ².
-        assert!((one.r[(0, 0)] / 1e-4 - 1.0).abs() < 1e-3);
+        let m = mag_yaw(&Vec3::new(20.0, 5.0, 45.0), &x, &p, 0.01, 0.0, 4.0);
+        assert!((m.r[(0, 0)] / 1e-4 - 1.0).abs() < 1e-3);
+        assert_eq!(m.shared, 4.0);
         // A field 5 µT east of north in body axes: the body's x axis points west of north.
-        assert!((one.z[0] + 5.0f64.atan2(20.0)).abs() < 1e-9);
+        assert!((m.z[0] + 5.0f64.atan2(20.0)).abs() < 1e-9);
     }
 }

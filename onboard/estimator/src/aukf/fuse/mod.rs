@@ -28,11 +28,11 @@ pub(super) struct Measurement<const M: usize, H: FnMut(&AttState) -> SVector<f64
     pub slot: Slot,
     pub kind: MeasurementKind,
     pub z: SVector<f64, M>,
-    /// R in the gain.
+    /// The error covariance of this one measurement (the NIS and μ use it).
     pub r: SMatrix<f64, M, M>,
-    /// R × this is the measurement's real error covariance, for the NIS and μ (less than 1
-    /// where R in the gain is inflated for measurements that share errors).
-    pub nis_r_scale: f64,
+    /// How many consecutive updates share its error (≥ 1): the gain counts each as that
+    /// fraction of one independent measurement (R × this in the gain).
+    pub shared: f64,
     pub h: H,
     /// a − b in measurement space (wraps angles).
     pub residual: fn(&SVector<f64, M>, &SVector<f64, M>) -> SVector<f64, M>,
@@ -100,7 +100,7 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
             kind,
             z,
             r,
-            nis_r_scale,
+            shared,
             mut h,
             residual,
             mask,
@@ -114,8 +114,10 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
         // region where the models are near linear and the filter diverges).
         let p = self.core.covariance();
         let att_var_max = p[(0, 0)].max(p[(1, 1)]).max(p[(2, 2)]);
-        // Residuals of windows that share no epoch.
-        let lag = (1.0 / nis_r_scale.max(1e-3)).round() as usize;
+        let shared = shared.max(1.0);
+        let (r, nis_r_scale) = (r * shared, 1.0 / shared);
+        // Residuals of updates that share no error.
+        let lag = shared.round() as usize;
         let mu_floor =
             (att_var_max / deg(self.cfg.adaptive.max_attitude_sigma_deg).powi(2)).clamp(0.0, 1.0);
         let scale = &mut self.adaptive_high;

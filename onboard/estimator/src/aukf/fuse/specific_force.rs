@@ -53,14 +53,13 @@ pub(in crate::aukf) fn specific_force(
     let var = 2.0 * hc.gps_velocity_sigma_m_s.powi(2) / (w.t_s * w.t_s)
         + hc.specific_force_sigma_m_s2.powi(2)
         + w.imu_noise_m_s2.powi(2) / w.samples.max(1.0);
-    let overlap = w.epochs as f64;
     let f_body = w.f_body_mean_m_s2;
     Measurement {
         slot: Slot::High,
         kind: MeasurementKind::SpecificForce,
         z: w.z_ned_m_s2,
-        r: Matrix3::from_diagonal(&Vector3::new(var, var, var)) * overlap,
-        nis_r_scale: 1.0 / overlap,
+        r: Matrix3::from_diagonal(&Vector3::new(var, var, var)),
+        shared: w.epochs as f64,
         h: move |x: &AttState| x.q_ned_from_body * f_body,
         residual: plain,
         mask: None,

@@ -19,7 +19,7 @@ pub(in crate::aukf) fn tilt_fallback(
         kind: MeasurementKind::TiltFallback,
         z,
         r,
-        nis_r_scale: 1.0,
+        shared: 1.0,
         h: roll_pitch,
         residual: wrapped,
         mask: Some(Tangent::from_column_slice(&[
