@@ -212,10 +212,27 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
     /// accelerates. No yaw while the field is disturbed (heading held on the gyro).
     pub(super) fn accmag_update(&mut self, s: &Accepted, t0_ns: u64) {
         let w = self.window_means(s, t0_ns);
-        self.fuse(fuse::tilt(&w, &self.cfg.low_dynamic, self.gps.gravity()));
+        self.tilt_update(&w);
         if let Some(m) = w.mag_body_ut {
             self.mag_yaw_from(&m, s.stamp_ns);
         }
+    }
+
+    /// Tilt from the specific force low-passed in the gyro's frame (`tilt_lowpass_tau_s`),
+    /// or from the window's mean `w` while converging (the low-pass has not yet settled, and
+    /// the quarter windows would count its one error four times) or when it is off. The
+    /// motion within the window sets the σ of either.
+    fn tilt_update(&mut self, w: &WindowMeans) {
+        let lc = self.cfg.low_dynamic;
+        let lowpassed = (lc.tilt_lowpass_tau_s > 0.0 && !self.converging())
+            .then(|| self.dv.lowpass_body_m_s2())
+            .flatten();
+        let (f, per_motion) = match lowpassed {
+            Some(f) => (f, lc.tilt_lowpass_sigma_per_motion),
+            None => (w.f_body_m_s2, lc.tilt_sigma_per_motion),
+        };
+        let sigma = fuse::tilt_sigma(&f, w.motion_m_s2, per_motion, &lc, self.gps.gravity());
+        self.fuse(fuse::tilt(&f, sigma));
     }
 
     /// Yaw from the magnetometer, (8)–(9), from the window's mean field, tilt-compensated with

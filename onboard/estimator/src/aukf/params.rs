@@ -76,6 +76,15 @@ pub struct LowDynamicConfig {
     /// (per axis, m/s²) over g, times this factor, is the tilt error of its mean (a linear
     /// acceleration correlated over τ averages down by √(τ/window)), rad per rad.
     pub tilt_sigma_per_motion: f64,
+    /// Tilt from the specific force low-passed in the gyro's frame (two first-order stages of
+    /// this time constant) instead of the window's mean, s; 0: the window's mean. Gravity is
+    /// constant in that frame, so the filter delays nothing of it, while a linear
+    /// acceleration of frequency f is attenuated by about (2π f τ)² (a 1 s mean passes up to
+    /// a quarter of one at 1.3 Hz: hand-held motion).
+    pub tilt_lowpass_tau_s: f64,
+    /// The low-passed tilt's added σ per unit of motion (as `tilt_sigma_per_motion`, which
+    /// the window's mean uses).
+    pub tilt_lowpass_sigma_per_motion: f64,
     /// Added tilt σ per m/s² of |‖f̄‖ − g| (a mean acceleration along gravity, or a
     /// mis-scaled accelerometer), °/(m/s²).
     pub tilt_sigma_per_accel_deg: f64,
@@ -131,6 +140,8 @@ impl Default for LowDynamicConfig {
         Self {
             tilt_sigma_deg: 0.5,
             tilt_sigma_per_motion: 0.2,
+            tilt_lowpass_tau_s: 1.0,
+            tilt_lowpass_sigma_per_motion: 0.05,
             tilt_sigma_per_accel_deg: 6.0,
             yaw_sigma_deg: 2.0,
             yaw_sigma_floor_deg: 0.3,
@@ -309,6 +320,11 @@ impl LowDynamicConfig {
             self.mag_new_field_min_rate_deg_s,
         )?;
         non_negative("tilt_sigma_per_motion", self.tilt_sigma_per_motion)?;
+        non_negative("tilt_lowpass_tau_s", self.tilt_lowpass_tau_s)?;
+        non_negative(
+            "tilt_lowpass_sigma_per_motion",
+            self.tilt_lowpass_sigma_per_motion,
+        )?;
         non_negative("tilt_sigma_per_accel_deg", self.tilt_sigma_per_accel_deg)?;
         non_negative(
             "yaw_sigma_per_field_ut_deg",
