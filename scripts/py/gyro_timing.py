@@ -45,18 +45,20 @@ def main() -> None:
     dt = float(np.median(np.diff(d["t_s"])))
     sel = np.linalg.norm(w, axis=1) > np.radians(a.min_rate_deg_s)
     sel &= np.isfinite(f_hat).all(1) & np.isfinite(f).all(1)
-    x = -np.cross(w, f_hat)[sel]
+    x = -np.cross(w, f_hat)[sel] * dt
     e = (f - f_hat)[sel]
+    report(a.sensor_csv, "accelerometer", e, x, dt, a.min_rate_deg_s)
+
+
+def report(name: str, sensor: str, e: np.ndarray, x: np.ndarray, dt: float, min_rate_deg_s: float) -> None:
+    """Regresses the residuals e on x (the change one sample of lead makes) and prints the lead
+    in samples with its standard error from 0.25 s blocks (the residuals are correlated)."""
     if len(x) < 100:
-        raise SystemExit(f"only {len(x)} samples above {a.min_rate_deg_s} °/s: nothing to measure")
-    tau = (e * x).sum() / (x * x).sum()
-    b = max(1, int(round(0.25 / dt)))
-    k = len(x) // b
-    num = np.array([(e[j * b:(j + 1) * b] * x[j * b:(j + 1) * b]).sum() for j in range(k)])
-    den = np.array([(x[j * b:(j + 1) * b] ** 2).sum() for j in range(k)])
-    se = np.sqrt(((num - tau * den) ** 2).sum()) / den.sum()
-    print(f"{a.sensor_csv}: {len(x)} samples above {a.min_rate_deg_s:.0f} °/s; "
-          f"accelerometer leads the attitude by {tau / dt:+.2f} samples (standard error {se / dt:.2f})")
+        raise SystemExit(f"only {len(x)} samples above {min_rate_deg_s} °/s: nothing to measure")
+    tau = float((e * x).sum() / (x * x).sum())
+    se = block_se(e, x, tau, max(1, int(round(0.25 / dt))))
+    print(f"{name}: {len(x)} samples above {min_rate_deg_s:.0f} °/s; "
+          f"{sensor} leads the attitude by {tau:+.2f} samples (standard error {se:.2f})")
 
 
 def block_se(e: np.ndarray, x: np.ndarray, tau: float, b: int) -> float:
@@ -90,13 +92,7 @@ def magnetometer_lead(d, tr, name: str, min_rate_deg_s: float) -> None:
     sel = (np.linalg.norm(w, axis=1) > np.radians(min_rate_deg_s)) & np.isfinite(e).all(1) & np.isfinite(x).all(1)
     sel[:h] = False
     sel[-h:] = False
-    e, x = e[sel], x[sel]
-    if len(x) < 100:
-        raise SystemExit(f"only {len(x)} samples above {min_rate_deg_s} °/s: nothing to measure")
-    tau = float((e * x).sum() / (x * x).sum())
-    se = block_se(e, x, tau, max(1, int(round(0.25 / dt))))
-    print(f"{name}: {len(x)} samples above {min_rate_deg_s:.0f} °/s; "
-          f"magnetometer leads the attitude by {tau:+.2f} samples (standard error {se:.2f})")
+    report(name, "magnetometer", e[sel], x[sel], dt, min_rate_deg_s)
 
 
 if __name__ == "__main__":

@@ -224,9 +224,11 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
     /// motion within the window sets the σ of either.
     fn tilt_update(&mut self, w: &WindowMeans) {
         let lc = self.cfg.low_dynamic;
-        let lowpassed = (lc.tilt_lowpass_tau_s > 0.0 && !self.converging())
-            .then(|| self.dv.lowpass_body_m_s2())
-            .flatten();
+        let lowpassed = if lc.tilt_lowpass_tau_s > 0.0 && !self.converging() {
+            self.dv.lowpass_body_m_s2()
+        } else {
+            None
+        };
         let (f, per_motion) = match lowpassed {
             Some(f) => (f, lc.tilt_lowpass_sigma_per_motion),
             None => (w.f_body_m_s2, lc.tilt_sigma_per_motion),

@@ -79,8 +79,8 @@ pub struct LowDynamicConfig {
     /// Tilt from the specific force low-passed in the gyro's frame (two first-order stages of
     /// this time constant) instead of the window's mean, s; 0: the window's mean. Gravity is
     /// constant in that frame, so the filter delays nothing of it, while a linear
-    /// acceleration of frequency f is attenuated by about (2π f τ)² (a 1 s mean passes up to
-    /// a quarter of one at 1.3 Hz: hand-held motion).
+    /// acceleration of frequency f is attenuated by 1 + (2π f τ)² (68 at 1.3 Hz, the pace of
+    /// hand-held motion, where a 1 s mean passes a fifth of it: |sin(π f T)/(π f T)| = 0.20).
     pub tilt_lowpass_tau_s: f64,
     /// The low-passed tilt's added σ per unit of motion (as `tilt_sigma_per_motion`, which
     /// the window's mean uses).
