@@ -141,6 +141,9 @@ pub struct RecordSummary {
     /// Recorded runs per vehicle id (`car1`, `car1~2`, …).
     pub runs: BTreeMap<String, Vec<String>>,
     pub duration_s: f64,
+    /// The most samples that waited in the receive queue ([`RECEIVE_QUEUE`]): how far the
+    /// recorder fell behind the link.
+    pub max_backlog: usize,
 }
 
 /// The recorder: everything but the network.
@@ -936,9 +939,17 @@ impl Recorder {
                 .map(|(v, r)| (v, r.into_iter().map(|(_, n)| n).collect()))
                 .collect(),
             duration_s: self.started.elapsed().as_secs_f64(),
+            // The network side's figure, set by [`record`].
+            max_backlog: 0,
         })
     }
 }
+
+/// Samples received and not yet recorded (about 40 s of one 1 kHz vehicle; 2¹⁷ samples of
+/// under 1 kB). zenoh's default of 256 is a tenth of a second: a recorder busy for longer (a
+/// loaded machine, a replay at many times real time) stops reading the link, the vehicle's
+/// blocking publishers wait, and after 5 s zenoh closes the link — a link loss that was none.
+pub const RECEIVE_QUEUE: usize = 1 << 17;
 
 /// Subscribes and records until `stop` resolves (Ctrl-C, SIGTERM, or the caller's condition).
 pub async fn record(
@@ -956,6 +967,7 @@ pub async fn record(
         use zenoh_ext::AdvancedSubscriberBuilderExt as _;
         session
             .declare_subscriber(subscription(&opts.prefix, opts.vehicle.as_deref()))
+            .with(zenoh::handlers::FifoChannel::new(RECEIVE_QUEUE))
             .history(zenoh_ext::HistoryConfig::default().detect_late_publishers())
             .recovery(zenoh_ext::RecoveryConfig::default().heartbeat())
             .query_timeout(Duration::from_secs(20))
@@ -978,6 +990,7 @@ pub async fn record(
         .await
         .map_err(zerr)?;
     tokio::pin!(stop);
+    let mut max_backlog = 0;
     let mut flush = tokio::time::interval(Duration::from_millis(500));
     let mut lines = opts.terminal_marks.then(|| {
         let (tx, rx) = tokio::sync::mpsc::channel::<String>(16);
@@ -1008,6 +1021,7 @@ pub async fn record(
             },
             s = data.recv_async() => {
                 let Ok(sample) = s else { break };
+                max_backlog = max_backlog.max(data.len() + 1);
                 let payload = sample.payload().to_bytes();
                 recorder.message(sample.key_expr().as_str(), &payload, unix_ns())?;
             }
@@ -1026,5 +1040,7 @@ pub async fn record(
         let payload = sample.payload().to_bytes();
         recorder.message(sample.key_expr().as_str(), &payload, unix_ns())?;
     }
-    recorder.finish()
+    let mut summary = recorder.finish()?;
+    summary.max_backlog = max_backlog;
+    Ok(summary)
 }

@@ -97,6 +97,8 @@ pub struct Viz {
     vehicles: Vec<String>,
     fleet: Option<FleetLayout>,
     last_ref: HashMap<String, ReferenceMsg>,
+    /// Per vehicle, the last state, when its reference had not come yet.
+    waiting_state: HashMap<String, StateMsg>,
     last_lane: HashMap<(String, &'static str), String>,
     /// Converting a file: time series are gathered into columns and sent in bulk (the same
     /// entities and components as live, ~20× faster than one log call per value).
@@ -297,6 +299,7 @@ impl Viz {
             vehicles: Vec::new(),
             fleet: None,
             last_ref: HashMap::new(),
+            waiting_state: HashMap::new(),
             last_lane: HashMap::new(),
             batch: None,
             now: (0, 0),
@@ -467,24 +470,17 @@ impl Viz {
         self.scalar(format!("{v}/attitude/roll/estimate"), m.roll_deg)?;
         self.scalar(format!("{v}/attitude/pitch/estimate"), m.pitch_deg)?;
         self.scalar(format!("{v}/attitude/yaw/estimate"), m.yaw_deg)?;
-        if let Some(r) = self
+        // The error against the reference of the same stamp, whichever of the two came first
+        // (two topics: no order between them on the network).
+        match self
             .last_ref
             .get(v)
             .filter(|r| r.stamp_ns == m.stamp_ns)
             .cloned()
         {
-            let [roll, pitch, yaw] = m.error_deg(&r);
-            self.scalar(format!("{v}/error/roll"), roll)?;
-            self.scalar(format!("{v}/error/pitch"), pitch)?;
-            self.scalar(format!("{v}/error/yaw"), yaw)?;
-            // The estimator's own 95 % band around zero: the error should stay inside. Left
-            // out while wider than `shared::messages::MAX_BAND_DEG` (the first seconds, from the initial
-            // 30° of yaw σ), which would set the view's scale.
-            for (b, axis) in m.band_95_deg().into_iter().zip(["roll", "pitch", "yaw"]) {
-                if let Some(b) = b {
-                    self.scalar(format!("{v}/error/band_95/{axis}_hi"), b)?;
-                    self.scalar(format!("{v}/error/band_95/{axis}_lo"), -b)?;
-                }
+            Some(r) => self.error(v, m, &r)?,
+            None => {
+                self.waiting_state.insert(v.to_string(), m.clone());
             }
         }
         if m.measurement != "none" {
@@ -545,7 +541,30 @@ impl Viz {
         self.scalar(format!("{v}/attitude/roll/reference"), m.roll_deg)?;
         self.scalar(format!("{v}/attitude/pitch/reference"), m.pitch_deg)?;
         self.scalar(format!("{v}/attitude/yaw/reference"), m.yaw_deg)?;
+        if let Some(s) = self.waiting_state.remove(v)
+            && s.stamp_ns == m.stamp_ns
+        {
+            self.error(v, &s, m)?;
+        }
         self.last_ref.insert(v.to_string(), m.clone());
+        Ok(())
+    }
+
+    /// The error of a state against its reference, with the estimator's 95 % band.
+    fn error(&mut self, v: &str, m: &StateMsg, r: &ReferenceMsg) -> Result<(), VizError> {
+        let [roll, pitch, yaw] = m.error_deg(r);
+        self.scalar(format!("{v}/error/roll"), roll)?;
+        self.scalar(format!("{v}/error/pitch"), pitch)?;
+        self.scalar(format!("{v}/error/yaw"), yaw)?;
+        // The estimator's own 95 % band around zero: the error should stay inside. Left
+        // out while wider than `shared::messages::MAX_BAND_DEG` (the first seconds, from the initial
+        // 30° of yaw σ), which would set the view's scale.
+        for (b, axis) in m.band_95_deg().into_iter().zip(["roll", "pitch", "yaw"]) {
+            if let Some(b) = b {
+                self.scalar(format!("{v}/error/band_95/{axis}_hi"), b)?;
+                self.scalar(format!("{v}/error/band_95/{axis}_lo"), -b)?;
+            }
+        }
         Ok(())
     }
 

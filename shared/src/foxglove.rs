@@ -19,7 +19,7 @@ use crate::messages::{AnnotationMsg, Decoded, EventMsg, ReferenceMsg, Severity, 
 use serde::Serialize;
 #[cfg(test)]
 use serde_json::Value;
-use std::collections::{HashMap, HashSet};
+use std::collections::{HashMap, HashSet, VecDeque};
 
 /// `foxglove.FrameTransform`, from `@foxglove/schemas` 1.6.4 (`shared/foxglove-schemas/`).
 pub const FRAME_TRANSFORM_SCHEMA: &str = include_str!("../foxglove-schemas/FrameTransform.json");
@@ -293,13 +293,88 @@ fn kind_name<T: Serialize>(kind: T) -> String {
         .unwrap_or_default()
 }
 
+/// How many of a vehicle's states may wait for the reference of their stamp, and how many
+/// references wait for their state. State and reference are two topics with no order between
+/// them on the network (a loaded recorder, a recovery after a link drop), so either may come
+/// first; a state whose reference has not come within this many is written without an error.
+pub const PAIRING_WINDOW: usize = 256;
+
 /// Derives the Foxglove messages of one file's stream of our messages: remembers which
-/// vehicles had their first state (they get `enu` → `ned` once) and each vehicle's last
-/// reference (the error of a state is against the reference of its stamp).
+/// vehicles had their first state (they get `enu` → `ned` once) and pairs each state with the
+/// reference of its stamp, whichever of the two comes first ([`PAIRING_WINDOW`]).
 #[derive(Debug, Default)]
 pub struct Deriver {
     started: HashSet<String>,
-    last_reference: HashMap<String, ReferenceMsg>,
+    pairing: HashMap<String, Pairing>,
+}
+
+/// One vehicle's states and references not yet paired, oldest first.
+#[derive(Debug, Default)]
+struct Pairing {
+    states: VecDeque<StateMsg>,
+    references: VecDeque<ReferenceMsg>,
+    /// The vehicle has sent a reference: its states wait for theirs.
+    has_reference: bool,
+    states_seen: usize,
+}
+
+impl Pairing {
+    fn reference_of(&self, stamp_ns: u64) -> Option<&ReferenceMsg> {
+        self.references
+            .iter()
+            .rev()
+            .find(|r| r.stamp_ns == stamp_ns)
+    }
+
+    /// The consistency messages a state gives now: none while it waits for its reference; it
+    /// and the states before it once they can wait no longer.
+    fn state(&mut self, m: &StateMsg, out: &mut Derived) {
+        self.states_seen += 1;
+        if let Some(r) = self.reference_of(m.stamp_ns) {
+            out.push((FoxgloveChannel::Consistency, consistency(m, Some(r))));
+            return;
+        }
+        let newest_ref = self.references.back().map(|r| r.stamp_ns);
+        let wait = if self.has_reference {
+            newest_ref.is_none_or(|s| s < m.stamp_ns)
+        } else {
+            // Before any reference: the first states wait, in case one comes.
+            self.states_seen <= PAIRING_WINDOW
+        };
+        if !wait {
+            // A vehicle without references, or a state older than the newest reference.
+            if !self.has_reference {
+                self.drain(u64::MAX, out);
+            }
+            out.push((FoxgloveChannel::Consistency, consistency(m, None)));
+            return;
+        }
+        self.states.push_back(m.clone());
+        while self.states.len() > PAIRING_WINDOW {
+            if let Some(old) = self.states.pop_front() {
+                out.push((FoxgloveChannel::Consistency, consistency(&old, None)));
+            }
+        }
+    }
+
+    fn reference(&mut self, m: &ReferenceMsg, out: &mut Derived) {
+        self.has_reference = true;
+        self.references.push_back(m.clone());
+        while self.references.len() > PAIRING_WINDOW {
+            self.references.pop_front();
+        }
+        self.drain(m.stamp_ns, out);
+    }
+
+    /// Writes the waiting states up to `stamp_ns`, each with its reference if it came.
+    fn drain(&mut self, stamp_ns: u64, out: &mut Derived) {
+        while self.states.front().is_some_and(|s| s.stamp_ns <= stamp_ns) {
+            if let Some(s) = self.states.pop_front() {
+                let r = self.reference_of(s.stamp_ns);
+                out.push((FoxgloveChannel::Consistency, consistency(&s, r)));
+            }
+        }
+    }
 }
 
 impl Deriver {
@@ -317,7 +392,24 @@ impl Deriver {
             .unwrap_or_default()
     }
 
-    /// The Foxglove messages of one of ours, already decoded.
+    /// The consistency messages of the states still waiting for their reference, per
+    /// `<prefix>/<vehicle>` (at the end of a file: written without an error).
+    pub fn finish(&mut self) -> Vec<(String, Derived)> {
+        let mut bases: Vec<_> = self.pairing.keys().cloned().collect();
+        bases.sort();
+        bases
+            .into_iter()
+            .filter_map(|base| {
+                let p = self.pairing.get_mut(&base)?;
+                let mut out = Vec::new();
+                p.drain(u64::MAX, &mut out);
+                (!out.is_empty()).then_some((base, out))
+            })
+            .collect()
+    }
+
+    /// The Foxglove messages of one of ours, already decoded. A state's consistency message
+    /// may come later, with its reference.
     pub fn derive_from(&mut self, key: &str, msg: Source<'_>) -> Derived {
         let Some((base, _)) = key.rsplit_once('/') else {
             return Vec::new();
@@ -342,26 +434,21 @@ impl Deriver {
                         m.q_ned_from_body,
                     ),
                 ));
-                out.push((
-                    FoxgloveChannel::Consistency,
-                    consistency(m, self.last_reference.get(base)),
-                ));
+                self.pairing_of(base).state(m, &mut out);
                 out
             }
             Source::Reference(m) => {
-                let tf = transform(
-                    m.stamp_ns,
-                    "ned",
-                    &format!("{vehicle}/reference"),
-                    m.q_ned_from_body,
-                );
-                match self.last_reference.get_mut(base) {
-                    Some(r) => *r = m.clone(),
-                    None => {
-                        self.last_reference.insert(base.to_string(), m.clone());
-                    }
-                }
-                vec![(FoxgloveChannel::Tf, tf)]
+                let mut out = vec![(
+                    FoxgloveChannel::Tf,
+                    transform(
+                        m.stamp_ns,
+                        "ned",
+                        &format!("{vehicle}/reference"),
+                        m.q_ned_from_body,
+                    ),
+                )];
+                self.pairing_of(base).reference(m, &mut out);
+                out
             }
             Source::Event(m) => {
                 let level = match m.severity {
@@ -403,6 +490,12 @@ impl Deriver {
                 )]
             }
         }
+    }
+}
+
+impl Deriver {
+    fn pairing_of(&mut self, base: &str) -> &mut Pairing {
+        self.pairing.entry(base.to_string()).or_default()
     }
 }
 
@@ -551,12 +644,127 @@ mod tests {
         assert_eq!(json(&first[0].1)["child_frame_id"], "ned");
         assert_eq!(json(&first[1].1)["child_frame_id"], "a/body");
         assert!((json(&first[2].1)["error_deg"]["yaw"].as_f64().unwrap() - 2.0).abs() < 1e-12);
-        // The second state of `a` has no `enu`; vehicle `b`'s first has, and no reference.
+        // The second state of `a` has no `enu`; vehicle `b`'s first has, and no reference:
+        // its consistency message waits for one, and the end of the file writes it.
         assert_eq!(d.derive("p/a/state", Topic::State, &s).len(), 2);
         let b = d.derive("p/b/state", Topic::State, &s);
-        assert_eq!(b.len(), 3);
-        assert!(json(&b[2].1).get("error_deg").is_none());
+        assert_eq!(b.len(), 2);
+        let rest = d.finish();
+        assert_eq!(rest.len(), 1);
+        assert_eq!(rest[0].0, "p/b");
+        assert!(json(&rest[0].1[0].1).get("error_deg").is_none());
         // Not our JSON: nothing, and no panic.
         assert!(d.derive("p/a/state", Topic::State, b"{").is_empty());
+    }
+
+    fn consistency_of(out: &Derived) -> Vec<Value> {
+        out.iter()
+            .filter(|(c, _)| *c == FoxgloveChannel::Consistency)
+            .map(|(_, b)| serde_json::from_slice(b).unwrap())
+            .collect()
+    }
+
+    #[test]
+    fn a_state_that_comes_before_its_reference_still_gets_its_error() {
+        let mut d = Deriver::default();
+        let (s1, r1) = (state(10, [0.0, 0.0, 12.0]), reference(10, [0.0, 0.0, 10.0]));
+        let (s2, r2) = (state(20, [0.0, 0.0, 13.0]), reference(20, [0.0, 0.0, 10.0]));
+        // In order: paired at once.
+        d.derive_from("p/a/reference", Source::Reference(&r1));
+        let out = d.derive_from("p/a/state", Source::State(&s1));
+        let c = consistency_of(&out);
+        assert!((c[0]["error_deg"]["yaw"].as_f64().unwrap() - 2.0).abs() < 1e-12);
+        // The state first: it waits, and its reference brings its consistency message.
+        let out = d.derive_from("p/a/state", Source::State(&s2));
+        assert!(consistency_of(&out).is_empty());
+        let out = d.derive_from("p/a/reference", Source::Reference(&r2));
+        assert_eq!(out[0].0, FoxgloveChannel::Tf);
+        let c = consistency_of(&out);
+        assert_eq!(c.len(), 1);
+        assert!((c[0]["error_deg"]["yaw"].as_f64().unwrap() - 3.0).abs() < 1e-12);
+        // A state older than the newest reference and without its own: at once, no error.
+        let out = d.derive_from("p/a/state", Source::State(&state(15, [0.0; 3])));
+        let c = consistency_of(&out);
+        assert_eq!(c.len(), 1);
+        assert!(c[0].get("error_deg").is_none());
+        // A state whose reference never comes is written at the end of the file.
+        d.derive_from("p/a/state", Source::State(&state(30, [0.0; 3])));
+        let rest = d.finish();
+        assert_eq!(rest.len(), 1);
+        assert_eq!(rest[0].0, "p/a");
+        let c = consistency_of(&rest[0].1);
+        assert_eq!(c.len(), 1);
+        assert_eq!(c[0]["timestamp"]["sec"], 0);
+        assert!(c[0].get("error_deg").is_none());
+        assert!(d.finish().is_empty());
+    }
+
+    /// Through the file writer, read back with the `mcap` crate: states written before their
+    /// references (every other pair reversed) all get their error, and the one whose
+    /// reference never came is in the file after `finish`.
+    #[test]
+    fn the_written_file_pairs_reversed_states_and_references() {
+        let dir = std::env::temp_dir().join(format!("spinatt-pairing-{}", std::process::id()));
+        let path = dir.join("pairs.mcap");
+        let mut out = crate::mcap_out::McapOut::create(&path, "test").unwrap();
+        let n = 100u64;
+        for i in 1..=n {
+            let s = serde_json::to_vec(&state(i * 10, [0.0, 0.0, 11.0])).unwrap();
+            let r = serde_json::to_vec(&reference(i * 10, [0.0, 0.0, 10.0])).unwrap();
+            let mut pair = [
+                ("p/a/state", Topic::State, s),
+                ("p/a/reference", Topic::Reference, r),
+            ];
+            if i % 2 == 0 {
+                pair.reverse();
+            }
+            for (key, topic, data) in pair {
+                out.write(key, topic, i, i, i * 10, &data).unwrap();
+            }
+        }
+        let last = serde_json::to_vec(&state((n + 1) * 10, [0.0; 3])).unwrap();
+        out.write("p/a/state", Topic::State, n + 1, n + 1, (n + 1) * 10, &last)
+            .unwrap();
+        out.finish().unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        let (mut with_error, mut without) = (0, 0);
+        for m in mcap::MessageStream::new(&bytes).unwrap() {
+            let m = m.unwrap();
+            if m.channel.topic == "p/a/foxglove/consistency" {
+                let v: Value = serde_json::from_slice(&m.data).unwrap();
+                match v.get("error_deg") {
+                    Some(e) => {
+                        assert!((e["yaw"].as_f64().unwrap() - 1.0).abs() < 1e-12);
+                        with_error += 1;
+                    }
+                    None => without += 1,
+                }
+            }
+        }
+        assert_eq!((with_error, without), (n, 1));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_vehicle_without_references_gets_every_consistency_message_in_order() {
+        let mut d = Deriver::default();
+        let mut stamps = Vec::new();
+        let n = PAIRING_WINDOW as u64 + 10;
+        for i in 1..=n {
+            let out = d.derive_from("p/b/state", Source::State(&state(i, [0.0; 3])));
+            let c = consistency_of(&out);
+            // The first states wait for a reference; once that many came without one, they
+            // go out together and the rest at once.
+            if i <= PAIRING_WINDOW as u64 {
+                assert!(c.is_empty(), "{i}");
+            } else if i == PAIRING_WINDOW as u64 + 1 {
+                assert_eq!(c.len(), PAIRING_WINDOW + 1);
+            } else {
+                assert_eq!(c.len(), 1);
+            }
+            stamps.extend(c.iter().map(|m| m["timestamp"]["nsec"].as_u64().unwrap()));
+        }
+        assert_eq!(stamps, (1..=n).collect::<Vec<_>>());
+        assert!(d.finish().is_empty());
     }
 }

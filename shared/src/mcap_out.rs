@@ -55,6 +55,8 @@ pub struct McapOut {
     /// Derived messages per key, and what derives them.
     foxglove_counts: BTreeMap<String, u64>,
     deriver: Deriver,
+    /// Log and publish time of the last message written.
+    last_times_ns: (u64, u64),
     tap: Option<Box<dyn Tap>>,
     last_flush: Instant,
     flush_every: Duration,
@@ -111,6 +113,7 @@ impl McapOut {
             counts: BTreeMap::new(),
             foxglove_counts: BTreeMap::new(),
             deriver: Deriver::default(),
+            last_times_ns: (0, 0),
             tap: None,
             last_flush: Instant::now(),
             flush_every: Duration::from_secs(1),
@@ -240,39 +243,51 @@ impl McapOut {
                 data,
             );
         }
+        self.last_times_ns = (log_time_ns, publish_time_ns);
         if !derived.is_empty()
             && let Some((base, _)) = key.rsplit_once('/')
         {
-            for (c, bytes) in derived {
-                let fkey = c.key(base);
-                let channel_id = self.channel_with(&fkey, c.schema_name(), || c.schema())?;
-                let n = self.foxglove_counts.entry(fkey.clone()).or_insert(0);
-                let header = mcap::records::MessageHeader {
-                    channel_id,
-                    sequence: *n as u32,
-                    log_time: log_time_ns,
-                    publish_time: publish_time_ns,
-                };
-                *n += 1;
-                self.writer
-                    .write_to_known_channel(&header, &bytes)
-                    .map_err(|e| self.err(e))?;
-                if let Some(tap) = self.tap.as_mut() {
-                    tap.message(
-                        &fkey,
-                        c.schema_name(),
-                        &|| c.schema().as_bytes().to_vec(),
-                        log_time_ns,
-                        &bytes,
-                    );
-                }
-            }
+            self.write_derived(base, derived, (log_time_ns, publish_time_ns))?;
         }
         if self.last_flush.elapsed() >= self.flush_every {
             self.flush()?;
             return Ok(true);
         }
         Ok(false)
+    }
+
+    /// Writes the Foxglove messages of `<prefix>/<vehicle>` (`base`).
+    fn write_derived(
+        &mut self,
+        base: &str,
+        derived: Derived,
+        (log_time_ns, publish_time_ns): (u64, u64),
+    ) -> Result<(), McapOutError> {
+        for (c, bytes) in derived {
+            let fkey = c.key(base);
+            let channel_id = self.channel_with(&fkey, c.schema_name(), || c.schema())?;
+            let n = self.foxglove_counts.entry(fkey.clone()).or_insert(0);
+            let header = mcap::records::MessageHeader {
+                channel_id,
+                sequence: *n as u32,
+                log_time: log_time_ns,
+                publish_time: publish_time_ns,
+            };
+            *n += 1;
+            self.writer
+                .write_to_known_channel(&header, &bytes)
+                .map_err(|e| self.err(e))?;
+            if let Some(tap) = self.tap.as_mut() {
+                tap.message(
+                    &fkey,
+                    c.schema_name(),
+                    &|| c.schema().as_bytes().to_vec(),
+                    log_time_ns,
+                    &bytes,
+                );
+            }
+        }
+        Ok(())
     }
 
     /// Foxglove messages written, per key.
@@ -309,6 +324,10 @@ impl McapOut {
 
     /// Writes the summary and indexes.
     pub fn finish(mut self) -> Result<BTreeMap<String, u64>, McapOutError> {
+        // The states still waiting for their reference: without an error, at the last time.
+        for (base, derived) in self.deriver.finish() {
+            self.write_derived(&base, derived, self.last_times_ns)?;
+        }
         self.writer.finish().map_err(|e| McapOutError::Write {
             path: self.path.display().to_string(),
             source: e,

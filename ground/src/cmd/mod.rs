@@ -163,6 +163,11 @@ pub fn print_summary(
         s.recovered,
         s.unrecovered
     );
+    eprintln!(
+        "  receive queue: at most {} of {} samples waiting",
+        s.max_backlog,
+        ground::record::RECEIVE_QUEUE
+    );
     for a in &s.annotations {
         eprintln!(
             "  window {:?} {:.2}–{:.2} s: {}",
