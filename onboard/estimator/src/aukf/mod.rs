@@ -38,6 +38,7 @@ mod fuse;
 mod gate;
 mod gps;
 mod latency;
+mod mag_delay;
 pub mod params;
 mod process;
 mod state;
@@ -477,7 +478,7 @@ impl<C: FilterCore<AttState, 7, 7> + Send> AttitudeFilter<C> {
             &s.acc_body_m_s2,
             s.mag_body_ut.as_ref(),
             dt,
-            self.cfg.low_dynamic.tilt_lowpass_tau_s,
+            &self.cfg.low_dynamic,
         );
         pending
     }

@@ -85,6 +85,11 @@ pub struct LowDynamicConfig {
     /// The low-passed tilt's added σ per unit of motion (as `tilt_sigma_per_motion`, which
     /// the window's mean uses).
     pub tilt_lowpass_sigma_per_motion: f64,
+    /// The magnetometer's delay behind the gyro is learned online (the field's fast part in
+    /// the gyro's frame regressed on ω × m) and compensated, up to this, s; 0: neither.
+    pub mag_delay_max_s: f64,
+    /// Forgetting time of that learning, s.
+    pub mag_delay_tau_s: f64,
     /// Added tilt σ per m/s² of |‖f̄‖ − g| (a mean acceleration along gravity, or a
     /// mis-scaled accelerometer), °/(m/s²).
     pub tilt_sigma_per_accel_deg: f64,
@@ -142,6 +147,8 @@ impl Default for LowDynamicConfig {
             tilt_sigma_per_motion: 0.2,
             tilt_lowpass_tau_s: 1.0,
             tilt_lowpass_sigma_per_motion: 0.05,
+            mag_delay_max_s: 0.05,
+            mag_delay_tau_s: 60.0,
             tilt_sigma_per_accel_deg: 6.0,
             yaw_sigma_deg: 2.0,
             yaw_sigma_floor_deg: 0.3,
@@ -326,6 +333,16 @@ impl LowDynamicConfig {
             self.tilt_lowpass_sigma_per_motion,
         )?;
         non_negative("tilt_sigma_per_accel_deg", self.tilt_sigma_per_accel_deg)?;
+        if !(self.mag_delay_max_s >= 0.0 && self.mag_delay_max_s <= 0.1) {
+            return Err(invalid(
+                "mag_delay_max_s",
+                format!(
+                    "expected 0 to 0.1 s (a rotation by ω d stays nearly linear), got {}",
+                    self.mag_delay_max_s
+                ),
+            ));
+        }
+        positive("mag_delay_tau_s", self.mag_delay_tau_s)?;
         non_negative(
             "yaw_sigma_per_field_ut_deg",
             self.yaw_sigma_per_field_ut_deg,

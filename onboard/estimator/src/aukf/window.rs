@@ -1,6 +1,8 @@
 //! Prefix sums of the rotation-compensated specific force and field: window means in the
 //! current body axes.
 
+use super::mag_delay::MagDelay;
+use super::params::LowDynamicConfig;
 use crate::math::{Quat, Vec3, quat_from_rotvec};
 
 pub(super) const DV_CAPACITY: usize = 16_384;
@@ -23,6 +25,8 @@ pub(super) struct DeltaVBuffer {
     /// is constant there, so the filter delays nothing of it and attenuates a linear
     /// acceleration of frequency f by about (2π f τ)²); `None` until the first sample.
     pub(super) lowpass: Option<(Vec3, Vec3)>,
+    /// The magnetometer's delay behind the gyro, learned from the field in this frame.
+    pub(super) mag_delay: MagDelay,
 }
 
 /// One entry of the prefix sums.
@@ -78,6 +82,7 @@ impl DeltaVBuffer {
             sum: Prefix::ZERO,
             last_f: None,
             lowpass: None,
+            mag_delay: MagDelay::default(),
         }
     }
     pub(super) fn clear(&mut self) {
@@ -85,6 +90,7 @@ impl DeltaVBuffer {
         self.head = 0;
         self.last_f = None;
         self.lowpass = None;
+        self.mag_delay.restart();
     }
     /// The low-passed specific force in the current body axes (see `lowpass`).
     pub(super) fn lowpass_body_m_s2(&self) -> Option<Vec3> {
@@ -97,8 +103,9 @@ impl DeltaVBuffer {
         f_body_m_s2: &Vec3,
         mag_body_ut: Option<&Vec3>,
         dt_s: f64,
-        lowpass_tau_s: f64,
+        cfg: &LowDynamicConfig,
     ) {
+        let lowpass_tau_s = cfg.tilt_lowpass_tau_s;
         // The sample is the specific force at its own instant: rotate it with the attitude at
         // that instant (at 1080 °/s and 100 Hz half a period is already 5.4°).
         self.q_int *= quat_from_rotvec(phi_rad);
@@ -112,7 +119,17 @@ impl DeltaVBuffer {
         if let Some(last) = self.last_f.replace(*f_body_m_s2) {
             self.sum.df2_dt += (f_body_m_s2 - last).norm_squared() * dt_s;
         }
+        self.mag_delay.record(stamp_ns, &self.q_int);
         if let Some(m) = mag_body_ut {
+            // At the sample's instant: carried back over the magnetometer's learned delay.
+            let m = self.mag_delay.step(
+                stamp_ns,
+                &self.q_int,
+                &(phi_rad / dt_s),
+                m,
+                cfg.mag_delay_max_s,
+                cfg.mag_delay_tau_s,
+            );
             self.sum.mag_dt += self.q_int * (m * dt_s);
             self.sum.mag_t += dt_s;
         }
@@ -197,7 +214,14 @@ mod tests {
                 q *= quat_from_rotvec(&phi);
             }
             let f_body = q.inverse() * G_NED;
-            dv.push(k * 1_000_000, &phi, &f_body, None, dt, 1.0);
+            dv.push(
+                k * 1_000_000,
+                &phi,
+                &f_body,
+                None,
+                dt,
+                &LowDynamicConfig::default(),
+            );
         }
         let now = q.inverse() * G_NED;
         let lp = dv.lowpass_body_m_s2().expect("filled");
@@ -216,7 +240,17 @@ mod tests {
             let t = k as f64 * dt;
             let a = amp * (std::f64::consts::TAU * hz * t).sin();
             let f_body = G_NED + Vec3::new(a, 0.0, 0.0);
-            dv.push(k * 1_000_000, &Vec3::zeros(), &f_body, None, dt, tau);
+            dv.push(
+                k * 1_000_000,
+                &Vec3::zeros(),
+                &f_body,
+                None,
+                dt,
+                &LowDynamicConfig {
+                    tilt_lowpass_tau_s: tau,
+                    ..Default::default()
+                },
+            );
             if t > 15.0 {
                 let lp = dv.lowpass_body_m_s2().expect("filled");
                 peak = peak.max(lp.x.abs());
