@@ -348,9 +348,17 @@ pub fn format_table(report: &Report) -> String {
         let cover = c.coverage_95.map_or("-".to_string(), |v| {
             format!("{:.2}/{:.2}/{:.2}", v[0], v[1], v[2])
         });
+        let delay = if r.stats.mag_delay_us > 0 {
+            format!(
+                " | magnetometer {:.1} ms late (learned)",
+                r.stats.mag_delay_us as f64 * 1e-3
+            )
+        } else {
+            String::new()
+        };
         let _ = writeln!(
             out,
-            "{:<14} {} | σ cover {}",
+            "{:<14} {} | σ cover {}{delay}",
             r.name,
             kinds.join(", "),
             cover

@@ -189,6 +189,8 @@ pub struct EstimatorStats {
     pub rbf_corrections: u64,
     /// Windows in which the magnetometer's field was judged disturbed (heading held).
     pub mag_disturbed_windows: u64,
+    /// The magnetometer's delay behind the gyro as learned and compensated, µs.
+    pub mag_delay_us: u64,
 }
 
 impl EstimatorStats {
