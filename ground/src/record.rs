@@ -945,8 +945,10 @@ impl Recorder {
     }
 }
 
-/// Samples received and not yet recorded (about 40 s of one 1 kHz vehicle; 2¹⁷ samples of
-/// under 1 kB). zenoh's default of 256 is a tenth of a second: a recorder busy for longer (a
+/// Samples received and not yet recorded (about 40 s of one 1 kHz vehicle). A vehicle's mix
+/// averages ~550 B of JSON a sample (a state 1.1 kB, an IMU sample 270 B, in the demo's
+/// recording), so a full queue holds ~75 MB of payloads plus zenoh's per-sample overhead (an
+/// estimate from those sizes, not a measurement). zenoh's default of 256 is a tenth of a second: a recorder busy for longer (a
 /// loaded machine, a replay at many times real time) stops reading the link, the vehicle's
 /// blocking publishers wait, and after 5 s zenoh closes the link — a link loss that was none.
 pub const RECEIVE_QUEUE: usize = 1 << 17;

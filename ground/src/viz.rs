@@ -8,6 +8,7 @@
 //! (° ; `sigma/{att_x,att_y,att_z}`, √P in body axes, for recordings without σ),
 //! `lanes/{gps,mode,imu,annotations}` (state lanes), `events` (text log).
 
+use shared::foxglove::{Paired, StatePairing};
 use shared::messages::{
     AnnotationKind, AnnotationMsg, EventMsg, Mode, ReferenceMsg, Severity, StateMsg,
 };
@@ -96,9 +97,8 @@ pub struct Viz {
     /// status panel when live).
     vehicles: Vec<String>,
     fleet: Option<FleetLayout>,
-    last_ref: HashMap<String, ReferenceMsg>,
-    /// Per vehicle, the last state, when its reference had not come yet.
-    waiting_state: HashMap<String, StateMsg>,
+    /// Per vehicle, states paired with the reference of their stamp (the error plots).
+    pairing: HashMap<String, StatePairing>,
     last_lane: HashMap<(String, &'static str), String>,
     /// Converting a file: time series are gathered into columns and sent in bulk (the same
     /// entities and components as live, ~20× faster than one log call per value).
@@ -298,8 +298,7 @@ impl Viz {
             blueprint_sent: HashSet::new(),
             vehicles: Vec::new(),
             fleet: None,
-            last_ref: HashMap::new(),
-            waiting_state: HashMap::new(),
+            pairing: HashMap::new(),
             last_lane: HashMap::new(),
             batch: None,
             now: (0, 0),
@@ -472,17 +471,9 @@ impl Viz {
         self.scalar(format!("{v}/attitude/yaw/estimate"), m.yaw_deg)?;
         // The error against the reference of the same stamp, whichever of the two came first
         // (two topics: no order between them on the network).
-        match self
-            .last_ref
-            .get(v)
-            .filter(|r| r.stamp_ns == m.stamp_ns)
-            .cloned()
-        {
-            Some(r) => self.error(v, m, &r)?,
-            None => {
-                self.waiting_state.insert(v.to_string(), m.clone());
-            }
-        }
+        let pairs = self.pairing.entry(v.to_string()).or_default().state(m);
+        self.errors(v, pairs)?;
+        self.times(m.stamp_ns, receive_unix_ns);
         if m.measurement != "none" {
             for i in 0..3 {
                 self.scalar(format!("{v}/filter/residual_{i}"), m.residual[i])?;
@@ -541,12 +532,18 @@ impl Viz {
         self.scalar(format!("{v}/attitude/roll/reference"), m.roll_deg)?;
         self.scalar(format!("{v}/attitude/pitch/reference"), m.pitch_deg)?;
         self.scalar(format!("{v}/attitude/yaw/reference"), m.yaw_deg)?;
-        if let Some(s) = self.waiting_state.remove(v)
-            && s.stamp_ns == m.stamp_ns
-        {
-            self.error(v, &s, m)?;
+        let pairs = self.pairing.entry(v.to_string()).or_default().reference(m);
+        self.errors(v, pairs)
+    }
+
+    /// The errors of states against their references, each at its state's onboard time.
+    fn errors(&mut self, v: &str, pairs: Vec<Paired>) -> Result<(), VizError> {
+        for (s, r) in pairs {
+            if let Some(r) = r {
+                self.times(s.stamp_ns, self.now.1);
+                self.error(v, &s, &r)?;
+            }
         }
-        self.last_ref.insert(v.to_string(), m.clone());
         Ok(())
     }
 

@@ -305,20 +305,24 @@ pub const PAIRING_WINDOW: usize = 256;
 #[derive(Debug, Default)]
 pub struct Deriver {
     started: HashSet<String>,
-    pairing: HashMap<String, Pairing>,
+    pairing: HashMap<String, StatePairing>,
 }
 
-/// One vehicle's states and references not yet paired, oldest first.
+/// A state with the reference of its stamp, if that came.
+pub type Paired = (StateMsg, Option<ReferenceMsg>);
+
+/// One vehicle's states and references not yet paired, oldest first: every state comes out
+/// once, with the reference of its stamp whichever of the two came first, or without one
+/// once it can wait no longer ([`PAIRING_WINDOW`]). The Foxglove consistency channel and the
+/// viewer's error plots both read their pairs from it.
 #[derive(Debug, Default)]
-struct Pairing {
+pub struct StatePairing {
     states: VecDeque<StateMsg>,
     references: VecDeque<ReferenceMsg>,
-    /// The vehicle has sent a reference: its states wait for theirs.
-    has_reference: bool,
     states_seen: usize,
 }
 
-impl Pairing {
+impl StatePairing {
     fn reference_of(&self, stamp_ns: u64) -> Option<&ReferenceMsg> {
         self.references
             .iter()
@@ -326,55 +330,71 @@ impl Pairing {
             .find(|r| r.stamp_ns == stamp_ns)
     }
 
-    /// The consistency messages a state gives now: none while it waits for its reference; it
-    /// and the states before it once they can wait no longer.
-    fn state(&mut self, m: &StateMsg, out: &mut Derived) {
+    /// The pairs a state releases: itself with its reference if that came; nothing while it
+    /// waits for it; it and the states before it once they can wait no longer.
+    pub fn state(&mut self, m: &StateMsg) -> Vec<Paired> {
         self.states_seen += 1;
         if let Some(r) = self.reference_of(m.stamp_ns) {
-            out.push((FoxgloveChannel::Consistency, consistency(m, Some(r))));
-            return;
+            return vec![(m.clone(), Some(r.clone()))];
         }
-        let newest_ref = self.references.back().map(|r| r.stamp_ns);
-        let wait = if self.has_reference {
-            newest_ref.is_none_or(|s| s < m.stamp_ns)
-        } else {
+        let wait = match self.references.back() {
+            Some(newest) => newest.stamp_ns < m.stamp_ns,
             // Before any reference: the first states wait, in case one comes.
-            self.states_seen <= PAIRING_WINDOW
+            None => self.states_seen <= PAIRING_WINDOW,
         };
+        let mut out = Vec::new();
         if !wait {
             // A vehicle without references, or a state older than the newest reference.
-            if !self.has_reference {
-                self.drain(u64::MAX, out);
+            if self.references.is_empty() {
+                self.drain(u64::MAX, &mut out);
             }
-            out.push((FoxgloveChannel::Consistency, consistency(m, None)));
-            return;
+            out.push((m.clone(), None));
+            return out;
         }
         self.states.push_back(m.clone());
         while self.states.len() > PAIRING_WINDOW {
             if let Some(old) = self.states.pop_front() {
-                out.push((FoxgloveChannel::Consistency, consistency(&old, None)));
+                out.push((old, None));
             }
         }
+        out
     }
 
-    fn reference(&mut self, m: &ReferenceMsg, out: &mut Derived) {
-        self.has_reference = true;
+    /// The pairs a reference releases: the waiting states up to its stamp.
+    pub fn reference(&mut self, m: &ReferenceMsg) -> Vec<Paired> {
         self.references.push_back(m.clone());
         while self.references.len() > PAIRING_WINDOW {
             self.references.pop_front();
         }
-        self.drain(m.stamp_ns, out);
+        let mut out = Vec::new();
+        self.drain(m.stamp_ns, &mut out);
+        out
     }
 
-    /// Writes the waiting states up to `stamp_ns`, each with its reference if it came.
-    fn drain(&mut self, stamp_ns: u64, out: &mut Derived) {
+    /// Every state still waiting (at the end of a file).
+    pub fn finish(&mut self) -> Vec<Paired> {
+        let mut out = Vec::new();
+        self.drain(u64::MAX, &mut out);
+        out
+    }
+
+    /// Releases the waiting states up to `stamp_ns`, each with its reference if it came.
+    fn drain(&mut self, stamp_ns: u64, out: &mut Vec<Paired>) {
         while self.states.front().is_some_and(|s| s.stamp_ns <= stamp_ns) {
             if let Some(s) = self.states.pop_front() {
-                let r = self.reference_of(s.stamp_ns);
-                out.push((FoxgloveChannel::Consistency, consistency(&s, r)));
+                let r = self.reference_of(s.stamp_ns).cloned();
+                out.push((s, r));
             }
         }
     }
+}
+
+fn consistency_of(pairs: Vec<Paired>, out: &mut Derived) {
+    out.extend(
+        pairs
+            .into_iter()
+            .map(|(s, r)| (FoxgloveChannel::Consistency, consistency(&s, r.as_ref()))),
+    );
 }
 
 impl Deriver {
@@ -400,9 +420,8 @@ impl Deriver {
         bases
             .into_iter()
             .filter_map(|base| {
-                let p = self.pairing.get_mut(&base)?;
                 let mut out = Vec::new();
-                p.drain(u64::MAX, &mut out);
+                consistency_of(self.pairing.get_mut(&base)?.finish(), &mut out);
                 (!out.is_empty()).then_some((base, out))
             })
             .collect()
@@ -434,7 +453,8 @@ impl Deriver {
                         m.q_ned_from_body,
                     ),
                 ));
-                self.pairing_of(base).state(m, &mut out);
+                let pairs = self.pairing_of(base).state(m);
+                consistency_of(pairs, &mut out);
                 out
             }
             Source::Reference(m) => {
@@ -447,7 +467,8 @@ impl Deriver {
                         m.q_ned_from_body,
                     ),
                 )];
-                self.pairing_of(base).reference(m, &mut out);
+                let pairs = self.pairing_of(base).reference(m);
+                consistency_of(pairs, &mut out);
                 out
             }
             Source::Event(m) => {
@@ -494,7 +515,7 @@ impl Deriver {
 }
 
 impl Deriver {
-    fn pairing_of(&mut self, base: &str) -> &mut Pairing {
+    fn pairing_of(&mut self, base: &str) -> &mut StatePairing {
         self.pairing.entry(base.to_string()).or_default()
     }
 }
@@ -657,7 +678,7 @@ mod tests {
         assert!(d.derive("p/a/state", Topic::State, b"{").is_empty());
     }
 
-    fn consistency_of(out: &Derived) -> Vec<Value> {
+    fn consistency_json(out: &Derived) -> Vec<Value> {
         out.iter()
             .filter(|(c, _)| *c == FoxgloveChannel::Consistency)
             .map(|(_, b)| serde_json::from_slice(b).unwrap())
@@ -672,19 +693,19 @@ mod tests {
         // In order: paired at once.
         d.derive_from("p/a/reference", Source::Reference(&r1));
         let out = d.derive_from("p/a/state", Source::State(&s1));
-        let c = consistency_of(&out);
+        let c = consistency_json(&out);
         assert!((c[0]["error_deg"]["yaw"].as_f64().unwrap() - 2.0).abs() < 1e-12);
         // The state first: it waits, and its reference brings its consistency message.
         let out = d.derive_from("p/a/state", Source::State(&s2));
-        assert!(consistency_of(&out).is_empty());
+        assert!(consistency_json(&out).is_empty());
         let out = d.derive_from("p/a/reference", Source::Reference(&r2));
         assert_eq!(out[0].0, FoxgloveChannel::Tf);
-        let c = consistency_of(&out);
+        let c = consistency_json(&out);
         assert_eq!(c.len(), 1);
         assert!((c[0]["error_deg"]["yaw"].as_f64().unwrap() - 3.0).abs() < 1e-12);
         // A state older than the newest reference and without its own: at once, no error.
         let out = d.derive_from("p/a/state", Source::State(&state(15, [0.0; 3])));
-        let c = consistency_of(&out);
+        let c = consistency_json(&out);
         assert_eq!(c.len(), 1);
         assert!(c[0].get("error_deg").is_none());
         // A state whose reference never comes is written at the end of the file.
@@ -692,7 +713,7 @@ mod tests {
         let rest = d.finish();
         assert_eq!(rest.len(), 1);
         assert_eq!(rest[0].0, "p/a");
-        let c = consistency_of(&rest[0].1);
+        let c = consistency_json(&rest[0].1);
         assert_eq!(c.len(), 1);
         assert_eq!(c[0]["timestamp"]["sec"], 0);
         assert!(c[0].get("error_deg").is_none());
@@ -752,7 +773,7 @@ mod tests {
         let n = PAIRING_WINDOW as u64 + 10;
         for i in 1..=n {
             let out = d.derive_from("p/b/state", Source::State(&state(i, [0.0; 3])));
-            let c = consistency_of(&out);
+            let c = consistency_json(&out);
             // The first states wait for a reference; once that many came without one, they
             // go out together and the rest at once.
             if i <= PAIRING_WINDOW as u64 {

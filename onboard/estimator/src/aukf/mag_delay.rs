@@ -186,7 +186,13 @@ mod tests {
 
     /// A body tumbling at a few rad/s in a fixed field, its magnetometer `delay` late (the
     /// field of `delay` ago, interpolated exactly), with white noise: the learned delay.
-    fn learn(delay_s: f64, noise_ut: f64, magnet_ut: Vec3, every: usize) -> (MagDelay, f64) {
+    fn learn(
+        delay_s: f64,
+        noise_ut: f64,
+        magnet_ut: Vec3,
+        every: usize,
+        max_s: f64,
+    ) -> (MagDelay, f64) {
         let dt = 1.0 / 286.0;
         let field_ned_ut = Vec3::new(20.0, 1.0, 45.0);
         let mut md = MagDelay::default();
@@ -239,7 +245,7 @@ mod tests {
             if i % every != 0 {
                 continue;
             }
-            let m = md.step(stamp_ns, &q_int, &w, &m_meas, 0.05, 60.0);
+            let m = md.step(stamp_ns, &q_int, &w, &m_meas, max_s, 60.0);
             if t > 60.0 {
                 err2 += (m - m_now).norm_squared();
                 count += 1.0;
@@ -250,21 +256,29 @@ mod tests {
 
     #[test]
     fn a_late_magnetometer_is_learned_and_compensated() {
-        let (md, rms) = learn(0.010, 0.3, Vec3::zeros(), 1);
+        let (md, rms) = learn(0.010, 0.3, Vec3::zeros(), 1, 0.05);
+        let (_, rms_uncompensated) = learn(0.010, 0.3, Vec3::zeros(), 1, 0.0);
         let (d, se) = md.estimate().unwrap();
         assert!((d - 0.010).abs() < 0.001, "delay {d} (se {se})");
         // The standard error is conservative (one independent value per second of high-pass).
         assert!(se < 0.002, "se {se}");
         assert!((md.delay_s - 0.010).abs() < 0.001, "{}", md.delay_s);
-        // Uncompensated, 10 ms at ~5 rad/s in a 50 µT field is ~2.5 µT; compensated, the
-        // noise (0.3 µT per axis, 0.52 µT in norm) and the linearisation are what is left.
-        assert!(rms < 0.7, "rms {rms} µT");
+        // Uncompensated, 10 ms of a few rad/s in a 50 µT field; compensated, the noise
+        // (0.3 µT per axis, 0.52 µT in norm) and the linearisation are what is left.
+        assert!(
+            rms_uncompensated > 1.5,
+            "uncompensated {rms_uncompensated} µT"
+        );
+        assert!(
+            rms < 0.7,
+            "rms {rms} µT (uncompensated {rms_uncompensated})"
+        );
     }
 
     /// A field at a fifth of the gyro's rate (57 Hz), 15 ms late: the same.
     #[test]
     fn a_slower_magnetometer_is_learned_too() {
-        let (md, _) = learn(0.015, 0.3, Vec3::zeros(), 5);
+        let (md, _) = learn(0.015, 0.3, Vec3::zeros(), 5, 0.05);
         let (d, se) = md.estimate().unwrap();
         assert!((d - 0.015).abs() < 0.0015, "delay {d} (se {se})");
         assert!((md.delay_s - 0.015).abs() < 0.0015, "{}", md.delay_s);
@@ -272,7 +286,7 @@ mod tests {
 
     #[test]
     fn a_timely_magnetometer_and_a_magnet_on_the_body_learn_no_delay() {
-        let (md, _) = learn(0.0, 0.3, Vec3::new(15.0, -8.0, 4.0), 1);
+        let (md, _) = learn(0.0, 0.3, Vec3::new(15.0, -8.0, 4.0), 1, 0.05);
         let (d, se) = md.estimate().unwrap();
         assert!(d.abs() < 0.001, "delay {d} (se {se})");
         assert!(md.delay_s < 0.001, "{}", md.delay_s);
