@@ -58,6 +58,26 @@ fn damage(f: &FileFacts) -> Option<String> {
     f.damage.as_ref().map(|d| format!("{}: {d}", f.path))
 }
 
+/// The log time a black box message `seq` gets in the merged file: its own (the onboard
+/// clock, when the black box wrote it), but after the recorded message before it and no later
+/// than the recorded one after it (the ground clock, when it arrived), so that each channel
+/// stays in sequence order in log time however late the black box wrote or the link carried.
+fn between_recorded(
+    recorded_at: &HashMap<(u64, Topic), Vec<(u64, u64)>>,
+    channel: (u64, Topic),
+    seq: u64,
+    log_time_ns: u64,
+) -> u64 {
+    let Some(v) = recorded_at.get(&channel) else {
+        return log_time_ns;
+    };
+    let i = v.partition_point(|&(s, _)| s < seq);
+    let after_prev = i.checked_sub(1).map(|j| v[j].1.saturating_add(1));
+    let next = v.get(i).map(|&(_, t)| t);
+    let t = after_prev.map_or(log_time_ns, |lo| log_time_ns.max(lo));
+    next.map_or(t, |hi| t.min(hi))
+}
+
 /// Merges `black_boxes` into `recording`, writing `out` (refused if it exists, unless `force`).
 pub fn merge(
     recording: &Path,
@@ -77,8 +97,10 @@ pub fn merge(
         out: out.display().to_string(),
         ..Default::default()
     };
-    // 1. What the recording has, and which recorded name each run has.
+    // 1. What the recording has (with the time it was recorded at), and which recorded name
+    //    each run has.
     let mut have: HashSet<Id> = HashSet::new();
+    let mut recorded_at: HashMap<(u64, Topic), Vec<(u64, u64)>> = HashMap::new();
     let mut run_names: HashMap<u64, String> = HashMap::new();
     let mut names: HashSet<String> = HashSet::new();
     let mut prefix_of_run: HashMap<String, String> = HashMap::new();
@@ -89,6 +111,10 @@ pub fn merge(
                 && let Some(h) = header(m.data)
             {
                 have.insert((h.run_id, topic, h.seq));
+                recorded_at
+                    .entry((h.run_id, topic))
+                    .or_default()
+                    .push((h.seq, m.log_time_ns));
                 run_names
                     .entry(h.run_id)
                     .or_insert_with(|| name.to_string());
@@ -100,6 +126,9 @@ pub fn merge(
         true
     })?;
     summary.damages.extend(damage(&facts));
+    for v in recorded_at.values_mut() {
+        v.sort_unstable();
+    }
     // 2. What the black boxes have that it lacks.
     let mut fills: Vec<Fill> = Vec::new();
     for bb in black_boxes {
@@ -135,7 +164,12 @@ pub fn merge(
                 topic,
                 run,
                 seq: h.seq,
-                log_time_ns: m.log_time_ns,
+                log_time_ns: between_recorded(
+                    &recorded_at,
+                    (h.run_id, topic),
+                    h.seq,
+                    m.log_time_ns,
+                ),
                 publish_time_ns: m.publish_time_ns,
                 data: m.data.to_vec(),
             });
@@ -257,4 +291,79 @@ pub fn merge(
     summary.windows_backfilled = windows;
     summary.messages = counts.values().sum();
     Ok(summary)
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used, clippy::expect_used)] // tests: a failed expectation is the failure
+    use super::*;
+
+    const RUN: u64 = 7;
+
+    fn event(seq: u64) -> Vec<u8> {
+        format!(r#"{{"stamp_ns":{seq},"seq":{seq},"run_id":{RUN},"kind":"info","text":"e{seq}"}}"#)
+            .into_bytes()
+    }
+
+    fn write(path: &Path, msgs: &[(u64, u64)]) {
+        let key = shared::keys::VehicleKeys::new("spinatt", "car1").topic(Topic::Event);
+        let mut out = McapOut::create(path, "test").unwrap();
+        for &(seq, t) in msgs {
+            out.write(&key, Topic::Event, seq, t, t, &event(seq))
+                .unwrap();
+        }
+        out.finish().unwrap();
+    }
+
+    /// Known answer: the black box wrote message 2 after the ground had received 3 (its writer
+    /// lagging, as under load), and message 6 before the ground received 5 (the link slow
+    /// then). Each goes between its recorded neighbours, so the channel reads in sequence
+    /// order in log time, as a reader that sorts by log time sees it.
+    #[test]
+    fn backfilled_messages_go_between_their_recorded_neighbours() {
+        let dir = std::env::temp_dir().join(format!("spinatt-merge-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let (rec, bb, out) = (
+            dir.join("rec.mcap"),
+            dir.join("bb.mcap"),
+            dir.join("out.mcap"),
+        );
+        // Recorded (ground clock): 0, 1, 3, 5, 7.
+        write(
+            &rec,
+            &[(0, 1_000), (1, 2_000), (3, 3_000), (5, 9_000), (7, 9_500)],
+        );
+        // Black box (onboard clock): all of them.
+        write(
+            &bb,
+            &[
+                (0, 900),
+                (1, 1_900),
+                (2, 3_500),
+                (3, 3_600),
+                (4, 3_700),
+                (5, 4_000),
+                (6, 8_000),
+                (7, 8_100),
+            ],
+        );
+        let s = merge(&rec, &[bb], &out, true).unwrap();
+        assert_eq!(s.backfilled["car1"]["event"], 3, "{s:?}");
+        let mut got: Vec<(u64, u64)> = Vec::new();
+        scan(&out, |m| {
+            if let Some(h) = header(m.data) {
+                got.push((m.log_time_ns, h.seq));
+            }
+            true
+        })
+        .unwrap();
+        got.sort_by_key(|&(t, _)| t); // a stable sort: ties stay in file order
+        let seqs: Vec<u64> = got.iter().map(|&(_, s)| s).collect();
+        assert_eq!(seqs, (0..8).collect::<Vec<_>>(), "{got:?}");
+        // 2 no later than 3's arrival; 4 at its own time, between 3 and 5; 6 just after 5's.
+        assert_eq!(got[2], (3_000, 2));
+        assert_eq!(got[4], (3_700, 4));
+        assert_eq!(got[6], (9_001, 6));
+        std::fs::remove_dir_all(&dir).ok();
+    }
 }
