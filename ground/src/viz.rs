@@ -6,7 +6,7 @@
 //! `error/band_95/{roll,pitch,yaw}_{hi,lo}` (±1.96 σ), `filter/{residual_0..2, mu, nis}`,
 //! `consistency/{nis_dof, chi2_95_lo, chi2_95_hi}`, `bias/{x,y,z}`, `sigma/{roll,pitch,yaw}`
 //! (° ; `sigma/{att_x,att_y,att_z}`, √P in body axes, for recordings without σ),
-//! `lanes/{gps,mode,imu,annotations}` (state lanes), `events` (text log).
+//! `lanes/{gps,mode,imu,mag,annotations}` (state lanes), `events` (text log).
 
 use shared::foxglove::{Paired, StatePairing};
 use shared::messages::{
@@ -174,7 +174,7 @@ fn vehicle_views(vehicle: &str) -> rerun::blueprint::Horizontal {
             Spatial3DView::new(format!("{v}: body (NED)"))
                 .with_origin(format!("/{v}/world"))
                 .into(),
-            StateTimelineView::new(format!("{v}: GPS, mode, windows"))
+            StateTimelineView::new(format!("{v}: GPS, mode, field, windows"))
                 .with_origin(format!("/{v}/lanes"))
                 .into(),
             TextLogView::new(format!("{v}: events"))
@@ -518,6 +518,18 @@ impl Viz {
                 "low-dynamic"
             },
         )?;
+        // The magnetometer's lane appears with its first disturbance (a vehicle without one,
+        // or with a clean field all along, has nothing to show there).
+        let mag = if m.mag_magnet_removed {
+            "magnet on the body taken out"
+        } else if m.mag_disturbed {
+            "field disturbed: heading held"
+        } else {
+            "field clean"
+        };
+        if mag != "field clean" || self.last_lane.contains_key(&(v.to_string(), "mag")) {
+            self.lane(v, "mag", mag)?;
+        }
         Ok(())
     }
 

@@ -356,9 +356,22 @@ pub fn format_table(report: &Report) -> String {
         } else {
             String::new()
         };
+        let magnet = match r.stats.mag_hard_iron_nt {
+            Some(b) if r.stats.mag_hard_iron_ms > 0 => {
+                let b_ut = b.map(|v| v as f64 * 1e-3);
+                format!(
+                    " | magnet on the body ({:.1}, {:.1}, {:.1}) µT taken out for {:.1} s",
+                    b_ut[0],
+                    b_ut[1],
+                    b_ut[2],
+                    r.stats.mag_hard_iron_ms as f64 * 1e-3
+                )
+            }
+            _ => String::new(),
+        };
         let _ = writeln!(
             out,
-            "{:<14} {} | σ cover {}{delay}",
+            "{:<14} {} | σ cover {}{delay}{magnet}",
             r.name,
             kinds.join(", "),
             cover

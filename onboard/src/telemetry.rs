@@ -282,6 +282,7 @@ pub fn state_msg(
         nis_dof: e.nis_dof,
         attitude_sigma_deg: e.attitude_sigma_rad.map(f64::to_degrees),
         mag_disturbed: e.mag_disturbed,
+        mag_magnet_removed: e.mag_magnet_removed,
         gps: gps_aiding(e.gps),
         rbf: RbfStatusMsg {
             trained: e.rbf.trained,

@@ -584,6 +584,7 @@ mod tests {
             nis_dof: 1.5,
             attitude_sigma_deg: [0.5, 1.0, 4.0],
             mag_disturbed: false,
+            mag_magnet_removed: false,
             gps: GpsAiding::Outage,
             rbf: RbfStatusMsg {
                 trained: false,

@@ -101,6 +101,10 @@ pub struct StateMsg {
     /// The magnetometer's field is disturbed: heading is held on the gyro.
     #[serde(default)]
     pub mag_disturbed: bool,
+    /// A magnet's field learned on the body is being taken out of the magnetometer's: the
+    /// raw field is disturbed, the corrected one gives the heading.
+    #[serde(default)]
+    pub mag_magnet_removed: bool,
     pub gps: GpsAiding,
     pub rbf: RbfStatusMsg,
     /// Messages the onboard publisher had to drop (its queue was full), since start.
@@ -658,6 +662,7 @@ mod tests {
             nis_dof: 0.5,
             attitude_sigma_deg: [0.2, 0.3, 1.5],
             mag_disturbed: true,
+            mag_magnet_removed: false,
             gps: GpsAiding::Outage,
             rbf,
             dropped: 0,

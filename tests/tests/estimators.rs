@@ -317,6 +317,59 @@ fn a_magnet_near_the_sensor_does_not_pull_the_heading() {
     }
 }
 
+/// The `mag-disturbance` scenario's extra field is fixed in body axes (a magnet on the body):
+/// the filter learns it from the field samples (a sphere around it on the learned field norm)
+/// and takes it out. Known answer: the sphere's centre in the magnetometer's output is the
+/// drawn soft iron times the magnet's field plus the drawn hard iron, learned within what
+/// fitting a sphere to the soft iron's ellipsoid can misplace it by (‖S − I‖ × the field,
+/// plus 0.3 µT), taken out for more than half of the 40 s, and not at all with the learning off. The yaw
+/// with it stays within the bound the heading hold meets (1.5°).
+#[test]
+fn a_magnet_on_the_body_is_learned_and_taken_out() {
+    let sc = Scenario::by_name("mag-disturbance").expect("built in");
+    let magnet_ut = nalgebra::Vector3::from(sc.sensor.mag_disturbance_ut);
+    let on = EstimatorConfig::default();
+    let mut off = EstimatorConfig::default();
+    off.low_dynamic.mag_hard_iron_tau_s = 0.0;
+    for seed in 1..=3 {
+        let run = simulate(&sc, seed, |_| {}).expect("simulate");
+        let truth = &run.true_calibration.mag;
+        let soft = nalgebra::Matrix3::from_fn(|r, c| truth.soft_iron[r][c]);
+        let want_ut = soft * magnet_ut + nalgebra::Vector3::from(truth.hard_iron_ut);
+        const EARTH_FIELD_UT: f64 = 60.0; // above the scenario's (WMM at its site)
+        let tol_ut = (soft - nalgebra::Matrix3::identity()).norm() * EARTH_FIELD_UT + 0.3;
+        let rec = parse_csv("sim", &write_csv(&run.rows, false)).expect("parse");
+        let eval = |cfg: &EstimatorConfig| {
+            let mut est = build_estimator("aukf-rbf", cfg, Calibrator::default()).expect("build");
+            evaluate(&rec, est.as_mut(), |_, _| {})
+        };
+        let (r_on, r_off) = (eval(&on), eval(&off));
+        let applied_s = r_on.stats.mag_hard_iron_ms as f64 * 1e-3;
+        let learned_ut = nalgebra::Vector3::from(
+            r_on.stats
+                .mag_hard_iron_nt
+                .expect("taken out")
+                .map(|v| v as f64 * 1e-3),
+        );
+        let yaw = |r: &onboard::eval::EstimatorResult| r.windows.whole.expect("whole").yaw_rms_deg;
+        eprintln!(
+            "seed {seed}: learned {:.2?} µT (want {:.2?} ± {tol_ut:.2}), applied {applied_s:.1} s, yaw {:.3}° \
+             (off {:.3}°)",
+            learned_ut.as_slice(),
+            want_ut.as_slice(),
+            yaw(&r_on),
+            yaw(&r_off)
+        );
+        assert!(
+            (learned_ut - want_ut).norm() < tol_ut,
+            "seed {seed}: learned {learned_ut:?} µT, want {want_ut:?} µT"
+        );
+        assert!(applied_s > 20.0, "seed {seed}: applied {applied_s:.1} s");
+        assert_eq!(r_off.stats.mag_hard_iron_ms, 0, "seed {seed}: off is off");
+        assert!(yaw(&r_on) < 1.5, "seed {seed}: yaw {:.3}°", yaw(&r_on));
+    }
+}
+
 /// Where nothing is wrong with the models (the calibrated high-dynamic scenario) the adaptive
 /// factor stays out: `aukf` and `aukf-rbf` within 10 % of `ukf` on every axis and window.
 #[test]

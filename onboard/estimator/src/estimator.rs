@@ -102,6 +102,9 @@ pub struct Estimate {
     /// The magnetometer's field is disturbed (norm, dip or their rate off the learned field):
     /// heading held on the gyro.
     pub mag_disturbed: bool,
+    /// A magnet's field learned on the body is being taken out of the magnetometer's (whose
+    /// raw field is disturbed; the corrected one gives the heading).
+    pub mag_magnet_removed: bool,
     pub gps: GpsAiding,
     pub rbf: RbfStatus,
 }
@@ -125,6 +128,7 @@ impl Default for Estimate {
             nis_dof: 0.0,
             attitude_sigma_rad: [0.0; 3],
             mag_disturbed: false,
+            mag_magnet_removed: false,
             gps: GpsAiding::None,
             rbf: RbfStatus::default(),
         }
@@ -191,6 +195,11 @@ pub struct EstimatorStats {
     pub mag_disturbed_windows: u64,
     /// The magnetometer's delay behind the gyro as learned and compensated, µs.
     pub mag_delay_us: u64,
+    /// Time during which a magnet's field learned on the body was taken out of the field, ms.
+    pub mag_hard_iron_ms: u64,
+    /// The magnet's field last taken out (the centre of the sphere fitted to the field
+    /// samples), body axes, nT.
+    pub mag_hard_iron_nt: Option<[i64; 3]>,
 }
 
 impl EstimatorStats {

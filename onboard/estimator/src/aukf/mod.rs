@@ -37,6 +37,7 @@ mod field;
 mod fuse;
 mod gate;
 mod gps;
+mod hard_iron;
 mod latency;
 mod mag_delay;
 pub mod params;
@@ -379,6 +380,7 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
         e.spin_scale = x.spin_scale;
         e.set_attitude_sigma(&p.fixed_view::<3, 3>(0, 0).into_owned());
         e.mag_disturbed = self.field.disturbed;
+        e.mag_magnet_removed = self.dv.hard_iron.active;
         e.mode = self.mode;
         e.gps = self.gps.status;
         e.rbf = self.rbf.status();
@@ -479,6 +481,7 @@ impl<C: FilterCore<AttState, 7, 7> + Send> AttitudeFilter<C> {
             s.mag_body_ut.as_ref(),
             dt,
             &self.cfg.low_dynamic,
+            self.field.known.then_some(self.field.norm_ut),
         );
         pending
     }
@@ -547,6 +550,12 @@ impl<C: FilterCore<AttState, 7, 7> + Send> Estimator for AttitudeFilter<C> {
             skipped_updates: h.skipped_updates,
             mag_disturbed_windows: self.field.disturbed_windows,
             mag_delay_us: (self.dv.mag_delay.delay_s * 1e6).round() as u64,
+            mag_hard_iron_ms: (self.dv.hard_iron.active_s * 1e3).round() as u64,
+            mag_hard_iron_nt: self
+                .dv
+                .hard_iron
+                .last_applied_ut
+                .map(|b| b.map(|v| (v * 1e3).round() as i64).into()),
             ..merge(self.frontend.stats, self.stats)
         }
     }

@@ -90,6 +90,10 @@ pub struct LowDynamicConfig {
     pub mag_delay_max_s: f64,
     /// Forgetting time of that learning, s.
     pub mag_delay_tau_s: f64,
+    /// A magnet on the body (a constant field in body axes) is learned online — the field
+    /// samples fitted with a sphere around it, forgetting over this time, s — and taken out
+    /// of the field while the raw field is disturbed and the sphere explains it; 0: neither.
+    pub mag_hard_iron_tau_s: f64,
     /// Added tilt σ per m/s² of |‖f̄‖ − g| (a mean acceleration along gravity, or a
     /// mis-scaled accelerometer), °/(m/s²).
     pub tilt_sigma_per_accel_deg: f64,
@@ -149,6 +153,7 @@ impl Default for LowDynamicConfig {
             tilt_lowpass_sigma_per_motion: 0.05,
             mag_delay_max_s: 0.05,
             mag_delay_tau_s: 60.0,
+            mag_hard_iron_tau_s: 20.0,
             tilt_sigma_per_accel_deg: 6.0,
             yaw_sigma_deg: 2.0,
             yaw_sigma_floor_deg: 0.3,
@@ -343,6 +348,7 @@ impl LowDynamicConfig {
             ));
         }
         positive("mag_delay_tau_s", self.mag_delay_tau_s)?;
+        non_negative("mag_hard_iron_tau_s", self.mag_hard_iron_tau_s)?;
         non_negative(
             "yaw_sigma_per_field_ut_deg",
             self.yaw_sigma_per_field_ut_deg,

@@ -1,6 +1,7 @@
 //! Prefix sums of the rotation-compensated specific force and field: window means in the
 //! current body axes.
 
+use super::hard_iron::HardIron;
 use super::mag_delay::MagDelay;
 use super::params::LowDynamicConfig;
 use crate::math::{Quat, Vec3, quat_from_rotvec};
@@ -27,6 +28,8 @@ pub(super) struct DeltaVBuffer {
     pub(super) lowpass: Option<(Vec3, Vec3)>,
     /// The magnetometer's delay behind the gyro, learned from the field in this frame.
     pub(super) mag_delay: MagDelay,
+    /// A magnet on the body, learned from the raw field samples.
+    pub(super) hard_iron: HardIron,
 }
 
 /// One entry of the prefix sums.
@@ -83,6 +86,7 @@ impl DeltaVBuffer {
             last_f: None,
             lowpass: None,
             mag_delay: MagDelay::default(),
+            hard_iron: HardIron::default(),
         }
     }
     pub(super) fn clear(&mut self) {
@@ -96,6 +100,8 @@ impl DeltaVBuffer {
     pub(super) fn lowpass_body_m_s2(&self) -> Option<Vec3> {
         self.lowpass.map(|(_, lp2)| self.q_int.inverse() * lp2)
     }
+    // One sample's five inputs, and what the field's learning needs from the filter.
+    #[allow(clippy::too_many_arguments)]
     pub(super) fn push(
         &mut self,
         stamp_ns: u64,
@@ -104,6 +110,7 @@ impl DeltaVBuffer {
         mag_body_ut: Option<&Vec3>,
         dt_s: f64,
         cfg: &LowDynamicConfig,
+        field_norm_ut: Option<f64>,
     ) {
         let lowpass_tau_s = cfg.tilt_lowpass_tau_s;
         // The sample is the specific force at its own instant: rotate it with the attitude at
@@ -121,12 +128,21 @@ impl DeltaVBuffer {
         }
         self.mag_delay.record(stamp_ns, &self.q_int);
         if let Some(m) = mag_body_ut {
-            // At the sample's instant: carried back over the magnetometer's learned delay.
+            // Without a magnet on the body (when one is learned and the raw field is off)…
+            let m = self.hard_iron.step(
+                m,
+                &self.q_int,
+                dt_s,
+                field_norm_ut,
+                field_norm_ut.map_or(0.0, |n| cfg.mag_norm_threshold * n),
+                cfg.mag_hard_iron_tau_s,
+            );
+            // …at the sample's instant: carried back over the magnetometer's learned delay.
             let m = self.mag_delay.step(
                 stamp_ns,
                 &self.q_int,
                 &(phi_rad / dt_s),
-                m,
+                &m,
                 cfg.mag_delay_max_s,
                 cfg.mag_delay_tau_s,
             );
@@ -221,6 +237,7 @@ mod tests {
                 None,
                 dt,
                 &LowDynamicConfig::default(),
+                None,
             );
         }
         let now = q.inverse() * G_NED;
@@ -250,6 +267,7 @@ mod tests {
                     tilt_lowpass_tau_s: tau,
                     ..Default::default()
                 },
+                None,
             );
             if t > 15.0 {
                 let lp = dv.lowpass_body_m_s2().expect("filled");
