@@ -9,12 +9,13 @@
 //! cap of orientations the body has turned through.
 //!
 //! The raw field is used whenever its norm is consistent with the learned one; only when it
-//! is not (off by more than the disturbance threshold, smoothed over a second) is b solved
+//! is not (RMS off by more than half the disturbance threshold over a second) is b solved
 //! for, and taken out only when the samples lie on the learned-norm sphere (RMS within half
-//! of that threshold; the free fit finds that radius too; ‖b‖ above the threshold) and the
+//! of that threshold; the free fit finds that radius too; ‖b‖ above half of it) and the
 //! corrected field stays constant in the gyro's frame over `DIRECTION_TAU_S` — which a field
 //! that changes around the body does not, whatever sphere its norms happen to fit. So a clean
-//! field is left exactly as it was. A field the sphere stops explaining (the magnet moved or
+//! field is left exactly as it was. b stays out while the corrected norm fits better than the
+//! raw one and the corrected field stays steady. A field the sphere stops explaining (the magnet moved or
 //! was removed, the field around the body changed) starts the learning again.
 
 use crate::math::{Quat, Vec3};
@@ -178,15 +179,17 @@ impl HardIron {
         }
         // The samples lie on the sphere of the learned norm, a free fit finds that radius too
         // (the body has turned through enough of it to tell), and b is large enough to be
-        // what disturbs the raw field.
+        // what puts the raw field off.
         let sphere_ok = f.rms_ut * f.rms_ut < half2
             && (f.free_radius_ut - norm_ut).abs() < 0.5 * threshold_ut
-            && f.b_body_ut.norm() > threshold_ut;
+            && f.b_body_ut.norm() > 0.5 * threshold_ut;
         self.active = sphere_ok
             && if self.active {
-                self.e2_raw > half2 && e2_dir < th2
+                // Until the raw field fits the learned norm better (the magnet went) or the
+                // corrected one stops being steady in the gyro's frame.
+                e2_fit < self.e2_raw && e2_dir < th2
             } else {
-                e2_fit < half2 && e2_dir < half2 && self.e2_raw > th2
+                e2_fit < half2 && e2_dir < half2 && self.e2_raw > half2
             };
         if !self.active {
             return *m_body_ut;
@@ -312,6 +315,21 @@ mod tests {
         let late = rms(&out[1000..]);
         assert!(late < 1.0, "corrected field RMS {late} µT");
         assert!(h.active_s > 20.0, "applied {} s", h.active_s);
+    }
+
+    #[test]
+    fn a_weaker_magnet_is_taken_out_too() {
+        // 6 µT: the raw norm is off by less than the disturbance threshold (4.5 µT) most of
+        // the time, so the field passes the disturbance test while its heading is off by up
+        // to 6 / 20 rad; its RMS over a second is above half the threshold.
+        let mut h = HardIron::default();
+        let b = Vec3::new(1.0, 0.0, 6.0);
+        let mut out = Vec::new();
+        run(&mut h, b, 0.0, 30.0, &mut out);
+        assert!(h.active, "taken out");
+        let got = h.last_applied_ut.expect("applied");
+        assert!((got - b).norm() < 0.5, "b = {got:?}");
+        assert!(rms(&out[1000..]) < 1.0, "RMS {} µT", rms(&out[1000..]));
     }
 
     #[test]
