@@ -105,6 +105,9 @@ pub struct StateMsg {
     /// raw field is disturbed, the corrected one gives the heading.
     #[serde(default)]
     pub mag_magnet_removed: bool,
+    /// The magnetometer's delay behind the gyro as learned and compensated so far, ms.
+    #[serde(default)]
+    pub mag_delay_ms: f64,
     pub gps: GpsAiding,
     pub rbf: RbfStatusMsg,
     /// Messages the onboard publisher had to drop (its queue was full), since start.
@@ -663,6 +666,7 @@ mod tests {
             attitude_sigma_deg: [0.2, 0.3, 1.5],
             mag_disturbed: true,
             mag_magnet_removed: false,
+            mag_delay_ms: 10.0,
             gps: GpsAiding::Outage,
             rbf,
             dropped: 0,

@@ -105,6 +105,8 @@ pub struct Estimate {
     /// A magnet's field learned on the body is being taken out of the magnetometer's (whose
     /// raw field is disturbed; the corrected one gives the heading).
     pub mag_magnet_removed: bool,
+    /// The magnetometer's delay behind the gyro as learned and compensated so far, s.
+    pub mag_delay_s: f64,
     pub gps: GpsAiding,
     pub rbf: RbfStatus,
 }
@@ -129,6 +131,7 @@ impl Default for Estimate {
             attitude_sigma_rad: [0.0; 3],
             mag_disturbed: false,
             mag_magnet_removed: false,
+            mag_delay_s: 0.0,
             gps: GpsAiding::None,
             rbf: RbfStatus::default(),
         }

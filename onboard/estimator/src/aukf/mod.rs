@@ -381,6 +381,7 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
         e.set_attitude_sigma(&p.fixed_view::<3, 3>(0, 0).into_owned());
         e.mag_disturbed = self.field.disturbed;
         e.mag_magnet_removed = self.dv.hard_iron.active;
+        e.mag_delay_s = self.dv.mag_delay.delay_s;
         e.mode = self.mode;
         e.gps = self.gps.status;
         e.rbf = self.rbf.status();
