@@ -310,6 +310,7 @@ impl<S: Manifold<D>, const D: usize, const NQ: usize, const NA: usize, const NS:
     /// - `residual(a, b)`: a − b in measurement space (wraps angles);
     /// - `mu_of(NIS with μ = 1, P_zz without R, R, ε)`: returns μ_k ∈ (0, 1]; 1 gives the plain UKF (34)–(36);
     /// - `gain_mask`: each row of K is multiplied by its entry (1 keeps, 0 freezes that state);
+    ///   P then follows the general form for that gain, P − K P_xzᵀ − P_xz Kᵀ + K S Kᵀ;
     /// - `nis_r_scale`: R × this is the measurement's real error covariance, for the NIS and μ
     ///   (less than 1 where R in the gain is inflated for measurements that share errors);
     /// - `nis_gate`: an innovation whose NIS (with μ = 1) exceeds it is not applied
@@ -374,16 +375,19 @@ impl<S: Manifold<D>, const D: usize, const NQ: usize, const NA: usize, const NS:
         };
         // (50): K = P_xz S⁻¹  ⇔  S Kᵀ = P_xzᵀ.
         let mut k: SMatrix<f64, D, M> = chol.solve(&pxz.transpose()).transpose();
-        if let Some(mask) = gain_mask {
+        let p_new = if let Some(mask) = gain_mask {
             for row in 0..D {
                 for col in 0..M {
                     k[(row, col)] *= mask[row];
                 }
             }
-        }
+            let kp = k * pxz.transpose();
+            self.p / mu - kp - kp.transpose() + k * s * k.transpose()
+        } else {
+            // (51)–(52)
+            self.p / mu - k * s * k.transpose()
+        };
         let dx = k * eps;
-        // (51)–(52)
-        let p_new = self.p / mu - k * s * k.transpose();
         if !dx.iter().all(|v| v.is_finite()) || !p_new.iter().all(|v| v.is_finite()) {
             self.health.skipped_updates += 1;
             return Err(UkfError::NonFinite);
@@ -424,7 +428,7 @@ impl<S: Manifold<D>, const D: usize, const NQ: usize, const NA: usize, const NS:
 #[cfg(test)]
 mod tests {
     use super::*;
-    use nalgebra::{Matrix2, Matrix4, Vector2, Vector4};
+    use nalgebra::{Matrix1, Matrix2, Matrix4, Vector1, Vector2, Vector4};
 
     /// A plain linear Kalman filter, the oracle.
     fn kf_step(
@@ -537,6 +541,48 @@ mod tests {
         assert!((inn.correction - k * eps).abs().max() < 1e-9, "{inn:?}");
         assert!((inn.covariance - s_gain).abs().max() < 1e-9, "{inn:?}");
         assert!((inn.nis - nis).abs() < 1e-9 * nis, "{} vs {nis}", inn.nis);
+    }
+
+    /// A gain with a frozen state (the mask) is not the Kalman gain, so P must follow the
+    /// general (Joseph) form with that gain: (I − K'H) P (I − K'H)ᵀ + K' R K'ᵀ. P − K'SK'ᵀ, the
+    /// optimal gain's shortcut, leaves the cross-covariance of the frozen state unreduced (a
+    /// filter fusing tilt with a frozen bias that way diverges on BROAD).
+    #[test]
+    fn a_masked_gain_updates_p_in_the_joseph_form() {
+        let p0 = Matrix2::new(2.0, 0.6, 0.6, 1.0);
+        let x0 = Vector2::new(0.5, -1.0);
+        let r = Matrix1::new(0.4);
+        let z = Vector1::new(1.7);
+        let h = SMatrix::<f64, 1, 2>::new(1.0, 0.0);
+        let mut ukf =
+            UkfCore::<Vector2<f64>, 2, 2, 4, 9>::new(x0, p0, &UkfParams::default()).expect("ok");
+        let mask = Vector2::new(1.0, 0.0);
+        let inn = ukf
+            .update(
+                &z,
+                &r,
+                1.0,
+                f64::INFINITY,
+                |s| Vector1::new(s[0]),
+                |a, b| a - b,
+                |_, _, _, _| 1.0,
+                Some(&mask),
+            )
+            .expect("update");
+        let s = h * p0 * h.transpose() + r;
+        let k = p0 * h.transpose() * s.try_inverse().expect("S invertible");
+        let k_masked = Matrix2::from_diagonal(&mask) * k;
+        let i_kh = Matrix2::identity() - k_masked * h;
+        let p_joseph = i_kh * p0 * i_kh.transpose() + k_masked * r * k_masked.transpose();
+        assert!((inn.correction - k_masked * (z - h * x0)).abs().max() < 1e-9);
+        assert!(
+            (ukf.p - p_joseph).abs().max() < 1e-9,
+            "{} vs {p_joseph}",
+            ukf.p
+        );
+        // The frozen state's variance is unchanged, its cross-covariance reduced.
+        assert!((ukf.p[(1, 1)] - p0[(1, 1)]).abs() < 1e-9);
+        assert!(ukf.p[(0, 1)].abs() < p0[(0, 1)].abs());
     }
 
     #[test]
