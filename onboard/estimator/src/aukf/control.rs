@@ -169,11 +169,7 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
     }
 
     pub(super) fn dv_first_ns(&self) -> u64 {
-        if self.dv.len == 0 {
-            u64::MAX
-        } else {
-            self.dv.at(0).0
-        }
+        self.dv.first_stamp_ns().unwrap_or(u64::MAX)
     }
 
     /// Judges the window's field; the heading σ from it when it may be used.

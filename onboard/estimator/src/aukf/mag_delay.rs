@@ -30,10 +30,6 @@ struct HighPassed {
     u_out: Vec3,
 }
 
-/// Samples of the gyro's attitude kept to carry a field sample back over the delay (the
-/// largest delay, 0.1 s, at 1 kHz; at higher rates the bound is what the ring holds).
-const HISTORY: usize = 128;
-
 /// Exponentially weighted sums of the regression and the delay in use.
 #[derive(Debug, Clone)]
 pub(super) struct MagDelay {
@@ -45,10 +41,6 @@ pub(super) struct MagDelay {
     learned_s: f64,
     /// The delay the field is compensated for, s.
     pub(super) delay_s: f64,
-    /// The gyro's attitude of the last samples, oldest first from `head` (a ring).
-    history: [(u64, Quat); HISTORY],
-    head: usize,
-    len: usize,
 }
 
 impl Default for MagDelay {
@@ -60,9 +52,6 @@ impl Default for MagDelay {
             s_mm: 0.0,
             learned_s: 0.0,
             delay_s: 0.0,
-            history: [(0, Quat::identity()); HISTORY],
-            head: 0,
-            len: 0,
         }
     }
 }
@@ -71,37 +60,15 @@ impl MagDelay {
     /// After a gap the high-pass starts again; what was learned stays (a sensor property).
     pub(super) fn restart(&mut self) {
         self.hp = None;
-        self.len = 0;
-    }
-
-    /// The gyro's attitude after the sample at `stamp_ns` (every sample, with a field or not).
-    pub(super) fn record(&mut self, stamp_ns: u64, q_int: &Quat) {
-        self.history[self.head] = (stamp_ns, *q_int);
-        self.head = (self.head + 1) % HISTORY;
-        self.len = (self.len + 1).min(HISTORY);
-    }
-
-    /// The gyro's attitude at `t_ns`, interpolated; the oldest kept if it is older.
-    fn attitude_at(&self, t_ns: u64) -> Option<Quat> {
-        let at = |k: usize| self.history[(self.head + HISTORY - 1 - k) % HISTORY];
-        let mut newer = at(0);
-        for k in 1..self.len {
-            let older = at(k);
-            if older.0 <= t_ns {
-                let span = newer.0.saturating_sub(older.0).max(1) as f64;
-                let a = (t_ns - older.0) as f64 / span;
-                return Some(older.1.nlerp(&newer.1, a));
-            }
-            newer = older;
-        }
-        (self.len > 0).then_some(newer.1)
     }
 
     /// Learns from one field sample (`mag_body_ut` as measured, `w_body_rad_s` the gyro's rate,
-    /// `q_int` the gyro's frame after this sample, [`MagDelay::record`]ed) and returns the
-    /// field at the sample's instant. `max_s` bounds the delay (0: none is learned or
-    /// applied); `tau_s` is the forgetting time. The field may come less often than the gyro:
-    /// the high-pass and the forgetting run on the time between field samples.
+    /// `q_int` the gyro's frame after this sample) and returns the field at the sample's
+    /// instant, carried there with `attitude_at` (the gyro's frame at an earlier time, from the
+    /// window's ring). `max_s` bounds the delay (0: none is learned or applied); `tau_s` is the
+    /// forgetting time. The field may come less often than the gyro: the high-pass and the
+    /// forgetting run on the time between field samples.
+    #[allow(clippy::too_many_arguments)]
     pub(super) fn step(
         &mut self,
         stamp_ns: u64,
@@ -110,6 +77,7 @@ impl MagDelay {
         mag_body_ut: &Vec3,
         max_s: f64,
         tau_s: f64,
+        attitude_at: impl Fn(u64) -> Option<Quat>,
     ) -> Vec3 {
         if max_s <= 0.0 {
             return *mag_body_ut;
@@ -149,7 +117,7 @@ impl MagDelay {
         // The rotation the gyro measured over the delay (not ω d: a tap's short spike of rate
         // is averaged over it, as the magnetometer's own filter does).
         let then_ns = stamp_ns.saturating_sub((self.delay_s * 1e9) as u64);
-        match self.attitude_at(then_ns) {
+        match attitude_at(then_ns) {
             Some(q_then) if self.delay_s > 0.0 => q_int.inverse() * (q_then * mag_body_ut),
             _ => *mag_body_ut,
         }
@@ -241,11 +209,13 @@ mod tests {
                 + Vec3::new(normal(), normal(), normal()) * noise_ut;
             let m_now = q_hist[i * fine].inverse() * field_ned_ut + magnet_ut;
             let stamp_ns = (t * 1e9) as u64;
-            md.record(stamp_ns, &q_int);
             if i % every != 0 {
                 continue;
             }
-            let m = md.step(stamp_ns, &q_int, &w, &m_meas, max_s, 60.0);
+            // The gyro's frame at an earlier time, exact (the filter interpolates its ring).
+            let at =
+                |t_ns: u64| Some(q_hist[((t_ns as f64 * 1e-9 / h).round() as usize).min(i * fine)]);
+            let m = md.step(stamp_ns, &q_int, &w, &m_meas, max_s, 60.0, at);
             if t > 60.0 {
                 err2 += (m - m_now).norm_squared();
                 count += 1.0;
@@ -297,16 +267,16 @@ mod tests {
         let mut md = MagDelay::default();
         let q = Quat::identity();
         let m = Vec3::new(20.0, 0.0, 45.0);
+        let at = |_: u64| Some(Quat::identity());
         for k in 0..10_000 {
-            md.record(k * 10_000_000, &q);
             assert_eq!(
-                md.step(k * 10_000_000, &q, &Vec3::zeros(), &m, 0.05, 60.0),
+                md.step(k * 10_000_000, &q, &Vec3::zeros(), &m, 0.05, 60.0, at),
                 m
             );
         }
         assert_eq!(md.delay_s, 0.0);
         let w = Vec3::new(0.0, 0.0, 3.0);
         md.delay_s = 0.01;
-        assert_eq!(md.step(100_000_000_000, &q, &w, &m, 0.0, 60.0), m);
+        assert_eq!(md.step(100_000_000_000, &q, &w, &m, 0.0, 60.0, at), m);
     }
 }

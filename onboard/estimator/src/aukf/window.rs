@@ -17,6 +17,8 @@ pub(super) const DV_CAPACITY: usize = 16_384;
 pub(super) struct DeltaVBuffer {
     pub(super) stamps_ns: Vec<u64>,
     pub(super) sums: Vec<Prefix>,
+    /// The gyro's frame q_int after each sample (to carry a late field sample back).
+    pub(super) q_ints: Vec<Quat>,
     pub(super) head: usize,
     pub(super) len: usize,
     pub(super) q_int: Quat,
@@ -63,6 +65,67 @@ impl Prefix {
     }
 }
 
+/// The ring's stamps: where a time falls between two entries.
+#[derive(Clone, Copy)]
+struct Ring<'a> {
+    stamps_ns: &'a [u64],
+    head: usize,
+    len: usize,
+}
+
+impl Ring<'_> {
+    /// The slot of the k-th entry, 0 the oldest.
+    fn slot(&self, k: usize) -> usize {
+        (self.head + DV_CAPACITY - self.len + k) % DV_CAPACITY
+    }
+    /// The two slots around `t_ns` and how far between them it is; `None` outside the ring
+    /// (or with fewer than two entries).
+    fn bracket(&self, t_ns: u64) -> Option<(usize, usize, f64)> {
+        if self.len < 2 {
+            return None;
+        }
+        let stamp = |k: usize| self.stamps_ns[self.slot(k)];
+        let (first, last) = (stamp(0), stamp(self.len - 1));
+        if t_ns < first || t_ns > last {
+            return None;
+        }
+        let last_slot = self.slot(self.len - 1);
+        if t_ns == last {
+            return Some((last_slot, last_slot, 0.0));
+        }
+        let (mut lo, mut hi) = (0usize, self.len - 1);
+        while hi - lo > 1 {
+            let mid = (lo + hi) / 2;
+            if stamp(mid) <= t_ns {
+                lo = mid
+            } else {
+                hi = mid
+            }
+        }
+        let (t0, t1) = (stamp(lo), stamp(hi));
+        let a = (t_ns - t0) as f64 / (t1 - t0).max(1) as f64;
+        Some((self.slot(lo), self.slot(hi), a))
+    }
+    /// The gyro's frame at `t_ns` from the ring's `q_ints` and the sample `now` (stamp, q_int)
+    /// not yet in it, interpolated; the oldest entry's when `t_ns` is older.
+    fn attitude_at(&self, q_ints: &[Quat], now: (u64, Quat), t_ns: u64) -> Option<Quat> {
+        if self.len == 0 {
+            return Some(now.1);
+        }
+        let last = self.slot(self.len - 1);
+        let (t_last, q_last) = (self.stamps_ns[last], q_ints[last]);
+        if t_ns >= t_last {
+            let span = now.0.saturating_sub(t_last).max(1) as f64;
+            let a = ((t_ns - t_last) as f64 / span).min(1.0);
+            return Some(q_last.nlerp(&now.1, a));
+        }
+        match self.bracket(t_ns) {
+            Some((lo, hi, a)) => Some(q_ints[lo].nlerp(&q_ints[hi], a)),
+            None => Some(q_ints[self.slot(0)]),
+        }
+    }
+}
+
 /// Means over a window, in the current body axes.
 #[derive(Debug, Clone, Copy)]
 pub(super) struct WindowMeans {
@@ -79,6 +142,7 @@ impl DeltaVBuffer {
         Self {
             stamps_ns: vec![0; DV_CAPACITY],
             sums: vec![Prefix::ZERO; DV_CAPACITY],
+            q_ints: vec![Quat::identity(); DV_CAPACITY],
             head: 0,
             len: 0,
             q_int: Quat::identity(),
@@ -126,7 +190,6 @@ impl DeltaVBuffer {
         if let Some(last) = self.last_f.replace(*f_body_m_s2) {
             self.sum.df2_dt += (f_body_m_s2 - last).norm_squared() * dt_s;
         }
-        self.mag_delay.record(stamp_ns, &self.q_int);
         if let Some(m) = mag_body_ut {
             // Without a magnet on the body (when one is learned and the raw field is off)…
             let m = self.hard_iron.step(
@@ -137,7 +200,15 @@ impl DeltaVBuffer {
                 field_norm_ut.map_or(0.0, |n| cfg.mag_norm_threshold * n),
                 cfg.mag_hard_iron_tau_s,
             );
-            // …at the sample's instant: carried back over the magnetometer's learned delay.
+            // …at the sample's instant: carried back over the magnetometer's learned delay, with
+            // the gyro's frame of then from the ring (this sample's entry is not written yet).
+            let ring = Ring {
+                stamps_ns: &self.stamps_ns,
+                head: self.head,
+                len: self.len,
+            };
+            let (q_ints, now) = (&self.q_ints, (stamp_ns, self.q_int));
+            let attitude_at = |t_ns: u64| ring.attitude_at(q_ints, now, t_ns);
             let m = self.mag_delay.step(
                 stamp_ns,
                 &self.q_int,
@@ -145,46 +216,33 @@ impl DeltaVBuffer {
                 &m,
                 cfg.mag_delay_max_s,
                 cfg.mag_delay_tau_s,
+                attitude_at,
             );
             self.sum.mag_dt += self.q_int * (m * dt_s);
             self.sum.mag_t += dt_s;
         }
         self.stamps_ns[self.head] = stamp_ns;
         self.sums[self.head] = self.sum;
+        self.q_ints[self.head] = self.q_int;
         self.head = (self.head + 1) % DV_CAPACITY;
         self.len = (self.len + 1).min(DV_CAPACITY);
     }
-    pub(super) fn at(&self, k: usize) -> (u64, Prefix) {
-        // k = 0 is the oldest entry.
-        let i = (self.head + DV_CAPACITY - self.len + k) % DV_CAPACITY;
-        (self.stamps_ns[i], self.sums[i])
+    /// The oldest entry's stamp; `None` while empty.
+    pub(super) fn first_stamp_ns(&self) -> Option<u64> {
+        let ring = self.ring();
+        (ring.len > 0).then(|| ring.stamps_ns[ring.slot(0)])
+    }
+    fn ring(&self) -> Ring<'_> {
+        Ring {
+            stamps_ns: &self.stamps_ns,
+            head: self.head,
+            len: self.len,
+        }
     }
     /// The prefix sums at t, linearly interpolated; `None` outside the buffer.
     pub(super) fn prefix_at(&self, t_ns: u64) -> Option<Prefix> {
-        if self.len < 2 {
-            return None;
-        }
-        let (first, _) = self.at(0);
-        let (last, last_sum) = self.at(self.len - 1);
-        if t_ns < first || t_ns > last {
-            return None;
-        }
-        if t_ns == last {
-            return Some(last_sum);
-        }
-        let (mut lo, mut hi) = (0usize, self.len - 1);
-        while hi - lo > 1 {
-            let mid = (lo + hi) / 2;
-            if self.at(mid).0 <= t_ns {
-                lo = mid
-            } else {
-                hi = mid
-            }
-        }
-        let (t0, s0) = self.at(lo);
-        let (t1, s1) = self.at(hi);
-        let a = (t_ns - t0) as f64 / (t1 - t0).max(1) as f64;
-        Some(s0.lerp(&s1, a))
+        let (lo, hi, a) = self.ring().bracket(t_ns)?;
+        Some(self.sums[lo].lerp(&self.sums[hi], a))
     }
     /// S(t) of the specific force, linearly interpolated; `None` outside the buffer.
     pub(super) fn sum_at(&self, t_ns: u64) -> Option<Vec3> {
