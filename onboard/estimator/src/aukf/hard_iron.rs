@@ -82,6 +82,9 @@ pub(super) struct HardIron {
     pub(super) active_s: f64,
     /// The b last taken out, µT.
     pub(super) last_applied_ut: Option<Vec3>,
+    /// The last field sample's stamp: the smoothing and forgetting run on the time between
+    /// field samples (a magnetometer slower than the gyro is the rule).
+    last_stamp_ns: Option<u64>,
 }
 
 impl Default for HardIron {
@@ -100,6 +103,7 @@ impl Default for HardIron {
             active: false,
             active_s: 0.0,
             last_applied_ut: None,
+            last_stamp_ns: None,
         }
     }
 }
@@ -109,12 +113,13 @@ impl HardIron {
         *self = Self {
             active_s: self.active_s,
             last_applied_ut: self.last_applied_ut,
+            last_stamp_ns: self.last_stamp_ns,
             e2_raw: self.e2_raw,
             ..Self::default()
         };
     }
 
-    /// One field sample `m_body_ut`, `dt_s` after the last, with the gyro's attitude `q_int`;
+    /// One field sample `m_body_ut` at `stamp_ns`, with the gyro's attitude `q_int`;
     /// `field_norm_ut` the learned field norm (None until it is learned), `threshold_ut` the
     /// disturbance test's norm threshold, `tau_s` the forgetting time (0: off). Returns the
     /// field to use.
@@ -122,14 +127,20 @@ impl HardIron {
         &mut self,
         m_body_ut: &Vec3,
         q_int: &Quat,
-        dt_s: f64,
+        stamp_ns: u64,
         field_norm_ut: Option<f64>,
         threshold_ut: f64,
         tau_s: f64,
     ) -> Vec3 {
-        if tau_s <= 0.0 || dt_s.is_nan() || dt_s <= 0.0 {
+        if tau_s <= 0.0 {
             return *m_body_ut;
         }
+        let last = self.last_stamp_ns.replace(stamp_ns);
+        let dt_s = match last {
+            Some(t) if stamp_ns > t => (stamp_ns - t) as f64 * 1e-9,
+            // The first sample, or one not after the last: nothing to weigh it by.
+            _ => return *m_body_ut,
+        };
         let x = Vector4::new(2.0 * m_body_ut.x, 2.0 * m_body_ut.y, 2.0 * m_body_ut.z, 1.0);
         let y = m_body_ut.norm_squared();
         let forget = (-dt_s / tau_s).exp();
@@ -282,19 +293,35 @@ mod tests {
     const DT_S: f64 = 0.01;
     const TAU_S: f64 = 20.0;
 
+    fn stamp(t_s: f64) -> u64 {
+        (t_s * 1e9).round() as u64
+    }
+
     /// The field of a body tumbling about a slowly turning axis, plus `b`, with a
-    /// deterministic ±0.5 µT ripple, from `t0` for `secs`.
+    /// deterministic ±0.5 µT ripple, from `t0` for `secs`, every `DT_S`.
     fn run(h: &mut HardIron, b: Vec3, t0: f64, secs: f64, out: &mut Vec<(Vec3, Vec3)>) {
+        run_every(h, b, t0, secs, 1, out);
+    }
+
+    /// The same with a field sample every `every` steps.
+    fn run_every(
+        h: &mut HardIron,
+        b: Vec3,
+        t0: f64,
+        secs: f64,
+        every: usize,
+        out: &mut Vec<(Vec3, Vec3)>,
+    ) {
         let norm = EARTH_NED_UT.norm();
         let th = 0.1 * norm;
         let n = (secs / DT_S) as usize;
-        for k in 0..n {
+        for k in (0..n).step_by(every) {
             let t = t0 + k as f64 * DT_S;
             let q = quat_from_rotvec(&Vec3::new(0.9 * t, 0.5 * (0.3 * t).sin() * t, 0.4 * t));
             let ripple = Vec3::new((7.0 * t).sin(), (11.0 * t).cos(), (5.0 * t).sin()) * 0.5;
             let truth = q.inverse() * EARTH_NED_UT;
             let m = truth + b + ripple;
-            out.push((truth, h.step(&m, &q, DT_S, Some(norm), th, TAU_S)));
+            out.push((truth, h.step(&m, &q, stamp(t), Some(norm), th, TAU_S)));
         }
     }
 
@@ -330,6 +357,26 @@ mod tests {
         let got = h.last_applied_ut.expect("applied");
         assert!((got - b).norm() < 0.5, "b = {got:?}");
         assert!(rms(&out[1000..]) < 1.0, "RMS {} µT", rms(&out[1000..]));
+    }
+
+    /// A magnetometer at a fifth of the rate learns on the same clock: taken out after about
+    /// as many seconds.
+    #[test]
+    fn a_slower_magnetometer_learns_on_the_same_clock() {
+        let b = Vec3::new(-7.0, -1.0, 58.0);
+        let (mut fast, mut slow) = (HardIron::default(), HardIron::default());
+        let mut out = Vec::new();
+        run(&mut fast, b, 0.0, 30.0, &mut out);
+        run_every(&mut slow, b, 0.0, 30.0, 5, &mut out);
+        assert!(slow.active);
+        let f = slow.last_applied_ut.expect("applied");
+        assert!((f - b).norm() < 0.5, "b = {f:?}");
+        assert!(
+            (slow.active_s - fast.active_s).abs() < 2.0,
+            "taken out for {} s at a fifth of the rate, {} s at the full rate",
+            slow.active_s,
+            fast.active_s
+        );
     }
 
     #[test]
@@ -371,7 +418,7 @@ mod tests {
             let q = quat_from_rotvec(&Vec3::new(0.9 * t, 0.2 * t, 0.4 * t));
             let disturbance = Vec3::new(25.0 * (0.7 * t).sin(), 15.0 * (1.3 * t).cos(), 0.0);
             let m = q.inverse() * (EARTH_NED_UT + disturbance);
-            let out = h.step(&m, &q, DT_S, Some(norm), 0.1 * norm, TAU_S);
+            let out = h.step(&m, &q, stamp(t), Some(norm), 0.1 * norm, TAU_S);
             assert_eq!(out, m, "at {t} s");
         }
         assert!(!h.active);
@@ -381,8 +428,11 @@ mod tests {
     fn off_means_off() {
         let mut h = HardIron::default();
         let m = Vec3::new(100.0, 0.0, 0.0);
-        for _ in 0..1000 {
-            assert_eq!(h.step(&m, &Quat::identity(), DT_S, Some(45.0), 4.5, 0.0), m);
+        for k in 0..1000u64 {
+            assert_eq!(
+                h.step(&m, &Quat::identity(), k * 10_000_000, Some(45.0), 4.5, 0.0),
+                m
+            );
         }
         assert!(h.fit.is_none());
     }

@@ -195,7 +195,7 @@ impl DeltaVBuffer {
             let m = self.hard_iron.step(
                 m,
                 &self.q_int,
-                dt_s,
+                stamp_ns,
                 field_norm_ut,
                 field_norm_ut.map_or(0.0, |n| cfg.mag_norm_threshold * n),
                 cfg.mag_hard_iron_tau_s,
