@@ -389,6 +389,19 @@ impl StatePairing {
     }
 }
 
+/// The transform from `ned` to one of the vehicle's frames (`<vehicle>/<frame>`).
+fn ned_to(
+    vehicle: &str,
+    frame: &str,
+    stamp_ns: u64,
+    q_ned_from: [f64; 4],
+) -> (FoxgloveChannel, Vec<u8>) {
+    (
+        FoxgloveChannel::Tf,
+        transform(stamp_ns, "ned", &format!("{vehicle}/{frame}"), q_ned_from),
+    )
+}
+
 fn consistency_of(pairs: Vec<Paired>, out: &mut Derived) {
     out.extend(
         pairs
@@ -410,6 +423,10 @@ impl Deriver {
             .and_then(Source::of)
             .map(|m| self.derive_from(key, m))
             .unwrap_or_default()
+    }
+
+    fn pairing_of(&mut self, base: &str) -> &mut StatePairing {
+        self.pairing.entry(base.to_string()).or_default()
     }
 
     /// The consistency messages of the states still waiting for their reference, per
@@ -444,29 +461,13 @@ impl Deriver {
                         transform(m.stamp_ns, "enu", "ned", Q_ENU_FROM_NED),
                     ));
                 }
-                out.push((
-                    FoxgloveChannel::Tf,
-                    transform(
-                        m.stamp_ns,
-                        "ned",
-                        &format!("{vehicle}/body"),
-                        m.q_ned_from_body,
-                    ),
-                ));
+                out.push(ned_to(vehicle, "body", m.stamp_ns, m.q_ned_from_body));
                 let pairs = self.pairing_of(base).state(m);
                 consistency_of(pairs, &mut out);
                 out
             }
             Source::Reference(m) => {
-                let mut out = vec![(
-                    FoxgloveChannel::Tf,
-                    transform(
-                        m.stamp_ns,
-                        "ned",
-                        &format!("{vehicle}/reference"),
-                        m.q_ned_from_body,
-                    ),
-                )];
+                let mut out = vec![ned_to(vehicle, "reference", m.stamp_ns, m.q_ned_from_body)];
                 let pairs = self.pairing_of(base).reference(m);
                 consistency_of(pairs, &mut out);
                 out
@@ -511,12 +512,6 @@ impl Deriver {
                 )]
             }
         }
-    }
-}
-
-impl Deriver {
-    fn pairing_of(&mut self, base: &str) -> &mut StatePairing {
-        self.pairing.entry(base.to_string()).or_default()
     }
 }
 

@@ -195,14 +195,9 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
                 deg(lc.yaw_sigma_floor_deg)
                     .hypot(self.field.residual_rad())
                     .hypot(
-                        self.dv.hard_iron.yaw_sigma_rad(
-                            self.core
-                                .state()
-                                .q_ned_from_body
-                                .to_rotation_matrix()
-                                .matrix(),
-                            &m_ned,
-                        ),
+                        self.dv
+                            .hard_iron
+                            .yaw_sigma_rad(&self.core.state().q_ned_from_body, &m_ned),
                     )
                     .hypot(deg(lc.yaw_sigma_per_field_ut_deg) * norm_dev_ut)
                     .hypot(deg(lc.yaw_sigma_per_dip_deg) * dip_dev_deg),

@@ -26,8 +26,9 @@ use nalgebra::{Matrix3, Matrix4, Vector4};
 const PRIOR_SIGMA_UT: f64 = 100.0;
 /// The σ of one sample's norm that scales the ridge (a calibrated magnetometer's), µT.
 const RIDGE_NOISE_UT: f64 = 1.0;
-/// The norm errors of either hypothesis, and the residual against the sphere, are smoothed
-/// over this, s (shorter than a window, longer than a magnetometer's noise).
+/// The norm errors of either hypothesis, and the corrected field's deviation in the gyro's
+/// frame, are smoothed over this, s (shorter than a window, longer than a magnetometer's
+/// noise).
 const CONSISTENCY_TAU_S: f64 = 1.0;
 /// A fit needs this many seconds of samples since it started.
 const MIN_LEARNED_S: f64 = 2.0;
@@ -59,12 +60,12 @@ impl SphereFit {
 
 #[derive(Debug, Clone)]
 pub(super) struct HardIron {
-    /// Σ λ x xᵀ, Σ λ x y, Σ λ y² with x = (2m, 1), y = ‖m‖².
+    /// Σ λ x xᵀ, Σ λ x y, Σ λ y² with x = (2m, 1), y = ‖m‖² (so `ata[(3, 3)]` is Σ λ, the
+    /// samples' weight).
     ata: Matrix4<f64>,
     aty: Vector4<f64>,
     yty: f64,
-    /// Σ λ (samples) and Σ λ dt (s).
-    w_n: f64,
+    /// Σ λ dt: the seconds learned from, s.
     w_s: f64,
     pub(super) fit: Option<SphereFit>,
     /// Smoothed squares of the raw norm's error and of the corrected one's (against the
@@ -93,7 +94,6 @@ impl Default for HardIron {
             ata: Matrix4::zeros(),
             aty: Vector4::zeros(),
             yty: 0.0,
-            w_n: 0.0,
             w_s: 0.0,
             fit: None,
             e2_raw: 0.0,
@@ -147,7 +147,6 @@ impl HardIron {
         self.ata = self.ata * forget + x * x.transpose();
         self.aty = self.aty * forget + x * y;
         self.yty = self.yty * forget + y * y;
-        self.w_n = self.w_n * forget + 1.0;
         self.w_s = self.w_s * forget + dt_s;
         let Some(norm_ut) = field_norm_ut else {
             self.active = false;
@@ -263,20 +262,20 @@ impl HardIron {
         let cost = self.yty + 4.0 * b.dot(&(s2 * b)) + s0 * k * k - 4.0 * b.dot(&sym)
             + 2.0 * k * sy
             - 4.0 * k * s1.dot(&b);
-        let var_e = cost.max(0.0) / (self.w_n - 3.0).max(1.0);
+        let var_e = cost.max(0.0) / (s0 - 3.0).max(1.0);
         Some((b, jtj_at(&b), var_e))
     }
 
     /// The heading σ that the uncertainty of b adds, rad: its part across the horizontal
-    /// field, over the horizontal field (`c_ned_from_body` the attitude, `m_ned_ut` the field).
-    /// 0 while b is not taken out.
-    pub(super) fn yaw_sigma_rad(&self, c_ned_from_body: &Matrix3<f64>, m_ned_ut: &Vec3) -> f64 {
+    /// field, over the horizontal field (`q_ned_from_body` the attitude, `m_ned_ut` the
+    /// field). 0 while b is not taken out.
+    pub(super) fn yaw_sigma_rad(&self, q_ned_from_body: &Quat, m_ned_ut: &Vec3) -> f64 {
         let (true, Some(f)) = (self.active, self.fit) else {
             return 0.0;
         };
         let h = m_ned_ut.x.hypot(m_ned_ut.y).max(1.0);
         let across = Vec3::new(-m_ned_ut.y / h, m_ned_ut.x / h, 0.0);
-        let u = c_ned_from_body.transpose() * across;
+        let u = q_ned_from_body.inverse() * across;
         // The residuals are the orientation's (iron, scale), not white: b is known no better
         // than the sphere's own residual, whatever the number of samples.
         let var = u.dot(&(f.cov_b_ut2() * u)).max(0.0) + f.rms_ut * f.rms_ut;

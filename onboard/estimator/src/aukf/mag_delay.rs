@@ -77,7 +77,7 @@ impl MagDelay {
         mag_body_ut: &Vec3,
         max_s: f64,
         tau_s: f64,
-        attitude_at: impl Fn(u64) -> Option<Quat>,
+        attitude_at: impl Fn(u64) -> Quat,
     ) -> Vec3 {
         if max_s <= 0.0 {
             return *mag_body_ut;
@@ -116,10 +116,11 @@ impl MagDelay {
         }
         // The rotation the gyro measured over the delay (not ω d: a tap's short spike of rate
         // is averaged over it, as the magnetometer's own filter does).
-        let then_ns = stamp_ns.saturating_sub((self.delay_s * 1e9) as u64);
-        match attitude_at(then_ns) {
-            Some(q_then) if self.delay_s > 0.0 => q_int.inverse() * (q_then * mag_body_ut),
-            _ => *mag_body_ut,
+        if self.delay_s > 0.0 {
+            let then_ns = stamp_ns.saturating_sub((self.delay_s * 1e9) as u64);
+            q_int.inverse() * (attitude_at(then_ns) * mag_body_ut)
+        } else {
+            *mag_body_ut
         }
     }
 
@@ -213,8 +214,7 @@ mod tests {
                 continue;
             }
             // The gyro's frame at an earlier time, exact (the filter interpolates its ring).
-            let at =
-                |t_ns: u64| Some(q_hist[((t_ns as f64 * 1e-9 / h).round() as usize).min(i * fine)]);
+            let at = |t_ns: u64| q_hist[((t_ns as f64 * 1e-9 / h).round() as usize).min(i * fine)];
             let m = md.step(stamp_ns, &q_int, &w, &m_meas, max_s, 60.0, at);
             if t > 60.0 {
                 err2 += (m - m_now).norm_squared();
@@ -267,7 +267,7 @@ mod tests {
         let mut md = MagDelay::default();
         let q = Quat::identity();
         let m = Vec3::new(20.0, 0.0, 45.0);
-        let at = |_: u64| Some(Quat::identity());
+        let at = |_: u64| Quat::identity();
         for k in 0..10_000 {
             assert_eq!(
                 md.step(k * 10_000_000, &q, &Vec3::zeros(), &m, 0.05, 60.0, at),

@@ -92,7 +92,8 @@ pub struct LowDynamicConfig {
     pub mag_delay_tau_s: f64,
     /// A magnet on the body (a constant field in body axes) is learned online — the field
     /// samples fitted with a sphere around it, forgetting over this time, s — and taken out
-    /// of the field while the raw field is disturbed and the sphere explains it; 0: neither.
+    /// of the field while the raw field's norm is off (by half the disturbance threshold)
+    /// and the sphere explains it; 0: neither.
     pub mag_hard_iron_tau_s: f64,
     /// Added tilt σ per m/s² of |‖f̄‖ − g| (a mean acceleration along gravity, or a
     /// mis-scaled accelerometer), °/(m/s²).

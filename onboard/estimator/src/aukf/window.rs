@@ -65,10 +65,11 @@ impl Prefix {
     }
 }
 
-/// The ring's stamps: where a time falls between two entries.
+/// The ring's stamps and gyro frames: where a time falls between two entries.
 #[derive(Clone, Copy)]
 struct Ring<'a> {
     stamps_ns: &'a [u64],
+    q_ints: &'a [Quat],
     head: usize,
     len: usize,
 }
@@ -106,22 +107,22 @@ impl Ring<'_> {
         let a = (t_ns - t0) as f64 / (t1 - t0).max(1) as f64;
         Some((self.slot(lo), self.slot(hi), a))
     }
-    /// The gyro's frame at `t_ns` from the ring's `q_ints` and the sample `now` (stamp, q_int)
-    /// not yet in it, interpolated; the oldest entry's when `t_ns` is older.
-    fn attitude_at(&self, q_ints: &[Quat], now: (u64, Quat), t_ns: u64) -> Option<Quat> {
+    /// The gyro's frame at `t_ns` from the ring and the sample `now` (stamp, q_int) not yet
+    /// in it, interpolated; the oldest entry's when `t_ns` is older.
+    fn attitude_at(&self, now: (u64, Quat), t_ns: u64) -> Quat {
         if self.len == 0 {
-            return Some(now.1);
+            return now.1;
         }
         let last = self.slot(self.len - 1);
-        let (t_last, q_last) = (self.stamps_ns[last], q_ints[last]);
+        let (t_last, q_last) = (self.stamps_ns[last], self.q_ints[last]);
         if t_ns >= t_last {
             let span = now.0.saturating_sub(t_last).max(1) as f64;
             let a = ((t_ns - t_last) as f64 / span).min(1.0);
-            return Some(q_last.nlerp(&now.1, a));
+            return q_last.nlerp(&now.1, a);
         }
         match self.bracket(t_ns) {
-            Some((lo, hi, a)) => Some(q_ints[lo].nlerp(&q_ints[hi], a)),
-            None => Some(q_ints[self.slot(0)]),
+            Some((lo, hi, a)) => self.q_ints[lo].nlerp(&self.q_ints[hi], a),
+            None => self.q_ints[self.slot(0)],
         }
     }
 }
@@ -204,11 +205,12 @@ impl DeltaVBuffer {
             // the gyro's frame of then from the ring (this sample's entry is not written yet).
             let ring = Ring {
                 stamps_ns: &self.stamps_ns,
+                q_ints: &self.q_ints,
                 head: self.head,
                 len: self.len,
             };
-            let (q_ints, now) = (&self.q_ints, (stamp_ns, self.q_int));
-            let attitude_at = |t_ns: u64| ring.attitude_at(q_ints, now, t_ns);
+            let now = (stamp_ns, self.q_int);
+            let attitude_at = |t_ns: u64| ring.attitude_at(now, t_ns);
             let m = self.mag_delay.step(
                 stamp_ns,
                 &self.q_int,
@@ -235,6 +237,7 @@ impl DeltaVBuffer {
     fn ring(&self) -> Ring<'_> {
         Ring {
             stamps_ns: &self.stamps_ns,
+            q_ints: &self.q_ints,
             head: self.head,
             len: self.len,
         }
