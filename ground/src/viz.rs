@@ -524,6 +524,8 @@ impl Viz {
             "magnet on the body taken out"
         } else if m.mag_disturbed {
             "field disturbed: heading held"
+        } else if m.mag_offset_removed {
+            "field clean, offset taken out"
         } else {
             "field clean"
         };

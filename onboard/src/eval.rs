@@ -356,28 +356,43 @@ pub fn format_table(report: &Report) -> String {
         } else {
             String::new()
         };
-        let magnet = match r.stats.mag_hard_iron_nt {
-            Some(b) if r.stats.mag_hard_iron_ms > 0 => {
-                let b_ut = b.map(|v| v as f64 * 1e-3);
-                format!(
-                    " | magnet on the body ({:.1}, {:.1}, {:.1}) µT taken out for {:.1} s",
-                    b_ut[0],
-                    b_ut[1],
-                    b_ut[2],
-                    r.stats.mag_hard_iron_ms as f64 * 1e-3
-                )
-            }
-            _ => String::new(),
-        };
+        let magnet = removed_field(
+            "magnet on the body",
+            r.stats.mag_hard_iron_nt,
+            r.stats.mag_hard_iron_ms,
+        );
+        let offset = removed_field(
+            "magnetometer offset",
+            r.stats.mag_offset_nt,
+            r.stats.mag_offset_ms,
+        );
         let _ = writeln!(
             out,
-            "{:<14} {} | σ cover {}{delay}{magnet}",
+            "{:<14} {} | σ cover {}{delay}{magnet}{offset}",
             r.name,
             kinds.join(", "),
             cover
         );
     }
     out
+}
+
+/// " | LABEL (x, y, z) µT taken out for N s" for a field learned and taken out (`nt` in body
+/// axes, nT, for `ms` milliseconds); empty when it never was.
+fn removed_field(label: &str, nt: Option<[i64; 3]>, ms: u64) -> String {
+    match nt {
+        Some(b) if ms > 0 => {
+            let b_ut = b.map(|v| v as f64 * 1e-3);
+            format!(
+                " | {label} ({:.2}, {:.2}, {:.2}) µT taken out for {:.1} s",
+                b_ut[0],
+                b_ut[1],
+                b_ut[2],
+                ms as f64 * 1e-3
+            )
+        }
+        _ => String::new(),
+    }
 }
 
 #[cfg(test)]

@@ -453,7 +453,7 @@ fn eval_cmd(a: &EvalArgs) -> Result<()> {
                 "estimator,t_s,roll_deg,pitch_deg,yaw_deg,mode,mu,nis,measurement,gps,\
                  bias_x_deg_s,bias_y_deg_s,bias_z_deg_s,res_0,res_1,res_2,\
                  roll_sigma_deg,pitch_sigma_deg,yaw_sigma_deg,nis_dof,dof,mag_disturbed,\
-                 mag_magnet_removed,mag_delay_ms,roll_err_deg,pitch_err_deg,yaw_err_deg"
+                 mag_magnet_removed,mag_offset_removed,mag_delay_ms,roll_err_deg,pitch_err_deg,yaw_err_deg"
             )?;
             Some(w)
         }
@@ -499,7 +499,7 @@ fn eval_cmd(a: &EvalArgs) -> Result<()> {
                 };
                 writeln!(
                     t,
-                    "{},{:.4},{:.4},{:.4},{:.4},{:?},{:.4},{:.4},{:?},{:?},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.4},{:.4},{:.4},{:.4},{},{},{},{:.3},{}",
+                    "{},{:.4},{:.4},{:.4},{:.4},{:?},{:.4},{:.4},{:?},{:?},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.4},{:.4},{:.4},{:.4},{},{},{},{},{:.3},{}",
                     est.name(),
                     e.stamp_ns as f64 * 1e-9,
                     d.x,
@@ -523,6 +523,7 @@ fn eval_cmd(a: &EvalArgs) -> Result<()> {
                     e.dof,
                     u8::from(e.mag_disturbed),
                     u8::from(e.mag_magnet_removed),
+                    u8::from(e.mag_offset_removed),
                     e.mag_delay_s * 1e3,
                     err
                 )?;

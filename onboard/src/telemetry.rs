@@ -283,6 +283,7 @@ pub fn state_msg(
         attitude_sigma_deg: e.attitude_sigma_rad.map(f64::to_degrees),
         mag_disturbed: e.mag_disturbed,
         mag_magnet_removed: e.mag_magnet_removed,
+        mag_offset_removed: e.mag_offset_removed,
         mag_delay_ms: e.mag_delay_s * 1e3,
         gps: gps_aiding(e.gps),
         rbf: RbfStatusMsg {

@@ -580,6 +580,7 @@ mod tests {
             attitude_sigma_deg: [0.5, 1.0, 4.0],
             mag_disturbed: false,
             mag_magnet_removed: false,
+            mag_offset_removed: false,
             mag_delay_ms: 0.0,
             gps: GpsAiding::Outage,
             rbf: RbfStatusMsg {

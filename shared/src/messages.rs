@@ -105,6 +105,10 @@ pub struct StateMsg {
     /// raw field is disturbed, the corrected one gives the heading.
     #[serde(default)]
     pub mag_magnet_removed: bool,
+    /// The magnetometer's residual offset (what its calibration left), learned from the clean
+    /// field, is being taken out.
+    #[serde(default)]
+    pub mag_offset_removed: bool,
     /// The magnetometer's delay behind the gyro as learned and compensated so far, ms.
     #[serde(default)]
     pub mag_delay_ms: f64,
@@ -666,6 +670,7 @@ mod tests {
             attitude_sigma_deg: [0.2, 0.3, 1.5],
             mag_disturbed: true,
             mag_magnet_removed: false,
+            mag_offset_removed: true,
             mag_delay_ms: 10.0,
             gps: GpsAiding::Outage,
             rbf,

@@ -370,6 +370,58 @@ fn a_magnet_on_the_body_is_learned_and_taken_out() {
     }
 }
 
+/// A magnetometer whose calibration left a 1 µT offset (σ per axis; no soft iron, so that the
+/// field samples lie on a sphere around the drawn offset exactly) on the hand-held run: the
+/// filter learns it from the clean field within 0.1 µT, takes it out for most of the run, and
+/// the heading is better for it on every seed; with the learning off nothing is taken out.
+#[test]
+fn a_magnetometer_offset_left_by_its_calibration_is_learned_and_taken_out() {
+    let mut sc = Scenario::low_dynamic();
+    sc.sensor.mag_hard_iron_sigma_ut = 1.0;
+    sc.sensor.mag_soft_iron_sigma = 0.0;
+    let on = EstimatorConfig::default();
+    let mut off = EstimatorConfig::default();
+    off.low_dynamic.mag_offset_tau_s = 0.0;
+    for seed in 1..=3 {
+        let run = simulate(&sc, seed, |_| {}).expect("simulate");
+        let want_ut = nalgebra::Vector3::from(run.true_calibration.mag.hard_iron_ut);
+        let rec = parse_csv("sim", &write_csv(&run.rows, false)).expect("parse");
+        let eval = |cfg: &EstimatorConfig| {
+            let mut est = build_estimator("aukf-rbf", cfg, Calibrator::default()).expect("build");
+            evaluate(&rec, est.as_mut(), |_, _| {})
+        };
+        let (r_on, r_off) = (eval(&on), eval(&off));
+        let learned_ut = nalgebra::Vector3::from(
+            r_on.stats
+                .mag_offset_nt
+                .expect("taken out")
+                .map(|v| v as f64 * 1e-3),
+        );
+        let applied_s = r_on.stats.mag_offset_ms as f64 * 1e-3;
+        let yaw = |r: &onboard::eval::EstimatorResult| r.windows.whole.expect("whole").yaw_rms_deg;
+        eprintln!(
+            "seed {seed}: learned {:.3?} µT (drawn {:.3?}), applied {applied_s:.1} s, yaw {:.3}° \
+             (off {:.3}°)",
+            learned_ut.as_slice(),
+            want_ut.as_slice(),
+            yaw(&r_on),
+            yaw(&r_off)
+        );
+        assert!(
+            (learned_ut - want_ut).norm() < 0.1,
+            "seed {seed}: learned {learned_ut:?} µT, drawn {want_ut:?} µT"
+        );
+        assert!(applied_s > 90.0, "seed {seed}: applied {applied_s:.1} s");
+        assert!(
+            yaw(&r_on) < yaw(&r_off),
+            "seed {seed}: yaw {:.3}° with, {:.3}° without",
+            yaw(&r_on),
+            yaw(&r_off)
+        );
+        assert_eq!(r_off.stats.mag_offset_ms, 0, "seed {seed}: off is off");
+    }
+}
+
 /// Where nothing is wrong with the models (the calibrated high-dynamic scenario) the adaptive
 /// factor stays out: `aukf` and `aukf-rbf` within 10 % of `ukf` on every axis and window.
 #[test]

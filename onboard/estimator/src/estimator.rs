@@ -105,6 +105,9 @@ pub struct Estimate {
     /// A magnet's field learned on the body is being taken out of the magnetometer's (whose
     /// raw field is disturbed; the corrected one gives the heading).
     pub mag_magnet_removed: bool,
+    /// The magnetometer's residual offset (what its calibration left), learned from the clean
+    /// field, is being taken out.
+    pub mag_offset_removed: bool,
     /// The magnetometer's delay behind the gyro as learned and compensated so far, s.
     pub mag_delay_s: f64,
     pub gps: GpsAiding,
@@ -131,6 +134,7 @@ impl Default for Estimate {
             attitude_sigma_rad: [0.0; 3],
             mag_disturbed: false,
             mag_magnet_removed: false,
+            mag_offset_removed: false,
             mag_delay_s: 0.0,
             gps: GpsAiding::None,
             rbf: RbfStatus::default(),
@@ -203,6 +207,11 @@ pub struct EstimatorStats {
     /// The magnet's field last taken out (the centre of the sphere fitted to the field
     /// samples), body axes, nT.
     pub mag_hard_iron_nt: Option<[i64; 3]>,
+    /// Milliseconds during which the magnetometer's residual offset was taken out.
+    pub mag_offset_ms: u64,
+    /// That offset as last learned (the centre of the sphere fitted to the clean field), body
+    /// axes, nT; None when it was never taken out.
+    pub mag_offset_nt: Option<[i64; 3]>,
 }
 
 impl EstimatorStats {

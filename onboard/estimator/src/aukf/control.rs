@@ -199,6 +199,11 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
                             .hard_iron
                             .yaw_sigma_rad(&self.core.state().q_ned_from_body, &m_ned),
                     )
+                    .hypot(
+                        self.dv
+                            .mag_offset
+                            .yaw_sigma_rad(&self.core.state().q_ned_from_body, &m_ned),
+                    )
                     .hypot(deg(lc.yaw_sigma_per_field_ut_deg) * norm_dev_ut)
                     .hypot(deg(lc.yaw_sigma_per_dip_deg) * dip_dev_deg),
             ),

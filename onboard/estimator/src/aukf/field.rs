@@ -117,6 +117,18 @@ impl MagField {
     }
 }
 
+/// The horizontal unit vector across the field `m_ned_ut` (east of it for a field to the
+/// north), in body axes of `q_ned_from_body`, and the horizontal field (at least 1 µT): an
+/// error e of the field in body axes moves the heading by e·u / B_h.
+pub(super) fn across_horizontal_field(
+    q_ned_from_body: &crate::math::Quat,
+    m_ned_ut: &crate::math::Vec3,
+) -> (crate::math::Vec3, f64) {
+    let h = m_ned_ut.x.hypot(m_ned_ut.y).max(1.0);
+    let across = crate::math::Vec3::new(-m_ned_ut.y / h, m_ned_ut.x / h, 0.0);
+    (q_ned_from_body.inverse() * across, h)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -18,6 +18,7 @@
 //! raw one and the corrected field stays steady. A field the sphere stops explaining (the magnet moved or
 //! was removed, the field around the body changed) starts the learning again.
 
+use super::field::across_horizontal_field;
 use crate::math::{Quat, Vec3};
 use nalgebra::{Matrix3, Matrix4, Vector4};
 
@@ -273,9 +274,7 @@ impl HardIron {
         let (true, Some(f)) = (self.active, self.fit) else {
             return 0.0;
         };
-        let h = m_ned_ut.x.hypot(m_ned_ut.y).max(1.0);
-        let across = Vec3::new(-m_ned_ut.y / h, m_ned_ut.x / h, 0.0);
-        let u = q_ned_from_body.inverse() * across;
+        let (u, h) = across_horizontal_field(q_ned_from_body, m_ned_ut);
         // The residuals are the orientation's (iron, scale), not white: b is known no better
         // than the sphere's own residual, whatever the number of samples.
         let var = u.dot(&(f.cov_b_ut2() * u)).max(0.0) + f.rms_ut * f.rms_ut;

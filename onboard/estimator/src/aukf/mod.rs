@@ -40,6 +40,7 @@ mod gps;
 mod hard_iron;
 mod latency;
 mod mag_delay;
+mod mag_offset;
 pub mod params;
 mod process;
 mod state;
@@ -381,6 +382,7 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
         e.set_attitude_sigma(&p.fixed_view::<3, 3>(0, 0).into_owned());
         e.mag_disturbed = self.field.disturbed;
         e.mag_magnet_removed = self.dv.hard_iron.active;
+        e.mag_offset_removed = self.dv.mag_offset.active && !self.dv.hard_iron.active;
         e.mag_delay_s = self.dv.mag_delay.delay_s;
         e.mode = self.mode;
         e.gps = self.gps.status;
@@ -483,8 +485,44 @@ impl<C: FilterCore<AttState, 7, 7> + Send> AttitudeFilter<C> {
             dt,
             &self.cfg.low_dynamic,
             self.field.known.then_some(self.field.norm_ut),
+            self.field.disturbed,
         );
+        let moved_ut = std::mem::take(&mut self.dv.mag_offset.moved_ut);
+        if let Some(m) = s.mag_body_ut
+            && moved_ut != Vec3::zeros()
+            && self.heading_from_field(s.stamp_ns)
+        {
+            self.heading_reference_moved(&m, &moved_ut);
+        }
         pending
+    }
+
+    /// The heading has been taken from the field lately (within two heading intervals): not in
+    /// the high-dynamic mode, whose heading is the GPS's, nor while the field is disturbed.
+    fn heading_from_field(&self, now_ns: u64) -> bool {
+        let recent_ns = (2.0
+            * self
+                .cfg
+                .low_dynamic
+                .yaw_interval_s
+                .max(self.cfg.low_dynamic.window_s)
+            * 1e9) as u64;
+        self.last_yaw_update_ns
+            .is_some_and(|t| now_ns.saturating_sub(t) <= recent_ns)
+    }
+
+    /// The magnetometer's offset taken out moved by `moved_ut`: the heading the filter took
+    /// from the field was off by the part of it across the horizontal field over that field,
+    /// which the yaw variance gains (`m_body_ut` the sample's field).
+    fn heading_reference_moved(&mut self, m_body_ut: &Vec3, moved_ut: &Vec3) {
+        let q = self.core.state().q_ned_from_body;
+        let (across_body, h) = field::across_horizontal_field(&q, &(q * m_body_ut));
+        let d_yaw_rad = moved_ut.dot(&across_body) / h;
+        let down_body = q.inverse() * Vec3::z();
+        let mut add = TangentCov::zeros();
+        add.fixed_view_mut::<3, 3>(0, 0)
+            .copy_from(&(down_body * down_body.transpose() * d_yaw_rad * d_yaw_rad));
+        self.core.inflate(&add);
     }
 }
 
@@ -557,6 +595,13 @@ impl<C: FilterCore<AttState, 7, 7> + Send> Estimator for AttitudeFilter<C> {
                 .hard_iron
                 .last_applied_ut
                 .map(|b| b.map(|v| (v * 1e3).round() as i64).into()),
+            mag_offset_ms: (self.dv.mag_offset.active_s * 1e3).round() as u64,
+            mag_offset_nt: self
+                .dv
+                .mag_offset
+                .fit
+                .filter(|_| self.dv.mag_offset.active_s > 0.0)
+                .map(|f| f.b_body_ut.map(|v| (v * 1e3).round() as i64).into()),
             ..merge(self.frontend.stats, self.stats)
         }
     }

@@ -95,6 +95,13 @@ pub struct LowDynamicConfig {
     /// of the field while the raw field's norm is off (by half the disturbance threshold)
     /// and the sphere explains it; 0: neither.
     pub mag_hard_iron_tau_s: f64,
+    /// The calibration's residual offset (a constant field in body axes) is learned online
+    /// from the clean field, forgetting over this time, s, and taken out while a sphere
+    /// explains the field samples down to their noise; 0: neither.
+    pub mag_offset_tau_s: f64,
+    /// The prior σ of each component of that offset, µT (directions the body has not turned
+    /// through stay near 0).
+    pub mag_offset_prior_ut: f64,
     /// Added tilt σ per m/s² of |‖f̄‖ − g| (a mean acceleration along gravity, or a
     /// mis-scaled accelerometer), °/(m/s²).
     pub tilt_sigma_per_accel_deg: f64,
@@ -155,6 +162,8 @@ impl Default for LowDynamicConfig {
             mag_delay_max_s: 0.05,
             mag_delay_tau_s: 60.0,
             mag_hard_iron_tau_s: 20.0,
+            mag_offset_tau_s: 300.0,
+            mag_offset_prior_ut: 2.0,
             tilt_sigma_per_accel_deg: 6.0,
             yaw_sigma_deg: 2.0,
             yaw_sigma_floor_deg: 0.3,
@@ -350,6 +359,8 @@ impl LowDynamicConfig {
         }
         positive("mag_delay_tau_s", self.mag_delay_tau_s)?;
         non_negative("mag_hard_iron_tau_s", self.mag_hard_iron_tau_s)?;
+        non_negative("mag_offset_tau_s", self.mag_offset_tau_s)?;
+        positive("mag_offset_prior_ut", self.mag_offset_prior_ut)?;
         non_negative(
             "yaw_sigma_per_field_ut_deg",
             self.yaw_sigma_per_field_ut_deg,

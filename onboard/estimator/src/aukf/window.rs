@@ -3,6 +3,7 @@
 
 use super::hard_iron::HardIron;
 use super::mag_delay::MagDelay;
+use super::mag_offset::MagOffset;
 use super::params::LowDynamicConfig;
 use crate::math::{Quat, Vec3, quat_from_rotvec};
 
@@ -32,6 +33,8 @@ pub(super) struct DeltaVBuffer {
     pub(super) mag_delay: MagDelay,
     /// A magnet on the body, learned from the raw field samples.
     pub(super) hard_iron: HardIron,
+    /// The calibration's residual offset, learned from the clean raw field samples.
+    pub(super) mag_offset: MagOffset,
 }
 
 /// One entry of the prefix sums.
@@ -152,6 +155,7 @@ impl DeltaVBuffer {
             lowpass: None,
             mag_delay: MagDelay::default(),
             hard_iron: HardIron::default(),
+            mag_offset: MagOffset::default(),
         }
     }
     pub(super) fn clear(&mut self) {
@@ -176,6 +180,7 @@ impl DeltaVBuffer {
         dt_s: f64,
         cfg: &LowDynamicConfig,
         field_norm_ut: Option<f64>,
+        field_disturbed: bool,
     ) {
         let lowpass_tau_s = cfg.tilt_lowpass_tau_s;
         // The sample is the specific force at its own instant: rotate it with the attitude at
@@ -192,15 +197,32 @@ impl DeltaVBuffer {
             self.sum.df2_dt += (f_body_m_s2 - last).norm_squared() * dt_s;
         }
         if let Some(m) = mag_body_ut {
-            // Without a magnet on the body (when one is learned and the raw field is off)…
-            let m = self.hard_iron.step(
+            // Without a magnet on the body (when one is learned and the raw field is off), or
+            // else without the calibration's residual offset (when a sphere explains it)…
+            let threshold_ut = field_norm_ut.map_or(0.0, |n| cfg.mag_norm_threshold * n);
+            let offset_ut = self.mag_offset.step(
+                m,
+                stamp_ns,
+                field_norm_ut,
+                threshold_ut,
+                !field_disturbed,
+                !self.hard_iron.active,
+                cfg.mag_offset_tau_s,
+                cfg.mag_offset_prior_ut,
+            );
+            let without_magnet = self.hard_iron.step(
                 m,
                 &self.q_int,
                 stamp_ns,
                 field_norm_ut,
-                field_norm_ut.map_or(0.0, |n| cfg.mag_norm_threshold * n),
+                threshold_ut,
                 cfg.mag_hard_iron_tau_s,
             );
+            let m = if self.hard_iron.active {
+                without_magnet
+            } else {
+                m - offset_ut
+            };
             // …at the sample's instant: carried back over the magnetometer's learned delay, with
             // the gyro's frame of then from the ring (this sample's entry is not written yet).
             let ring = Ring {
@@ -299,6 +321,7 @@ mod tests {
                 dt,
                 &LowDynamicConfig::default(),
                 None,
+                false,
             );
         }
         let now = q.inverse() * G_NED;
@@ -329,6 +352,7 @@ mod tests {
                     ..Default::default()
                 },
                 None,
+                false,
             );
             if t > 15.0 {
                 let lp = dv.lowpass_body_m_s2().expect("filled");
