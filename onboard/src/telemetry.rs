@@ -301,6 +301,57 @@ pub fn state_msg(
     }
 }
 
+/// The events of a field learned on the body being taken out of the magnetometer's, or no
+/// longer, between the estimates `prev` and `e` (`stats` holds what was learned). The offset
+/// is not said to go while a magnet takes over: the magnet's fit holds it.
+fn field_events(
+    prev: &Estimate,
+    e: &Estimate,
+    stats: &crate::estimator::EstimatorStats,
+) -> Vec<(Severity, String)> {
+    let ut = |nt: Option<[i64; 3]>| {
+        nt.map_or(String::new(), |b| {
+            let b = b.map(|v| v as f64 * 1e-3);
+            format!(" ({:.2}, {:.2}, {:.2}) µT", b[0], b[1], b[2])
+        })
+    };
+    let mut events = Vec::new();
+    if e.mag_magnet_removed != prev.mag_magnet_removed {
+        events.push(if e.mag_magnet_removed {
+            (
+                Severity::Warn,
+                format!(
+                    "magnet on the body learned{}: taken out of the field",
+                    ut(stats.mag_hard_iron_nt)
+                ),
+            )
+        } else {
+            (
+                Severity::Info,
+                "magnet on the body no longer taken out (the field left its sphere)".to_string(),
+            )
+        });
+    }
+    if e.mag_offset_removed != prev.mag_offset_removed {
+        if e.mag_offset_removed {
+            events.push((
+                Severity::Info,
+                format!(
+                    "magnetometer offset learned{}: taken out of the field",
+                    ut(stats.mag_offset_nt)
+                ),
+            ));
+        } else if !e.mag_magnet_removed {
+            events.push((
+                Severity::Info,
+                "magnetometer offset no longer taken out (the field is not a sphere around it)"
+                    .to_string(),
+            ));
+        }
+    }
+    events
+}
+
 /// Per-topic sequence counters.
 #[derive(Debug, Default)]
 struct Seqs([u64; 9]);
@@ -515,6 +566,9 @@ impl Stage {
                             }
                         );
                         self.event(out, stamp, EventKind::ModeSwitch, Severity::Info, text);
+                    }
+                    for (severity, text) in field_events(&prev, &e, &stats) {
+                        self.event(out, stamp, EventKind::MagField, severity, text);
                     }
                 }
                 if stats.covariance_resets > self.last_stats.covariance_resets {
@@ -1079,5 +1133,48 @@ impl BlackBox {
                 .map_err(|e| RunError::BlackBox(e.to_string()))?;
         }
         Ok(self.files)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Known answers: each flag's change is one event, with what was learned; nothing while
+    /// the flags stay; the offset's going unsaid while a magnet takes over.
+    #[test]
+    fn taking_a_learned_field_out_or_no_longer_is_an_event() {
+        let stats = crate::estimator::EstimatorStats {
+            mag_offset_nt: Some([810, -490, 600]),
+            mag_hard_iron_nt: Some([-7500, -1000, 57600]),
+            ..Default::default()
+        };
+        let clean = Estimate::default();
+        let offset = Estimate {
+            mag_offset_removed: true,
+            ..clean
+        };
+        let magnet = Estimate {
+            mag_magnet_removed: true,
+            ..clean
+        };
+        assert!(field_events(&clean, &clean, &stats).is_empty());
+        assert!(field_events(&offset, &offset, &stats).is_empty());
+        let on = field_events(&clean, &offset, &stats);
+        assert_eq!(on.len(), 1);
+        assert_eq!(
+            on[0].1,
+            "magnetometer offset learned (0.81, -0.49, 0.60) µT: taken out of the field"
+        );
+        let off = field_events(&offset, &clean, &stats);
+        assert_eq!(off.len(), 1);
+        assert!(off[0].1.starts_with("magnetometer offset no longer"));
+        let taken_over = field_events(&offset, &magnet, &stats);
+        assert_eq!(taken_over.len(), 1, "{taken_over:?}");
+        assert_eq!(taken_over[0].0, Severity::Warn);
+        assert_eq!(
+            taken_over[0].1,
+            "magnet on the body learned (-7.50, -1.00, 57.60) µT: taken out of the field"
+        );
     }
 }

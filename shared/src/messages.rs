@@ -271,6 +271,9 @@ pub enum EventKind {
     ParamSet,
     /// A live parameter change was refused (the text says why and who asked).
     ParamRefused,
+    /// The estimator began or stopped taking a field learned on the body out of the
+    /// magnetometer's: a magnet on the body, or the residual offset its calibration left.
+    MagField,
 }
 
 /// The payload of a `…/param/set/KEY` query.
