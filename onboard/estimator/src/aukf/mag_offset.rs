@@ -9,9 +9,10 @@
 //! maximum a posteriori estimate with a prior N(0, σ₀² I): directions the body has not turned
 //! through stay at 0, whatever the samples' number.
 //!
-//! Whether a sphere is the field's model at all is decided from the samples: the fit's RMS
-//! distance from the sphere must be within `FIT_NOISE_RATIO_ON` of the norm's own white noise
-//! (measured from sample-to-sample differences). A field that a sphere does not explain — a
+//! Whether a sphere is the field's model at all is decided from the samples: the RMS distance
+//! from the sphere of every sample the norm lets through (over `SPHERE_TAU_S`) must be within
+//! `FIT_NOISE_RATIO_ON` of the norm's own white noise (measured from sample-to-sample
+//! differences). A field that a sphere does not explain — a
 //! soft iron, a field that changes as the body moves through a room, as in the BROAD trials,
 //! whose residual is three times its noise — is left as it is.
 
@@ -125,12 +126,12 @@ impl MagOffset {
         let last = self.last_stamp_ns.replace(stamp_ns);
         let dt_s = match last {
             Some(t) if stamp_ns > t => (stamp_ns - t) as f64 * 1e-9,
-            _ => return self.applied(),
+            _ => return self.applied_if(apply),
         };
         let norm = m_body_ut.norm();
         let last_norm = self.last_norm_ut.replace(norm);
         let Some(field_norm_ut) = field_norm_ut else {
-            return self.applied();
+            return self.applied_if(apply);
         };
         let e = norm - field_norm_ut;
         self.e2_norm += dt_s / (CLEAN_TAU_S + dt_s) * (e * e - self.e2_norm);
@@ -165,13 +166,14 @@ impl MagOffset {
             self.since_solve_s = 0.0;
             self.solve_and_decide(prior_ut);
         }
-        if !apply {
-            return Vec3::zeros();
-        }
-        if self.active {
+        if apply && self.active {
             self.active_s += dt_s;
         }
-        self.applied()
+        self.applied_if(apply)
+    }
+
+    fn applied_if(&self, apply: bool) -> Vec3 {
+        if apply { self.applied() } else { Vec3::zeros() }
     }
 
     fn applied(&self) -> Vec3 {
@@ -192,8 +194,8 @@ impl MagOffset {
         (self.d2_w > 0.0).then(|| (0.5 * self.d2 / self.d2_w).sqrt().max(NOISE_FLOOR_UT))
     }
 
-    /// Solves the sums and decides whether b is taken out (`was`: the offset taken out before;
-    /// how far it moves is kept for the filter).
+    /// Solves the sums and decides whether b is taken out; how far the offset taken out moves
+    /// is kept for the filter (`moved_ut`).
     fn solve_and_decide(&mut self, prior_ut: f64) {
         let was = self.applied();
         self.fit = self.solve(prior_ut);
