@@ -288,6 +288,21 @@ fn uncalibrated_sensor_shows_what_adaptation_buys_during_the_outage() {
     );
 }
 
+/// `aukf-rbf` with `cfg` over `rec`.
+fn aukf_rbf(rec: &Recording, cfg: &EstimatorConfig) -> onboard::eval::EstimatorResult {
+    let mut est = build_estimator("aukf-rbf", cfg, Calibrator::default()).expect("build");
+    evaluate(rec, est.as_mut(), |_, _| {})
+}
+
+/// A field learned on the body as the stats give it (nT), in µT; it must have been taken out.
+fn ut_of_nt(nt: Option<[i64; 3]>) -> nalgebra::Vector3<f64> {
+    nalgebra::Vector3::from(nt.expect("taken out").map(|v| v as f64 * 1e-3))
+}
+
+fn whole_yaw_deg(r: &onboard::eval::EstimatorResult) -> f64 {
+    r.windows.whole.expect("whole").yaw_rms_deg
+}
+
 /// A magnet near the sensor for 40 s of hand-held motion without GPS (`mag-disturbance`): the
 /// field is judged disturbed and the heading held on the gyro — yaw stays within 1.5° RMS over
 /// the run, where the complementary filter, following the field, is pulled by several degrees —
@@ -339,19 +354,10 @@ fn a_magnet_on_the_body_is_learned_and_taken_out() {
         const EARTH_FIELD_UT: f64 = 60.0; // above the scenario's (WMM at its site)
         let tol_ut = (soft - nalgebra::Matrix3::identity()).norm() * EARTH_FIELD_UT + 0.3;
         let rec = parse_csv("sim", &write_csv(&run.rows, false)).expect("parse");
-        let eval = |cfg: &EstimatorConfig| {
-            let mut est = build_estimator("aukf-rbf", cfg, Calibrator::default()).expect("build");
-            evaluate(&rec, est.as_mut(), |_, _| {})
-        };
-        let (r_on, r_off) = (eval(&on), eval(&off));
+        let (r_on, r_off) = (aukf_rbf(&rec, &on), aukf_rbf(&rec, &off));
         let applied_s = r_on.stats.mag_hard_iron_ms as f64 * 1e-3;
-        let learned_ut = nalgebra::Vector3::from(
-            r_on.stats
-                .mag_hard_iron_nt
-                .expect("taken out")
-                .map(|v| v as f64 * 1e-3),
-        );
-        let yaw = |r: &onboard::eval::EstimatorResult| r.windows.whole.expect("whole").yaw_rms_deg;
+        let learned_ut = ut_of_nt(r_on.stats.mag_hard_iron_nt);
+        let yaw = whole_yaw_deg;
         eprintln!(
             "seed {seed}: learned {:.2?} µT (want {:.2?} ± {tol_ut:.2}), applied {applied_s:.1} s, yaw {:.3}° \
              (off {:.3}°)",
@@ -386,19 +392,10 @@ fn a_magnetometer_offset_left_by_its_calibration_is_learned_and_taken_out() {
         let run = simulate(&sc, seed, |_| {}).expect("simulate");
         let want_ut = nalgebra::Vector3::from(run.true_calibration.mag.hard_iron_ut);
         let rec = parse_csv("sim", &write_csv(&run.rows, false)).expect("parse");
-        let eval = |cfg: &EstimatorConfig| {
-            let mut est = build_estimator("aukf-rbf", cfg, Calibrator::default()).expect("build");
-            evaluate(&rec, est.as_mut(), |_, _| {})
-        };
-        let (r_on, r_off) = (eval(&on), eval(&off));
-        let learned_ut = nalgebra::Vector3::from(
-            r_on.stats
-                .mag_offset_nt
-                .expect("taken out")
-                .map(|v| v as f64 * 1e-3),
-        );
+        let (r_on, r_off) = (aukf_rbf(&rec, &on), aukf_rbf(&rec, &off));
+        let learned_ut = ut_of_nt(r_on.stats.mag_offset_nt);
         let applied_s = r_on.stats.mag_offset_ms as f64 * 1e-3;
-        let yaw = |r: &onboard::eval::EstimatorResult| r.windows.whole.expect("whole").yaw_rms_deg;
+        let yaw = whole_yaw_deg;
         eprintln!(
             "seed {seed}: learned {:.3?} µT (drawn {:.3?}), applied {applied_s:.1} s, yaw {:.3}° \
              (off {:.3}°)",

@@ -117,6 +117,41 @@ impl MagField {
     }
 }
 
+/// Exponentially weighted sums of x = (2m, 1) and y = ‖m‖² over field samples m, µT: the free
+/// sphere fit ‖m‖² = 2 m·b + c is linear in (b, c), and these are its normal equations (so
+/// `ata[(3, 3)]` is Σ λ, the samples' weight).
+#[derive(Debug, Clone, Copy)]
+pub(super) struct SphereSums {
+    pub(super) ata: nalgebra::Matrix4<f64>,
+    pub(super) aty: nalgebra::Vector4<f64>,
+    pub(super) yty: f64,
+    /// Σ λ dt: the seconds learned from, s.
+    pub(super) w_s: f64,
+}
+
+impl Default for SphereSums {
+    fn default() -> Self {
+        Self {
+            ata: nalgebra::Matrix4::zeros(),
+            aty: nalgebra::Vector4::zeros(),
+            yty: 0.0,
+            w_s: 0.0,
+        }
+    }
+}
+
+impl SphereSums {
+    /// Adds the sample `m_ut`, which stands for `dt_s`, after weighing the sums by `forget`.
+    pub(super) fn add(&mut self, m_ut: &crate::math::Vec3, dt_s: f64, forget: f64) {
+        let x = nalgebra::Vector4::new(2.0 * m_ut.x, 2.0 * m_ut.y, 2.0 * m_ut.z, 1.0);
+        let y = m_ut.norm_squared();
+        self.ata = self.ata * forget + x * x.transpose();
+        self.aty = self.aty * forget + x * y;
+        self.yty = self.yty * forget + y * y;
+        self.w_s = self.w_s * forget + dt_s;
+    }
+}
+
 /// The horizontal unit vector across the field `m_ned_ut` (east of it for a field to the
 /// north), in body axes of `q_ned_from_body`, and the horizontal field (at least 1 µT): an
 /// error e of the field in body axes moves the heading by e·u / B_h.

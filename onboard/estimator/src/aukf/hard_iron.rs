@@ -18,9 +18,9 @@
 //! raw one and the corrected field stays steady. A field the sphere stops explaining (the magnet moved or
 //! was removed, the field around the body changed) starts the learning again.
 
-use super::field::across_horizontal_field;
+use super::field::{SphereSums, across_horizontal_field};
 use crate::math::{Quat, Vec3};
-use nalgebra::{Matrix3, Matrix4, Vector4};
+use nalgebra::Matrix3;
 
 /// The prior σ of each component of a magnet's field at the sensor, µT (a ridge: a direction
 /// the body has not turned through stays near 0).
@@ -61,13 +61,8 @@ impl SphereFit {
 
 #[derive(Debug, Clone)]
 pub(super) struct HardIron {
-    /// Σ λ x xᵀ, Σ λ x y, Σ λ y² with x = (2m, 1), y = ‖m‖² (so `ata[(3, 3)]` is Σ λ, the
-    /// samples' weight).
-    ata: Matrix4<f64>,
-    aty: Vector4<f64>,
-    yty: f64,
-    /// Σ λ dt: the seconds learned from, s.
-    w_s: f64,
+    /// The sums of the sphere fit, forgetting over the learning's time.
+    sums: SphereSums,
     pub(super) fit: Option<SphereFit>,
     /// Smoothed squares of the raw norm's error and of the corrected one's (against the
     /// learned field norm; None until there is a fit), µT².
@@ -92,10 +87,7 @@ pub(super) struct HardIron {
 impl Default for HardIron {
     fn default() -> Self {
         Self {
-            ata: Matrix4::zeros(),
-            aty: Vector4::zeros(),
-            yty: 0.0,
-            w_s: 0.0,
+            sums: SphereSums::default(),
             fit: None,
             e2_raw: 0.0,
             e2_fit: None,
@@ -142,13 +134,8 @@ impl HardIron {
             // The first sample, or one not after the last: nothing to weigh it by.
             _ => return *m_body_ut,
         };
-        let x = Vector4::new(2.0 * m_body_ut.x, 2.0 * m_body_ut.y, 2.0 * m_body_ut.z, 1.0);
-        let y = m_body_ut.norm_squared();
         let forget = (-dt_s / tau_s).exp();
-        self.ata = self.ata * forget + x * x.transpose();
-        self.aty = self.aty * forget + x * y;
-        self.yty = self.yty * forget + y * y;
-        self.w_s = self.w_s * forget + dt_s;
+        self.sums.add(m_body_ut, dt_s, forget);
         let Some(norm_ut) = field_norm_ut else {
             self.active = false;
             return *m_body_ut;
@@ -160,7 +147,7 @@ impl HardIron {
         let th2 = threshold_ut * threshold_ut;
         // While the raw field is clean nothing is solved (the sums still run): the sphere is
         // needed only to decide for a disturbed field, and to stay with it.
-        self.fit = if self.w_s >= MIN_LEARNED_S && (self.active || self.e2_raw > half2) {
+        self.fit = if self.sums.w_s >= MIN_LEARNED_S && (self.active || self.e2_raw > half2) {
             self.solve(norm_ut)
         } else {
             None
@@ -217,13 +204,13 @@ impl HardIron {
     /// and the known norm removes that freedom.
     fn solve(&self, norm_ut: f64) -> Option<SphereFit> {
         let ridge = (2.0 * norm_ut * RIDGE_NOISE_UT / PRIOR_SIGMA_UT).powi(2);
-        let mut n = self.ata;
+        let mut n = self.sums.ata;
         for i in 0..3 {
             n[(i, i)] += ridge;
         }
         // c is free; a tiny ridge keeps n definite before any sample varies.
         n[(3, 3)] += 1e-9 * (1.0 + n[(3, 3)]);
-        let theta = n.cholesky()?.solve(&self.aty);
+        let theta = n.cholesky()?.solve(&self.sums.aty);
         let b_free = Vec3::new(theta[0], theta[1], theta[2]);
         let free_radius_ut = (theta[3] + b_free.norm_squared()).max(0.0).sqrt();
         let (b, normal, var_e) = self.on_sphere(b_free, norm_ut, ridge)?;
@@ -241,11 +228,11 @@ impl HardIron {
     /// r₀², whose sums over the samples follow from Σ m, Σ m mᵀ, Σ y, Σ y m and Σ y² (y =
     /// ‖m‖²). Returns b, the regularised JᵀJ and the residual variance of e.
     fn on_sphere(&self, b0: Vec3, r0_ut: f64, ridge: f64) -> Option<(Vec3, Matrix3<f64>, f64)> {
-        let s2: Matrix3<f64> = self.ata.fixed_view::<3, 3>(0, 0) / 4.0;
-        let s1: Vec3 = self.ata.fixed_view::<3, 1>(0, 3) / 2.0;
-        let s0 = self.ata[(3, 3)];
-        let sym: Vec3 = self.aty.fixed_rows::<3>(0) / 2.0;
-        let sy = self.aty[3];
+        let s2: Matrix3<f64> = self.sums.ata.fixed_view::<3, 3>(0, 0) / 4.0;
+        let s1: Vec3 = self.sums.ata.fixed_view::<3, 1>(0, 3) / 2.0;
+        let s0 = self.sums.ata[(3, 3)];
+        let sym: Vec3 = self.sums.aty.fixed_rows::<3>(0) / 2.0;
+        let sy = self.sums.aty[3];
         let jtj_at = |b: &Vec3| {
             (s2 - s1 * b.transpose() - b * s1.transpose() + b * b.transpose() * s0) * 4.0
                 + Matrix3::identity() * ridge
@@ -260,7 +247,7 @@ impl HardIron {
             b -= jtj_at(&b).cholesky()?.solve(&grad);
         }
         let k = b.norm_squared() - r0_ut * r0_ut;
-        let cost = self.yty + 4.0 * b.dot(&(s2 * b)) + s0 * k * k - 4.0 * b.dot(&sym)
+        let cost = self.sums.yty + 4.0 * b.dot(&(s2 * b)) + s0 * k * k - 4.0 * b.dot(&sym)
             + 2.0 * k * sy
             - 4.0 * k * s1.dot(&b);
         let var_e = cost.max(0.0) / (s0 - 3.0).max(1.0);

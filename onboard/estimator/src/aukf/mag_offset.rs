@@ -16,9 +16,9 @@
 //! soft iron, a field that changes as the body moves through a room, as in the BROAD trials,
 //! whose residual is three times its noise — is left as it is.
 
-use super::field::across_horizontal_field;
+use super::field::{SphereSums, across_horizontal_field};
 use crate::math::{Quat, Vec3};
-use nalgebra::{Matrix3, Matrix4, Vector4};
+use nalgebra::Matrix3;
 
 /// The fit's RMS over the noise's below which b is taken out…
 const FIT_NOISE_RATIO_ON: f64 = 1.5;
@@ -53,15 +53,12 @@ pub(super) struct OffsetFit {
 
 #[derive(Debug, Clone)]
 pub(super) struct MagOffset {
-    /// Σ λ x xᵀ and Σ λ x y with x = (2m, 1), y = ‖m‖².
-    ata: Matrix4<f64>,
-    aty: Vector4<f64>,
+    /// The sums of the sphere fit over the clean samples.
+    sums: SphereSums,
     /// Σ λ (‖m_k‖ − ‖m_{k−1}‖)² and its weight: twice the norm's white-noise variance.
     d2: f64,
     d2_w: f64,
     last_norm_ut: Option<f64>,
-    /// Σ λ dt of the clean samples, s.
-    w_s: f64,
     /// Smoothed square of the norm's error against the learned one, µT².
     e2_norm: f64,
     /// Σ λ of the squared distance of the samples from the sphere found, and its weight.
@@ -82,12 +79,10 @@ pub(super) struct MagOffset {
 impl Default for MagOffset {
     fn default() -> Self {
         Self {
-            ata: Matrix4::zeros(),
-            aty: Vector4::zeros(),
+            sums: SphereSums::default(),
             d2: 0.0,
             d2_w: 0.0,
             last_norm_ut: None,
-            w_s: 0.0,
             e2_norm: 0.0,
             e2_sphere: 0.0,
             e2_sphere_w: 0.0,
@@ -151,11 +146,7 @@ impl MagOffset {
             self.e2_sphere_w = self.e2_sphere_w * forget + 1.0;
         }
         if norm_clean && off_ut.abs() < CLEAN_SHARE * threshold_ut {
-            let x = Vector4::new(2.0 * m_body_ut.x, 2.0 * m_body_ut.y, 2.0 * m_body_ut.z, 1.0);
-            let y = m_body_ut.norm_squared();
-            self.ata = self.ata * forget + x * x.transpose();
-            self.aty = self.aty * forget + x * y;
-            self.w_s = self.w_s * forget + dt_s;
+            self.sums.add(m_body_ut, dt_s, forget);
             if let Some(n0) = last_norm {
                 self.d2 = self.d2 * forget + (norm - n0).powi(2);
                 self.d2_w = self.d2_w * forget + 1.0;
@@ -200,7 +191,7 @@ impl MagOffset {
         let was = self.applied();
         self.fit = self.solve(prior_ut);
         self.active = match (self.fit, self.noise_ut(), self.sphere_rms_ut()) {
-            (Some(_), Some(noise), Some(rms)) if self.w_s >= MIN_LEARNED_S => {
+            (Some(_), Some(noise), Some(rms)) if self.sums.w_s >= MIN_LEARNED_S => {
                 let ratio = rms / noise.max(1e-6);
                 ratio
                     < if self.active {
@@ -221,16 +212,16 @@ impl MagOffset {
     /// errors in the variables); then the prior N(0, σ₀² I) holds the directions the body has
     /// not turned through at 0.
     fn solve(&self, prior_ut: f64) -> Option<OffsetFit> {
-        let w = self.ata[(3, 3)];
+        let w = self.sums.ata[(3, 3)];
         let noise = self.noise_ut()?;
         if w < 10.0 || prior_ut <= 0.0 {
             return None;
         }
-        let mean_m: Vec3 = self.ata.fixed_view::<3, 1>(0, 3) / (2.0 * w);
-        let mean_y = self.aty[3] / w;
+        let mean_m: Vec3 = self.sums.ata.fixed_view::<3, 1>(0, 3) / (2.0 * w);
+        let mean_y = self.sums.aty[3] / w;
         let s_mm: Matrix3<f64> =
-            self.ata.fixed_view::<3, 3>(0, 0) / (4.0 * w) - mean_m * mean_m.transpose();
-        let s_my: Vec3 = self.aty.fixed_rows::<3>(0) / (2.0 * w) - mean_m * mean_y;
+            self.sums.ata.fixed_view::<3, 3>(0, 0) / (4.0 * w) - mean_m * mean_m.transpose();
+        let s_my: Vec3 = self.sums.aty.fixed_rows::<3>(0) / (2.0 * w) - mean_m * mean_y;
         let var_n = noise * noise;
         // In the directions of S_mm's eigenvectors: the scatter beyond the noise, where it is
         // `MIN_SCATTER_NOISE` times the noise at least (below, the noise's own estimate is too
