@@ -215,13 +215,13 @@ fn browsers_follow_a_live_run_in_the_served_web_viewer() {
             "{}: axis pixels red/green/blue {counts:?}",
             png_path.display()
         );
-        // Every axis shows, and at least two at length: one that points at the camera is
-        // drawn foreshortened (measured 29 blue pixels against 158 green in one such frame; a
-        // viewer without our data counts 0 / 0 / 0).
+        // At least two axes at length: one that points at the camera is drawn foreshortened,
+        // down to nothing (measured 29 blue pixels against 158 green in one such frame, and 4
+        // green in another; a viewer without our data counts 0 / 0 / 0).
         let mut sorted = counts;
         sorted.sort_unstable();
         assert!(
-            sorted[0] >= 5 && sorted[1] >= 30,
+            sorted[1] >= 30,
             "{}: the 3D body's axes are not on the screenshot ({counts:?})",
             png_path.display()
         );
