@@ -366,9 +366,17 @@ pub fn format_table(report: &Report) -> String {
             r.stats.mag_offset_nt,
             r.stats.mag_offset_ms,
         );
+        let course = if r.stats.course_disagreed > 0 {
+            format!(
+                " | GPS course not used {}× (it disagreed with the heading)",
+                r.stats.course_disagreed
+            )
+        } else {
+            String::new()
+        };
         let _ = writeln!(
             out,
-            "{:<14} {} | σ cover {}{delay}{magnet}{offset}",
+            "{:<14} {} | σ cover {}{delay}{magnet}{offset}{course}",
             r.name,
             kinds.join(", "),
             cover

@@ -453,7 +453,8 @@ fn eval_cmd(a: &EvalArgs) -> Result<()> {
                 "estimator,t_s,roll_deg,pitch_deg,yaw_deg,mode,mu,nis,measurement,gps,\
                  bias_x_deg_s,bias_y_deg_s,bias_z_deg_s,res_0,res_1,res_2,\
                  roll_sigma_deg,pitch_sigma_deg,yaw_sigma_deg,nis_dof,dof,mag_disturbed,\
-                 mag_magnet_removed,mag_offset_removed,mag_delay_ms,roll_err_deg,pitch_err_deg,yaw_err_deg"
+                 mag_magnet_removed,mag_offset_removed,mag_delay_ms,roll_err_deg,pitch_err_deg,yaw_err_deg,\
+                 heading_err_deg,inclination_err_deg"
             )?;
             Some(w)
         }
@@ -489,13 +490,15 @@ fn eval_cmd(a: &EvalArgs) -> Result<()> {
                     (Some(q_ref), Some(frame)) => {
                         let x = onboard::eval::attitude_errors(&e.q_ned_from_body, &q_ref, frame);
                         format!(
-                            "{:.4},{:.4},{:.4}",
+                            "{:.4},{:.4},{:.4},{:.4},{:.4}",
                             x[0].to_degrees(),
                             x[1].to_degrees(),
-                            x[2].to_degrees()
+                            x[2].to_degrees(),
+                            x[4].to_degrees(),
+                            x[5].to_degrees()
                         )
                     }
-                    _ => ",,".to_string(),
+                    _ => ",,,,".to_string(),
                 };
                 writeln!(
                     t,

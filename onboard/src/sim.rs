@@ -247,6 +247,9 @@ pub struct Scenario {
     pub table_rates_deg_s: Vec<f64>,
     /// Hold time of each turntable rate or static position, s.
     pub hold_s: f64,
+    /// The table-on-car's spin axis, turned from the car's forward axis about the car's
+    /// vertical, ° (0: the sensor's x axis points along the road; 90: across it).
+    pub table_mount_yaw_deg: f64,
     pub sensor: SensorErrors,
 }
 
@@ -279,6 +282,7 @@ impl Scenario {
             spin_ramp_s: 2.0,
             table_rates_deg_s: vec![30.0, 100.0, 300.0],
             hold_s: 5.0,
+            table_mount_yaw_deg: 0.0,
             sensor: SensorErrors::default(),
         }
     }
@@ -415,6 +419,9 @@ impl Scenario {
         }
         if !(self.duration_s > 0.0 && self.duration_s <= 36_000.0) {
             return bad("duration_s", "expected 0 to 36000 s");
+        }
+        if !self.table_mount_yaw_deg.is_finite() || self.table_mount_yaw_deg.abs() > 180.0 {
+            return bad("table_mount_yaw_deg", "expected −180 to 180°");
         }
         crate::config::parse_date(&self.date).map_err(|_| SimError::Invalid {
             field: "date",
@@ -663,6 +670,7 @@ struct Truth {
     kind: MotionKind,
     table: Option<TableProgram>,
     hold_s: f64,
+    table_mount_rad: f64,
     speed: Steps,
     course: Steps,
     grade: Steps,
@@ -685,6 +693,7 @@ impl Truth {
             kind: sc.motion,
             table: (sc.motion == MotionKind::Turntable).then(|| TableProgram::new(sc)),
             hold_s: sc.hold_s,
+            table_mount_rad: sc.table_mount_yaw_deg.to_radians(),
             // Drive off at 2 s, 14 m/s; slow for the turns; speed up again.
             speed: Steps {
                 v0: 0.0,
@@ -780,8 +789,9 @@ impl Truth {
                 let car_roll = 0.008 * lat_acc;
                 let car_pitch = self.grade.value(t) - 0.006 * accel;
                 let car = quat_from_euler_zyx(car_roll, car_pitch, self.course.value(t) + sideslip);
+                let mount = Quat::from_axis_angle(&Vec3::z_axis(), self.table_mount_rad);
                 let spin = Quat::from_axis_angle(&Vec3::x_axis(), self.spin_rate.integral(t));
-                car * spin
+                car * mount * spin
             }
             MotionKind::HandHeld => {
                 let env = Self::hand_envelope(t);

@@ -238,6 +238,7 @@ fn measurement_name(m: MeasurementKind) -> &'static str {
         MeasurementKind::Tilt => "tilt",
         MeasurementKind::MagYaw => "mag-yaw",
         MeasurementKind::SpecificForce => "specific-force",
+        MeasurementKind::Course => "course",
         MeasurementKind::RbfCorrection => "rbf-correction",
         MeasurementKind::TiltFallback => "tilt-fallback",
         MeasurementKind::Rejected => "rejected",
@@ -352,6 +353,25 @@ fn field_events(
     events
 }
 
+/// Courses not used between two warnings: the first disagreement warns at once, a run of them
+/// once a minute at the course's 1 Hz.
+const COURSE_WARN_EVERY: u64 = 60;
+
+/// A warning when the GPS course starts disagreeing with the heading (`warned`: the count of
+/// disagreements at the last warning, updated).
+fn course_event(stats: &crate::estimator::EstimatorStats, warned: &mut u64) -> Option<String> {
+    let n = stats.course_disagreed;
+    if n == 0 || (*warned > 0 && n < *warned + COURSE_WARN_EVERY) || n == *warned {
+        return None;
+    }
+    *warned = n;
+    Some(format!(
+        "GPS course disagrees with the spin axis' heading beyond the gate: not used ({n} so far, \
+         {} used); does the spin axis point along the travel? ([course] mount_yaw_deg, enabled)",
+        stats.course_updates
+    ))
+}
+
 /// Per-topic sequence counters.
 #[derive(Debug, Default)]
 struct Seqs([u64; 9]);
@@ -374,6 +394,8 @@ struct Stage {
     /// `dropped` and `rejected` of the last state.
     last_counts: (u64, u64),
     last_stats: crate::estimator::EstimatorStats,
+    /// Disagreeing courses at the last course warning.
+    course_warned: u64,
     last_config_ns: Option<u64>,
     utc_at_stamp0_unix_ns: Option<i64>,
     last_stamp_ns: u64,
@@ -388,6 +410,7 @@ impl Stage {
             last: None,
             last_counts: (0, 0),
             last_stats: Default::default(),
+            course_warned: 0,
             last_config_ns: None,
             utc_at_stamp0_unix_ns: None,
             last_stamp_ns: 0,
@@ -570,6 +593,9 @@ impl Stage {
                     for (severity, text) in field_events(&prev, &e, &stats) {
                         self.event(out, stamp, EventKind::MagField, severity, text);
                     }
+                }
+                if let Some(text) = course_event(&stats, &mut self.course_warned) {
+                    self.event(out, stamp, EventKind::Course, Severity::Warn, text);
                 }
                 if stats.covariance_resets > self.last_stats.covariance_resets {
                     self.event(
@@ -1176,5 +1202,26 @@ mod tests {
             taken_over[0].1,
             "magnet on the body learned (-7.50, -1.00, 57.60) µT: taken out of the field"
         );
+    }
+
+    /// The first course not used warns at once; more of them once per `COURSE_WARN_EVERY`.
+    #[test]
+    fn a_disagreeing_course_warns_at_once_then_once_a_minute() {
+        let mut warned = 0;
+        let mut stats = crate::estimator::EstimatorStats::default();
+        assert_eq!(course_event(&stats, &mut warned), None);
+        stats.course_updates = 3;
+        stats.course_disagreed = 1;
+        let first = course_event(&stats, &mut warned).expect("warns");
+        assert!(first.contains("not used (1 so far, 3 used)"), "{first}");
+        assert_eq!(
+            course_event(&stats, &mut warned),
+            None,
+            "no change, no event"
+        );
+        stats.course_disagreed = COURSE_WARN_EVERY;
+        assert_eq!(course_event(&stats, &mut warned), None);
+        stats.course_disagreed = COURSE_WARN_EVERY + 1;
+        assert!(course_event(&stats, &mut warned).is_some());
     }
 }

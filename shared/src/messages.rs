@@ -81,7 +81,7 @@ pub struct StateMsg {
     /// Adaptive scale factor of the last update (1: not adaptive).
     pub mu: f64,
     /// Which measurement the last update used (`acc-mag`, `tilt`, `mag-yaw`,
-    /// `specific-force`, `rbf-correction`, `tilt-fallback`, `rejected`, `none`).
+    /// `specific-force`, `course`, `rbf-correction`, `tilt-fallback`, `rejected`, `none`).
     pub measurement: String,
     /// Residual ε of the last update (39) and the diagonal of its predicted covariance.
     pub residual: [f64; 3],
@@ -274,6 +274,9 @@ pub enum EventKind {
     /// The estimator began or stopped taking a field learned on the body out of the
     /// magnetometer's: a magnet on the body, or the residual offset its calibration left.
     MagField,
+    /// The GPS course disagreed with the spin axis' heading beyond the gate and was not used
+    /// (a spin axis that does not point along the travel, a mounting not configured).
+    Course,
 }
 
 /// The payload of a `…/param/set/KEY` query.

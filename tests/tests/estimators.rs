@@ -250,7 +250,7 @@ fn broad_trials_beat_madgwick() {
 }
 
 /// With the raw Table 1 errors (no calibration) the model is wrong and the adaptive factor acts:
-/// over seeds 1–5 the median outage error (BROAD total) of `aukf-rbf` is below 0.6 of the plain
+/// over seeds 1–5 the median outage error (BROAD total) of `aukf-rbf` is below 0.8 of the plain
 /// UKF's, and no variant diverges. (Before issue 11 the RBF did this work; with μ gated on the
 /// unadapted NIS and the spin-axis scale estimated, its held-out test switches it off.)
 #[test]
@@ -281,9 +281,11 @@ fn uncalibrated_sensor_shows_what_adaptation_buys_during_the_outage() {
         "uncalibrated, outage total error, median of seeds 1–5: ukf {ukf:.2}°, aukf-rbf {ours:.2}°"
     );
     // The learned heading σ made `ukf` itself better here (the 10 µT hard iron now shows as a
-    // large heading σ): ukf 3.60° → 1.89°, aukf-rbf 1.29° → 1.16°, the ratio 0.36 → 0.61.
+    // large heading σ): ukf 3.60° → 1.89°, aukf-rbf 1.29° → 1.16°, the ratio 0.36 → 0.61. The
+    // GPS course made both better again (ukf 1.89° → 1.24°, aukf-rbf 1.16° → 0.90°), the ratio
+    // 0.61 → 0.73: adaptation still takes a quarter off.
     assert!(
-        ours < 0.7 * ukf,
+        ours < 0.8 * ukf,
         "aukf-rbf outage {ours:.2}° vs ukf {ukf:.2}°: {totals:?}"
     );
 }
@@ -416,6 +418,78 @@ fn a_magnetometer_offset_left_by_its_calibration_is_learned_and_taken_out() {
             yaw(&r_off)
         );
         assert_eq!(r_off.stats.mag_offset_ms, 0, "seed {seed}: off is off");
+    }
+}
+
+/// The GPS course as the spin axis' heading (`[course]`). On the spinning table the heading
+/// the magnetometer gives before the car moves is corrected once it drives: yaw is better than
+/// without the course on every seed. With the table turned across the road (90°) every course
+/// disagrees with the heading beyond the gate and none is used — the run is the one without
+/// it, to the last bit — and configured with that mounting the course is used again.
+#[test]
+fn the_gps_course_gives_the_spin_axis_heading_and_a_course_across_it_is_not_used() {
+    let on = EstimatorConfig::default();
+    let mut off = EstimatorConfig::default();
+    off.course.enabled = false;
+    let across = Scenario {
+        table_mount_yaw_deg: 90.0,
+        ..Scenario::high_dynamic()
+    };
+    let mut mounted = EstimatorConfig::default();
+    mounted.course.mount_yaw_deg = 90.0;
+    for seed in 1..=3 {
+        let rec = recording(&Scenario::high_dynamic(), seed);
+        let (r_on, r_off) = (aukf_rbf(&rec, &on), aukf_rbf(&rec, &off));
+        let rec_across = recording(&across, seed);
+        let (a_on, a_off, a_mounted) = (
+            aukf_rbf(&rec_across, &on),
+            aukf_rbf(&rec_across, &off),
+            aukf_rbf(&rec_across, &mounted),
+        );
+        let yaw = whole_yaw_deg;
+        eprintln!(
+            "seed {seed}: yaw {:.3}° with the course ({} updates), {:.3}° without; across the \
+             road {:.3}° ({} disagreed), {:.3}° without, {:.3}° with the mounting configured",
+            yaw(&r_on),
+            r_on.stats.course_updates,
+            yaw(&r_off),
+            yaw(&a_on),
+            a_on.stats.course_disagreed,
+            yaw(&a_off),
+            yaw(&a_mounted)
+        );
+        assert!(r_on.stats.course_updates > 50, "seed {seed}");
+        assert_eq!(r_on.stats.course_disagreed, 0, "seed {seed}");
+        assert!(yaw(&r_on) < yaw(&r_off), "seed {seed}");
+        assert_eq!(r_off.stats.course_updates, 0, "seed {seed}: off is off");
+        assert_eq!(a_on.stats.course_updates, 0, "seed {seed}");
+        assert!(a_on.stats.course_disagreed > 50, "seed {seed}");
+        assert_eq!(a_on.windows, a_off.windows, "seed {seed}");
+        assert!(a_mounted.stats.course_updates > 50, "seed {seed}");
+        assert!(yaw(&a_mounted) < yaw(&a_off), "seed {seed}");
+    }
+}
+
+/// μ earns its place against a g-sensitive gyro: its drift about the vertical (0.1 °/s per g,
+/// constant in the navigation frame, so no body-fixed bias follows it) keeps the course's
+/// residuals large and of one sign, and adapting to them makes the whole run's yaw better
+/// than `ukf`'s by a third at least on every seed.
+#[test]
+fn adapting_to_the_course_follows_a_g_sensitive_gyros_drift() {
+    let cfg = EstimatorConfig::default();
+    let sc = Scenario::by_name("g-sensitive").expect("built in");
+    for seed in 1..=3 {
+        let rec = recording(&sc, seed);
+        let yaw = |name: &str| {
+            let mut est = build_estimator(name, &cfg, Calibrator::default()).expect("build");
+            whole_yaw_deg(&evaluate(&rec, est.as_mut(), |_, _| {}))
+        };
+        let (ukf, aukf) = (yaw("ukf"), yaw("aukf"));
+        eprintln!("seed {seed}: yaw RMS ukf {ukf:.3}°, aukf {aukf:.3}°");
+        assert!(
+            aukf < 0.67 * ukf,
+            "seed {seed}: aukf {aukf:.3}° vs ukf {ukf:.3}°"
+        );
     }
 }
 

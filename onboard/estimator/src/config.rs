@@ -2,8 +2,8 @@
 //! statement about a calibrated low-cost MEMS IMU and a single-antenna GPS, not a fit to a file.
 
 pub use crate::aukf::params::{
-    AdaptiveConfig, FallbackConfig, HighDynamicConfig, LowDynamicConfig, ProcessConfig,
-    SwitchingConfig,
+    AdaptiveConfig, CourseConfig, FallbackConfig, HighDynamicConfig, LowDynamicConfig,
+    ProcessConfig, SwitchingConfig,
 };
 pub use crate::baselines::ComplementaryConfig;
 use crate::params::{ParamError, positive};
@@ -59,6 +59,7 @@ pub struct EstimatorConfig {
     pub process: ProcessConfig,
     pub low_dynamic: LowDynamicConfig,
     pub high_dynamic: HighDynamicConfig,
+    pub course: CourseConfig,
     pub switching: SwitchingConfig,
     pub adaptive: AdaptiveConfig,
     pub rbf: RbfConfig,
@@ -75,6 +76,7 @@ impl EstimatorConfig {
         self.process.validate().map_err(at("process"))?;
         self.low_dynamic.validate().map_err(at("low_dynamic"))?;
         self.high_dynamic.validate().map_err(at("high_dynamic"))?;
+        self.course.validate().map_err(at("course"))?;
         self.switching.validate().map_err(at("switching"))?;
         self.adaptive.validate().map_err(at("adaptive"))?;
         self.rbf.validate().map_err(at("rbf"))?;
@@ -181,6 +183,24 @@ mod tests {
         let err = toml::from_str::<EstimatorConfig>("[process]\ngyro_nosie = 1.0\n")
             .expect_err("unknown");
         assert!(err.to_string().contains("gyro_nosie"), "{err}");
+    }
+
+    /// A bad course parameter is an error naming its section and field.
+    #[test]
+    fn a_bad_course_parameter_names_section_and_field() {
+        for (toml_text, field) in [
+            ("[course]\nmount_yaw_deg = nan\n", "mount_yaw_deg"),
+            ("[course]\nmount_yaw_deg = 270.0\n", "mount_yaw_deg"),
+            ("[course]\nsigma_deg = 0.0\n", "sigma_deg"),
+            ("[course]\nmin_speed_m_s = -1.0\n", "min_speed_m_s"),
+        ] {
+            let cfg: EstimatorConfig = toml::from_str(toml_text).expect("parses");
+            let err = cfg.validate().expect_err("invalid").to_string();
+            assert!(
+                err.contains("[course]") && err.contains(field),
+                "{toml_text}: {err}"
+            );
+        }
     }
 
     #[test]

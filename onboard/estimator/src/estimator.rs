@@ -63,6 +63,8 @@ pub enum MeasurementKind {
     MagYaw,
     /// (24)–(26): specific force in NED from GPS velocity.
     SpecificForce,
+    /// The spin axis' heading from the GPS course over ground (1).
+    Course,
     /// (56): RBF output in place of K(z − ẑ) during a GPS outage.
     RbfCorrection,
     /// Accelerometer tilt with inflated noise during a GPS outage (`aukf-fallback`).
@@ -212,6 +214,10 @@ pub struct EstimatorStats {
     /// That offset as last learned (the centre of the sphere fitted to the clean field), body
     /// axes, nT; None when it was never taken out.
     pub mag_offset_nt: Option<[i64; 3]>,
+    /// GPS course updates made, and courses not used because they disagreed with the heading
+    /// by more than the gate (a spin axis that does not point along the travel).
+    pub course_updates: u64,
+    pub course_disagreed: u64,
 }
 
 impl EstimatorStats {
@@ -240,14 +246,15 @@ pub struct KindNis {
 #[derive(Debug, Clone, Copy, Default)]
 pub struct NisTally {
     // Per kind: dof, updates, Σ NIS/dof, inside the 95 % interval.
-    kinds: [(u8, u64, f64, u64); 6],
+    kinds: [(u8, u64, f64, u64); 7],
 }
 
-const TALLY_KINDS: [(MeasurementKind, &str); 6] = [
+const TALLY_KINDS: [(MeasurementKind, &str); 7] = [
     (MeasurementKind::AccMag, "acc-mag"),
     (MeasurementKind::Tilt, "tilt"),
     (MeasurementKind::MagYaw, "mag-yaw"),
     (MeasurementKind::SpecificForce, "specific-force"),
+    (MeasurementKind::Course, "course"),
     (MeasurementKind::TiltFallback, "tilt-fallback"),
     (MeasurementKind::RbfCorrection, "rbf-correction"),
 ];

@@ -50,6 +50,9 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
                     self.rbf_input_sum = [0.0; RBF_IN];
                     self.rbf_input_count = 0;
                 }
+                if let Some(fs) = fix_sample {
+                    self.course_update(&fs);
+                }
             }
             (DynamicMode::High, GpsAiding::Outage) => self.outage_aid(s),
         }
@@ -329,6 +332,57 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
             epochs,
         };
         self.fuse(fuse::specific_force(&window, &hc))
+    }
+
+    /// The spin axis' heading from the GPS course, once per `course.interval_s` while the
+    /// vehicle moves. A course that disagrees with the heading beyond the gate is not used at
+    /// all (not down-weighted): a spin axis that does not point along the travel would
+    /// otherwise pull the heading by the gate's worth at every update.
+    pub(super) fn course_update(&mut self, s: &Accepted) {
+        let cc = self.cfg.course;
+        let Some(fix) = s.gps_fix() else {
+            return;
+        };
+        if !cc.enabled {
+            return;
+        }
+        let interval_ns = (cc.interval_s * 1e9) as u64;
+        if self
+            .last_course_update_ns
+            .is_some_and(|t| s.stamp_ns.saturating_sub(t) + interval_ns / 20 < interval_ns)
+        {
+            return;
+        }
+        let hc = self.cfg.high_dynamic;
+        // The turn over the specific force's window gives the lateral acceleration.
+        let epochs = self.gps.epochs_per_window(hc.velocity_window_s);
+        let Some(prev) = self.gps.fix_back(epochs) else {
+            return;
+        };
+        let latency_s = hc
+            .gps_latency_s
+            .unwrap_or(self.latency.latency_ns as f64 * 1e-9);
+        let input = fuse::CourseInput {
+            vel_ned_m_s: Vec3::from(fix.vel_ned_m_s),
+            prev_vel_ned_m_s: prev.vel_ned_m_s,
+            dt_s: s.stamp_ns.saturating_sub(prev.t_ns) as f64 * 1e-9,
+            latency_s,
+            gps_velocity_sigma_m_s: hc.gps_velocity_sigma_m_s,
+        };
+        let axis = self.cfg.switching.roll_axis;
+        let Some(mut m) = fuse::course(&input, &cc, axis) else {
+            return;
+        };
+        self.last_course_update_ns = Some(s.stamp_ns);
+        let x = *self.core.state();
+        let nu = crate::math::wrap_pi(m.z[0] - (m.h)(&x)[0]);
+        let s_var = fuse::heading_variance(&x, self.core.covariance()) + m.r[(0, 0)];
+        if nu * nu > self.cfg.low_dynamic.nis_gate * s_var {
+            self.stats.course_disagreed += 1;
+            return;
+        }
+        self.stats.course_updates += 1;
+        self.fuse(m);
     }
 
     /// During a GPS outage in the high-dynamic mode, once per GPS epoch interval.

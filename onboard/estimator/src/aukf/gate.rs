@@ -8,6 +8,8 @@ pub(super) enum Slot {
     Low,
     Mag,
     High,
+    /// The GPS course as the spin axis' heading.
+    Course,
     Fallback,
 }
 
@@ -16,7 +18,7 @@ impl Slot {
     /// (a Huber-like bound on what one measurement can do).
     pub fn nis_gate(self, cfg: &EstimatorConfig) -> f64 {
         match self {
-            Self::Low | Self::Mag | Self::Fallback => cfg.low_dynamic.nis_gate,
+            Self::Low | Self::Mag | Self::Course | Self::Fallback => cfg.low_dynamic.nis_gate,
             Self::High => cfg.high_dynamic.nis_gate,
         }
     }
@@ -26,7 +28,11 @@ impl Slot {
     /// magnetometer's heading are wrong exactly when the body accelerates or the field is
     /// disturbed — adapting to their innovations would trust them most when they are worst
     /// (a magnet near the sensor: 38° of heading error on a shared trial).
+    ///
+    /// The course adapts too: it is right while the vehicle drives straight whatever the
+    /// gyro does, so a heading that keeps disagreeing with it is the prediction's error (a
+    /// g-sensitive gyro's drift about the vertical, which no body-fixed bias can follow).
     pub fn adapts(self) -> bool {
-        self == Self::High
+        matches!(self, Self::High | Self::Course)
     }
 }

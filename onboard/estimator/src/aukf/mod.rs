@@ -114,6 +114,8 @@ pub struct AttitudeFilter<C: FilterCore<AttState, 7, 7> = AttitudeUkf> {
     roll_rate_filtered_rad_s: f64,
     last_rate_rad_s: Vec3,
     adaptive_high: AdaptiveScale,
+    /// μ of the course updates (their residuals are not the specific force's).
+    adaptive_course: AdaptiveScale,
     rbf: RbfNetwork,
     rbf_input_sum: [f64; RBF_IN],
     rbf_input_count: u32,
@@ -131,6 +133,7 @@ pub struct AttitudeFilter<C: FilterCore<AttState, 7, 7> = AttitudeUkf> {
     prev_gyr_rad_s: Vec3,
     last_low_update_ns: Option<u64>,
     last_yaw_update_ns: Option<u64>,
+    last_course_update_ns: Option<u64>,
     estimate: Estimate,
     stats: EstimatorStats,
     nis_tally: NisTally,
@@ -226,6 +229,10 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
                 cfg.adaptive.residual_forgetting,
                 cfg.adaptive.mu_min,
             ),
+            adaptive_course: AdaptiveScale::new(
+                cfg.adaptive.residual_forgetting,
+                cfg.adaptive.mu_min,
+            ),
             rbf: RbfNetwork::new(&cfg.rbf),
             rbf_input_sum: [0.0; RBF_IN],
             rbf_input_count: 0,
@@ -240,6 +247,7 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
             prev_gyr_rad_s: Vec3::zeros(),
             last_low_update_ns: None,
             last_yaw_update_ns: None,
+            last_course_update_ns: None,
             estimate: Estimate::default(),
             stats: EstimatorStats::default(),
             nis_tally: NisTally::default(),
@@ -569,6 +577,7 @@ impl<C: FilterCore<AttState, 7, 7> + Send> Estimator for AttitudeFilter<C> {
         if cfg.adaptive != self.cfg.adaptive {
             self.adaptive_high =
                 AdaptiveScale::new(cfg.adaptive.residual_forgetting, cfg.adaptive.mu_min);
+            self.adaptive_course = self.adaptive_high;
         }
         if cfg.high_dynamic.max_gps_latency_s != self.cfg.high_dynamic.max_gps_latency_s {
             self.latency = LatencyEstimator::new(cfg.high_dynamic.max_gps_latency_s);

@@ -224,6 +224,64 @@ impl Default for HighDynamicConfig {
     }
 }
 
+/// Heading of the spin axis from the GPS velocity: a projectile flies along its spin axis, and
+/// a table spinning about a car's forward axis points it along the road, so while the vehicle
+/// moves the course over ground is that axis' heading, up to the vehicle's sideslip (which
+/// grows with the lateral acceleration) and the axis' mounting. It sees the heading whether or
+/// not the vehicle accelerates, which the specific force (24)–(26) does not.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CourseConfig {
+    /// Use it. Off for a vehicle whose spin axis does not point along the travel (a table
+    /// spinning about a vertical or lateral axis); a course that disagrees with the heading
+    /// by more than the gate is not used either way.
+    pub enabled: bool,
+    /// The spin axis' heading minus the course when driving straight, ° (0: it points along the
+    /// travel; 90: across it, to the right).
+    pub mount_yaw_deg: f64,
+    /// Horizontal speed below which the course is not used (its σ grows as σ_v / speed, and a
+    /// standing vehicle has none), m/s.
+    pub min_speed_m_s: f64,
+    /// σ of the course as the spin axis' heading when driving straight (mounting, crab), °.
+    pub sigma_deg: f64,
+    /// Added σ per m/s² of lateral acceleration (sideslip in a turn), °/(m/s²).
+    pub sigma_per_lateral_accel_deg: f64,
+    /// One course update per this interval (a sideslip and a mounting error persist: closer
+    /// updates would count the same error again), s.
+    pub interval_s: f64,
+}
+
+impl Default for CourseConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            mount_yaw_deg: 0.0,
+            min_speed_m_s: 3.0,
+            sigma_deg: 0.5,
+            sigma_per_lateral_accel_deg: 0.5,
+            interval_s: 1.0,
+        }
+    }
+}
+
+impl CourseConfig {
+    pub fn validate(&self) -> Result<(), ParamError> {
+        if !self.mount_yaw_deg.is_finite() || self.mount_yaw_deg.abs() > 180.0 {
+            return Err(invalid(
+                "mount_yaw_deg",
+                format!("expected −180 to 180°, got {}", self.mount_yaw_deg),
+            ));
+        }
+        positive("min_speed_m_s", self.min_speed_m_s)?;
+        positive("sigma_deg", self.sigma_deg)?;
+        non_negative(
+            "sigma_per_lateral_accel_deg",
+            self.sigma_per_lateral_accel_deg,
+        )?;
+        positive("interval_s", self.interval_s)
+    }
+}
+
 /// Low/high-dynamic switching by the roll rate (Section 3.3).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]

@@ -3,12 +3,14 @@
 //! its slot's gate and adaptation and records the innovation.
 
 mod accmag;
+mod course;
 mod mag_yaw;
 mod rbf;
 mod specific_force;
 mod tilt_fallback;
 
 pub(super) use accmag::{tilt, tilt_sigma};
+pub(super) use course::{CourseInput, course, heading_variance};
 pub(super) use mag_yaw::mag_yaw;
 pub(super) use specific_force::{ForceWindow, gps_specific_force_ned, specific_force};
 pub(super) use tilt_fallback::tilt_fallback;
@@ -22,6 +24,10 @@ use crate::math::Vec3;
 use crate::math::{euler_zyx, wrap_pi};
 use crate::ukf::{Innovation, UkfError};
 use nalgebra::{Matrix2, SMatrix, SVector, Vector2};
+
+/// The course adapts μ only while the specific force's averaged NIS/dof is at most this (the
+/// upper end of the band an honest filter's lies in).
+const COURSE_ADAPT_MAX_GPS_NIS_DOF: f64 = 2.0;
 
 /// One measurement: z with its R and model h, and how the filter treats it.
 pub(super) struct Measurement<const M: usize, H: FnMut(&AttState) -> SVector<f64, M>> {
@@ -108,7 +114,14 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
         let gate = slot.nis_gate(&self.cfg);
         // "Model disturbance usually exists in the first stage of AUKF … μ_k is approximately
         // set to 1" (Section 3.2): no adaptation while the filter converges from its start.
-        let adaptive = self.variant.adaptive() && !self.converging() && slot.adapts();
+        // The course adapts only while the GPS velocity agrees with the IMU (the specific
+        // force's averaged NIS/dof within the honest band): in a burst of GPS velocity noise
+        // its disagreement is the GPS's, not the prediction's.
+        let gps_credible = self.adaptive_high.mean_nis_dof() <= COURSE_ADAPT_MAX_GPS_NIS_DOF;
+        let adaptive = self.variant.adaptive()
+            && !self.converging()
+            && slot.adapts()
+            && (slot != Slot::Course || gps_credible);
         // Bounded: 1/μ never inflates the attitude σ beyond `max_attitude_sigma_deg` (an
         // inflation compounds over updates; past a few degrees the sigma points leave the
         // region where the models are near linear and the filter diverges).
@@ -120,7 +133,10 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
         let lag = shared.round() as usize;
         let mu_floor =
             (att_var_max / deg(self.cfg.adaptive.max_attitude_sigma_deg).powi(2)).clamp(0.0, 1.0);
-        let scale = &mut self.adaptive_high;
+        let scale = match slot {
+            Slot::Course => &mut self.adaptive_course,
+            _ => &mut self.adaptive_high,
+        };
         let result = self.core.update(
             &z,
             &r,
