@@ -32,7 +32,7 @@ pub fn build_estimator(
     cfg: &EstimatorConfig,
     calibrator: Calibrator,
 ) -> Result<Box<dyn Estimator>, BuildError> {
-    spinatt_estimator::build_estimator(name, cfg, calibrator, Some(wmm::declination_rad))
+    spinatt_estimator::build_estimator(name, cfg, calibrator, Some(wmm::model_field))
 }
 pub mod capture;
 pub mod compare;

@@ -23,6 +23,20 @@ pub fn declination_rad(lat_deg: f64, lon_deg: f64, alt_m: f64, date: (i32, u16))
     field(lat_deg, lon_deg, alt_m, date).map(|f| f.declination().get::<radian>() as f64)
 }
 
+/// Declination and total intensity, for the estimators (their `DeclinationModel`).
+pub fn model_field(
+    lat_deg: f64,
+    lon_deg: f64,
+    alt_m: f64,
+    date: (i32, u16),
+) -> Option<spinatt_estimator::estimator::ModelField> {
+    let f = field(lat_deg, lon_deg, alt_m, date)?;
+    Some(spinatt_estimator::estimator::ModelField {
+        declination_rad: f.declination().get::<radian>() as f64,
+        intensity_ut: f.f().get::<microtesla>() as f64,
+    })
+}
+
 /// The field in NED (north, east, down), µT.
 pub fn field_ned_ut(lat_deg: f64, lon_deg: f64, alt_m: f64, date: (i32, u16)) -> Option<[f64; 3]> {
     let f = field(lat_deg, lon_deg, alt_m, date)?;

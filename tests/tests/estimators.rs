@@ -283,7 +283,8 @@ fn uncalibrated_sensor_shows_what_adaptation_buys_during_the_outage() {
     // The learned heading σ made `ukf` itself better here (the 10 µT hard iron now shows as a
     // large heading σ): ukf 3.60° → 1.89°, aukf-rbf 1.29° → 1.16°, the ratio 0.36 → 0.61. The
     // GPS course made both better again (ukf 1.89° → 1.24°, aukf-rbf 1.16° → 0.90°), the ratio
-    // 0.61 → 0.73: adaptation still takes a quarter off.
+    // 0.61 → 0.73: adaptation still takes a quarter off. Not trusting a field norm off the
+    // World Magnetic Model's made both better again (ukf 0.88°, aukf-rbf 0.68°: 0.77).
     assert!(
         ours < 0.8 * ukf,
         "aukf-rbf outage {ours:.2}° vs ukf {ukf:.2}°: {totals:?}"
@@ -467,6 +468,34 @@ fn the_gps_course_gives_the_spin_axis_heading_and_a_course_across_it_is_not_used
         assert_eq!(a_on.windows, a_off.windows, "seed {seed}");
         assert!(a_mounted.stats.course_updates > 50, "seed {seed}");
         assert!(yaw(&a_mounted) < yaw(&a_off), "seed {seed}");
+    }
+}
+
+/// A field norm off the World Magnetic Model's intensity by more than the tolerance is not
+/// trusted for heading: on the uncalibrated sensor (its raw hard iron puts the norm ~8 µT off)
+/// the yaw over the run is better than with the check off on every seed, and on the calibrated
+/// one (norm within the tolerance) the run is the same to the last bit.
+#[test]
+fn a_field_off_the_models_intensity_is_not_trusted_for_heading() {
+    let on = EstimatorConfig::default();
+    let mut off = EstimatorConfig::default();
+    off.low_dynamic.model_field_tolerance_ut = 1e9;
+    let mut raw = Scenario::high_dynamic();
+    raw.sensor = onboard::sim::SensorErrors::uncalibrated();
+    for seed in 1..=3 {
+        let rec = recording(&raw, seed);
+        let (r_on, r_off) = (aukf_rbf(&rec, &on), aukf_rbf(&rec, &off));
+        let calibrated = recording(&Scenario::high_dynamic(), seed);
+        let (c_on, c_off) = (aukf_rbf(&calibrated, &on), aukf_rbf(&calibrated, &off));
+        eprintln!(
+            "seed {seed}: uncalibrated yaw {:.3}° (check off {:.3}°), calibrated {:.3}° ({:.3}°)",
+            whole_yaw_deg(&r_on),
+            whole_yaw_deg(&r_off),
+            whole_yaw_deg(&c_on),
+            whole_yaw_deg(&c_off)
+        );
+        assert!(whole_yaw_deg(&r_on) < whole_yaw_deg(&r_off), "seed {seed}");
+        assert_eq!(c_on.windows, c_off.windows, "seed {seed}");
     }
 }
 

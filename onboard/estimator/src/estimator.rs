@@ -467,56 +467,111 @@ pub fn initial_attitude(s: &Accepted, declination_rad: f64) -> Quat {
     quat_from_euler_zyx(roll, pitch, yaw.unwrap_or(0.0))
 }
 
-/// A model of the magnetic declination (east positive, rad) at a place and date (year, day of
-/// the year); `None` outside its range. The `onboard` crate gives the World Magnetic Model's.
+/// What a model of the earth's field gives at a place and date: the declination (east
+/// positive) and the total intensity.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ModelField {
+    pub declination_rad: f64,
+    pub intensity_ut: f64,
+}
+
+/// A model of the earth's magnetic field at a place and date (year, day of the year); `None`
+/// outside its range. The `onboard` crate gives the World Magnetic Model's.
 pub type DeclinationModel =
-    fn(lat_deg: f64, lon_deg: f64, alt_m: f64, date: (i32, u16)) -> Option<f64>;
+    fn(lat_deg: f64, lon_deg: f64, alt_m: f64, date: (i32, u16)) -> Option<ModelField>;
 
 /// Declination handling shared by all estimators: a configured value, or the model's at the
-/// first GPS fix, else 0.
+/// first GPS fix, else 0. The model's total intensity at that fix is kept too (what a
+/// calibrated magnetometer's norm should be there), whether or not the declination is
+/// configured.
 #[derive(Debug, Clone, Copy)]
 pub struct Declination {
     pub rad: f64,
     model: Option<DeclinationModel>,
+    configured: bool,
     resolved: bool,
     date: (i32, u16),
+    intensity_ut: Option<f64>,
 }
 
 impl Declination {
     pub fn new(cfg: &EstimatorConfig, model: Option<DeclinationModel>) -> Self {
         let date = crate::config::parse_date(&cfg.input.wmm_date).unwrap_or((2026, 182));
-        match cfg.input.declination_deg {
-            Some(d) => Self {
-                rad: d.to_radians(),
-                model: None,
-                resolved: true,
-                date,
-            },
-            None => Self {
-                rad: 0.0,
-                model,
-                resolved: false,
-                date,
-            },
+        Self {
+            rad: cfg.input.declination_deg.map_or(0.0, f64::to_radians),
+            model,
+            configured: cfg.input.declination_deg.is_some(),
+            resolved: false,
+            date,
+            intensity_ut: None,
         }
     }
 
-    /// On the first fix, when the declination comes from the model: returns the change (rad)
-    /// that the caller rotates its yaw by.
+    /// On the first fix: the model's intensity is kept, and when the declination comes from
+    /// the model, the change (rad) that the caller rotates its yaw by is returned.
     pub fn on_fix(&mut self, fix: &GpsFix) -> Option<f64> {
         let model = self.model?;
         if self.resolved {
             return None;
         }
         self.resolved = true;
-        let d = model(fix.lat_deg, fix.lon_deg, fix.alt_m, self.date)?;
-        let change = d - self.rad;
-        self.rad = d;
+        let f = model(fix.lat_deg, fix.lon_deg, fix.alt_m, self.date)?;
+        self.intensity_ut =
+            (f.intensity_ut.is_finite() && f.intensity_ut > 0.0).then_some(f.intensity_ut);
+        if self.configured {
+            return None;
+        }
+        let change = f.declination_rad - self.rad;
+        self.rad = f.declination_rad;
         Some(change)
+    }
+
+    /// The model's total intensity at the first fix, µT.
+    pub fn intensity_ut(&self) -> Option<f64> {
+        self.intensity_ut
     }
 }
 
 /// Rotates an attitude about the NED down axis by `yaw_change_rad`.
 pub fn rotate_yaw(q: &Quat, yaw_change_rad: f64) -> Quat {
     Quat::from_axis_angle(&Vec3::z_axis(), yaw_change_rad) * q
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn model(_: f64, _: f64, _: f64, _: (i32, u16)) -> Option<ModelField> {
+        Some(ModelField {
+            declination_rad: -0.15,
+            intensity_ut: 54.5,
+        })
+    }
+
+    fn fix() -> GpsFix {
+        GpsFix {
+            lat_deg: 41.8,
+            lon_deg: 123.4,
+            alt_m: 50.0,
+            vel_ned_m_s: [0.0; 3],
+        }
+    }
+
+    /// From the model: the first fix gives the declination (the change returned once) and the
+    /// intensity. Configured: the declination stays, the intensity still comes from the model.
+    #[test]
+    fn the_first_fix_gives_the_models_declination_and_intensity() {
+        let mut d = Declination::new(&EstimatorConfig::default(), Some(model));
+        assert_eq!(d.intensity_ut(), None);
+        assert_eq!(d.on_fix(&fix()), Some(-0.15));
+        assert_eq!(d.on_fix(&fix()), None);
+        assert_eq!((d.rad, d.intensity_ut()), (-0.15, Some(54.5)));
+        let mut cfg = EstimatorConfig::default();
+        cfg.input.declination_deg = Some(5.0);
+        let mut d = Declination::new(&cfg, Some(model));
+        assert_eq!(d.on_fix(&fix()), None);
+        assert_eq!((d.rad, d.intensity_ut()), (5f64.to_radians(), Some(54.5)));
+        let mut none = Declination::new(&EstimatorConfig::default(), None);
+        assert_eq!((none.on_fix(&fix()), none.intensity_ut()), (None, None));
+    }
 }

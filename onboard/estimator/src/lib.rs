@@ -5,8 +5,8 @@
 //!
 //! Depends on nalgebra, serde and thiserror only: no I/O, no clock, no network. Files
 //! (configuration and calibration TOML), the World Magnetic Model, the simulator, replay and
-//! plots live in the `onboard` crate, which also supplies the declination model
-//! ([`DeclinationModel`]).
+//! plots live in the `onboard` crate, which also supplies the field model (declination and
+//! intensity, [`estimator::DeclinationModel`]).
 #![cfg_attr(not(test), warn(clippy::unwrap_used, clippy::expect_used))]
 
 pub mod accmag;

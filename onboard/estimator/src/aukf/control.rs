@@ -190,7 +190,9 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
         let turned = std::mem::take(&mut self.turned_since_field_rad);
         self.turned_since_yaw_rad += turned;
         match self.field.judge(&lc, norm, dip, now_ns, learn, turned) {
-            FieldVerdict::Unlearned => Some(deg(lc.yaw_sigma_deg)),
+            FieldVerdict::Unlearned => {
+                Some(deg(lc.yaw_sigma_deg).hypot(self.model_norm_sigma_rad(norm, dip)))
+            }
             FieldVerdict::Clean {
                 norm_dev_ut,
                 dip_dev_deg,
@@ -208,10 +210,25 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
                             .yaw_sigma_rad(&self.core.state().q_ned_from_body, &m_ned),
                     )
                     .hypot(deg(lc.yaw_sigma_per_field_ut_deg) * norm_dev_ut)
-                    .hypot(deg(lc.yaw_sigma_per_dip_deg) * dip_dev_deg),
+                    .hypot(deg(lc.yaw_sigma_per_dip_deg) * dip_dev_deg)
+                    .hypot(self.model_norm_sigma_rad(self.field.norm_ut, dip)),
             ),
             FieldVerdict::Disturbed => None,
         }
+    }
+
+    /// The heading σ that a field norm `norm_ut` off the World Magnetic Model's intensity
+    /// (beyond `model_field_tolerance_ut`) stands for: a hard iron b moves the norm by up to |b|
+    /// and the heading by up to |b| / B_h, so an uncalibrated or disturbed magnetometer's
+    /// heading is not trusted before the filter has seen it is wrong. 0 before a fix.
+    fn model_norm_sigma_rad(&self, norm_ut: f64, dip_rad: f64) -> f64 {
+        let Some(f_ut) = self.declination.intensity_ut() else {
+            return 0.0;
+        };
+        let excess =
+            ((norm_ut - f_ut).abs() - self.cfg.low_dynamic.model_field_tolerance_ut).max(0.0);
+        let b_h = (norm_ut * dip_rad.cos()).abs().max(1.0);
+        (excess / b_h).min(1.0)
     }
 
     /// (23): roll/pitch from (5), yaw from (8)–(9), once per window from its mean specific

@@ -102,6 +102,11 @@ pub struct LowDynamicConfig {
     /// The prior σ of each component of that offset, µT (directions the body has not turned
     /// through stay near 0).
     pub mag_offset_prior_ut: f64,
+    /// Once a GPS fix gives the World Magnetic Model's total intensity there, a field norm off
+    /// it by more than this (the model's error and the local crustal field), µT, adds the
+    /// heading σ the excess stands for (excess / horizontal field): an uncalibrated
+    /// magnetometer's heading is then not trusted from the start.
+    pub model_field_tolerance_ut: f64,
     /// Added tilt σ per m/s² of |‖f̄‖ − g| (a mean acceleration along gravity, or a
     /// mis-scaled accelerometer), °/(m/s²).
     pub tilt_sigma_per_accel_deg: f64,
@@ -164,6 +169,7 @@ impl Default for LowDynamicConfig {
             mag_hard_iron_tau_s: 20.0,
             mag_offset_tau_s: 300.0,
             mag_offset_prior_ut: 2.0,
+            model_field_tolerance_ut: 1.0,
             tilt_sigma_per_accel_deg: 6.0,
             yaw_sigma_deg: 2.0,
             yaw_sigma_floor_deg: 0.3,
@@ -419,6 +425,7 @@ impl LowDynamicConfig {
         non_negative("mag_hard_iron_tau_s", self.mag_hard_iron_tau_s)?;
         non_negative("mag_offset_tau_s", self.mag_offset_tau_s)?;
         positive("mag_offset_prior_ut", self.mag_offset_prior_ut)?;
+        non_negative("model_field_tolerance_ut", self.model_field_tolerance_ut)?;
         non_negative(
             "yaw_sigma_per_field_ut_deg",
             self.yaw_sigma_per_field_ut_deg,
