@@ -387,6 +387,9 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
             gps_velocity_sigma_m_s: hc.gps_velocity_sigma_m_s,
         };
         let axis = self.cfg.switching.roll_axis;
+        if !fuse::heading_defined(self.core.state(), axis) {
+            return;
+        }
         let Some(mut m) = fuse::course(&input, &cc, axis) else {
             return;
         };

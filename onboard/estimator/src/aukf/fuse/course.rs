@@ -26,6 +26,17 @@ pub(in crate::aukf) struct CourseInput {
     pub gps_velocity_sigma_m_s: f64,
 }
 
+/// The spin axis must be within this angle of the horizontal for its heading to be the
+/// course's (a steeply climbing projectile, a table spinning about the vertical: its heading
+/// is ill defined), °.
+const MAX_AXIS_ELEVATION_DEG: f64 = 60.0;
+
+/// Whether body axis `axis` is close enough to the horizontal to have a heading.
+pub(in crate::aukf) fn heading_defined(x: &AttState, axis: usize) -> bool {
+    let c = x.q_ned_from_body.to_rotation_matrix().into_inner();
+    c[(2, axis)].abs() <= MAX_AXIS_ELEVATION_DEG.to_radians().sin()
+}
+
 /// The heading of body axis `axis` in the navigation frame.
 pub(in crate::aukf) fn axis_heading(x: &AttState, axis: usize) -> f64 {
     let c = x.q_ned_from_body.to_rotation_matrix().into_inner();
@@ -132,6 +143,22 @@ mod tests {
         assert!((m.r[(0, 0)].sqrt() - straight).abs() < 1e-12);
         // Driving straight, μ may adapt to it.
         assert_eq!(m.slot, Slot::Course);
+    }
+
+    /// An axis 30° above the horizontal has a heading, one 70° above or vertical has none.
+    #[test]
+    fn a_steep_spin_axis_has_no_heading() {
+        let at = |pitch_deg: f64| AttState {
+            q_ned_from_body: quat_from_euler_zyx(0.3, pitch_deg.to_radians(), 1.0),
+            gyro_bias_rad_s: Vec3::zeros(),
+            spin_scale: 0.0,
+        };
+        assert!(heading_defined(&at(30.0), 0));
+        assert!(!heading_defined(&at(70.0), 0));
+        assert!(
+            !heading_defined(&at(0.0), 2),
+            "the body z axis of a level body is vertical"
+        );
     }
 
     /// A turn adds its sideslip σ, is carried over the latency and does not adapt μ; too slow is

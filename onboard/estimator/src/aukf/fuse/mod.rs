@@ -10,7 +10,7 @@ mod specific_force;
 mod tilt_fallback;
 
 pub(super) use accmag::{tilt, tilt_sigma};
-pub(super) use course::{CourseInput, course, heading_variance};
+pub(super) use course::{CourseInput, course, heading_defined, heading_variance};
 pub(super) use mag_yaw::mag_yaw;
 pub(super) use specific_force::{ForceWindow, gps_specific_force_ned, specific_force};
 pub(super) use tilt_fallback::tilt_fallback;
