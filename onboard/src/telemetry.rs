@@ -361,7 +361,7 @@ const COURSE_WARN_EVERY: u64 = 60;
 /// disagreements at the last warning, updated).
 fn course_event(stats: &crate::estimator::EstimatorStats, warned: &mut u64) -> Option<String> {
     let n = stats.course_disagreed;
-    if n == 0 || (*warned > 0 && n < *warned + COURSE_WARN_EVERY) || n == *warned {
+    if n == 0 || (*warned > 0 && n < *warned + COURSE_WARN_EVERY) {
         return None;
     }
     *warned = n;

@@ -18,12 +18,8 @@ fn field(lat_deg: f64, lon_deg: f64, alt_m: f64, date: (i32, u16)) -> Option<Geo
     .ok()
 }
 
-/// Declination (east positive), rad; `None` outside the model's range.
-pub fn declination_rad(lat_deg: f64, lon_deg: f64, alt_m: f64, date: (i32, u16)) -> Option<f64> {
-    field(lat_deg, lon_deg, alt_m, date).map(|f| f.declination().get::<radian>() as f64)
-}
-
-/// Declination and total intensity, for the estimators (their `DeclinationModel`).
+/// Declination (east positive) and total intensity, for the estimators (their
+/// `DeclinationModel`); `None` outside the model's range.
 pub fn model_field(
     lat_deg: f64,
     lon_deg: f64,
@@ -50,12 +46,17 @@ mod tests {
 
     #[test]
     fn shenyang_declination_is_west_and_field_is_plausible() {
-        let d = declination_rad(41.8, 123.4, 50.0, (2026, 182))
-            .expect("in range")
-            .to_degrees();
+        let m = model_field(41.8, 123.4, 50.0, (2026, 182)).expect("in range");
+        let d = m.declination_rad.to_degrees();
         assert!((-12.0..-6.0).contains(&d), "declination {d}");
         let f = field_ned_ut(41.8, 123.4, 50.0, (2026, 182)).expect("in range");
         let norm = (f[0] * f[0] + f[1] * f[1] + f[2] * f[2]).sqrt();
         assert!((45.0..60.0).contains(&norm) && f[2] > 0.0, "{f:?}");
+        // The intensity is the norm of the same field.
+        assert!(
+            (m.intensity_ut - norm).abs() < 1e-3,
+            "{} vs {norm}",
+            m.intensity_ut
+        );
     }
 }

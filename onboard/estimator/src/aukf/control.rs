@@ -2,7 +2,7 @@
 //! due (one tilt per window, one heading per `yaw_interval_s`, one specific force per GPS
 //! epoch, the outage aid), and the inputs each gets. How each is fused is `fuse/*`.
 
-use super::fuse::{self, ForceWindow};
+use super::fuse::{self, ForceWindow, Fused};
 use super::gps::FixRecord;
 use super::window::WindowMeans;
 use super::{AttState, AttitudeFilter, Tangent, Variant, deg};
@@ -348,7 +348,7 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
             samples: t_s / s.dt_s.max(1e-6),
             epochs,
         };
-        self.fuse(fuse::specific_force(&window, &hc))
+        self.fuse(fuse::specific_force(&window, &hc)).correction()
     }
 
     /// The spin axis' heading from the GPS course, once per `course.interval_s` while the
@@ -357,17 +357,21 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
     /// otherwise pull the heading by the gate's worth at every update.
     pub(super) fn course_update(&mut self, s: &Accepted) {
         let cc = self.cfg.course;
-        let Some(fix) = s.gps_fix() else {
-            return;
-        };
         if !cc.enabled {
             return;
         }
+        let Some(fix) = s.gps_fix() else {
+            return;
+        };
         let interval_ns = (cc.interval_s * 1e9) as u64;
         if self
             .last_course_update_ns
             .is_some_and(|t| s.stamp_ns.saturating_sub(t) + interval_ns / 20 < interval_ns)
         {
+            return;
+        }
+        let axis = self.cfg.switching.roll_axis;
+        if !fuse::heading_defined(self.core.state(), axis) {
             return;
         }
         let hc = self.cfg.high_dynamic;
@@ -376,33 +380,25 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
         let Some(prev) = self.gps.fix_back(epochs) else {
             return;
         };
-        let latency_s = hc
-            .gps_latency_s
-            .unwrap_or(self.latency.latency_ns as f64 * 1e-9);
         let input = fuse::CourseInput {
             vel_ned_m_s: Vec3::from(fix.vel_ned_m_s),
             prev_vel_ned_m_s: prev.vel_ned_m_s,
             dt_s: s.stamp_ns.saturating_sub(prev.t_ns) as f64 * 1e-9,
-            latency_s,
+            latency_s: hc
+                .gps_latency_s
+                .unwrap_or(self.latency.latency_ns as f64 * 1e-9),
             gps_velocity_sigma_m_s: hc.gps_velocity_sigma_m_s,
         };
-        let axis = self.cfg.switching.roll_axis;
-        if !fuse::heading_defined(self.core.state(), axis) {
-            return;
-        }
-        let Some(mut m) = fuse::course(&input, &cc, axis) else {
+        let gps_nis_dof = self.adaptive_high.mean_nis_dof();
+        let Some(m) = fuse::course(&input, &cc, axis, gps_nis_dof) else {
             return;
         };
         self.last_course_update_ns = Some(s.stamp_ns);
-        let x = *self.core.state();
-        let nu = crate::math::wrap_pi(m.z[0] - (m.h)(&x)[0]);
-        let s_var = fuse::heading_variance(&x, self.core.covariance()) + m.r[(0, 0)];
-        if nu * nu > self.cfg.low_dynamic.nis_gate * s_var {
-            self.stats.course_disagreed += 1;
-            return;
+        match self.fuse(m) {
+            Fused::Applied(_) => self.stats.course_updates += 1,
+            Fused::Dropped => self.stats.course_disagreed += 1,
+            Fused::Failed => {}
         }
-        self.stats.course_updates += 1;
-        self.fuse(m);
     }
 
     /// During a GPS outage in the high-dynamic mode, once per GPS epoch interval.

@@ -8,8 +8,11 @@ pub(super) enum Slot {
     Low,
     Mag,
     High,
-    /// The GPS course as the spin axis' heading.
-    Course,
+    /// The GPS course as the spin axis' heading; `adapt`: μ may adapt to it (the vehicle
+    /// drives straight and the GPS velocity agrees with the IMU: `fuse::course`).
+    Course {
+        adapt: bool,
+    },
     Fallback,
 }
 
@@ -18,7 +21,9 @@ impl Slot {
     /// (a Huber-like bound on what one measurement can do).
     pub fn nis_gate(self, cfg: &EstimatorConfig) -> f64 {
         match self {
-            Self::Low | Self::Mag | Self::Course | Self::Fallback => cfg.low_dynamic.nis_gate,
+            Self::Low | Self::Mag | Self::Course { .. } | Self::Fallback => {
+                cfg.low_dynamic.nis_gate
+            }
             Self::High => cfg.high_dynamic.nis_gate,
         }
     }
@@ -33,6 +38,13 @@ impl Slot {
     /// gyro does, so a heading that keeps disagreeing with it is the prediction's error (a
     /// g-sensitive gyro's drift about the vertical, which no body-fixed bias can follow).
     pub fn adapts(self) -> bool {
-        matches!(self, Self::High | Self::Course)
+        matches!(self, Self::High | Self::Course { adapt: true })
+    }
+
+    /// An update beyond the gate is dropped, not bounded: a course that far off the heading
+    /// is a spin axis that does not point along the travel, and bounding it would pull the
+    /// heading by the gate's worth at every update.
+    pub fn drops_outliers(self) -> bool {
+        matches!(self, Self::Course { .. })
     }
 }

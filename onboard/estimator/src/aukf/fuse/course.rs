@@ -4,7 +4,7 @@
 use super::{Measurement, wrapped};
 use crate::aukf::gate::Slot;
 use crate::aukf::params::CourseConfig;
-use crate::aukf::{AttState, TangentCov, deg};
+use crate::aukf::{AttState, deg};
 use crate::estimator::MeasurementKind;
 use crate::math::Vec3;
 use nalgebra::{SMatrix, SVector};
@@ -12,6 +12,11 @@ use nalgebra::{SMatrix, SVector};
 /// Above this lateral acceleration the course does not adapt μ, m/s² (a sideslip of a few
 /// tenths of a degree at most).
 const ADAPT_MAX_LATERAL_M_S2: f64 = 0.5;
+
+/// Above this averaged NIS/dof of the specific force (the upper end of the band an honest
+/// filter's lies in) the course does not adapt μ: in a burst of GPS velocity noise its
+/// disagreement is the GPS's, not the prediction's.
+const ADAPT_MAX_GPS_NIS_DOF: f64 = 2.0;
 
 /// What the control gives a course update: the newest GPS velocity and the one a while
 /// before it (the turn between them is the lateral acceleration), and how late the fix is.
@@ -43,12 +48,9 @@ pub(in crate::aukf) fn axis_heading(x: &AttState, axis: usize) -> f64 {
     c[(1, axis)].atan2(c[(0, axis)])
 }
 
-/// The horizontal course, its rate and the lateral acceleration (speed × course rate) of two
-/// GPS velocities; `None` below the least speed (or for a degenerate interval).
-pub(in crate::aukf) fn course_of(
-    c: &CourseInput,
-    cfg: &CourseConfig,
-) -> Option<(f64, f64, f64, f64)> {
+/// The horizontal course, its rate and the speed of two GPS velocities; `None` below the
+/// least speed (or for a degenerate interval).
+fn course_of(c: &CourseInput, cfg: &CourseConfig) -> Option<(f64, f64, f64)> {
     let speed = c.vel_ned_m_s.x.hypot(c.vel_ned_m_s.y);
     let prev_speed = c.prev_vel_ned_m_s.x.hypot(c.prev_vel_ned_m_s.y);
     if !(speed >= cfg.min_speed_m_s && prev_speed >= cfg.min_speed_m_s && c.dt_s > 0.0) {
@@ -57,34 +59,33 @@ pub(in crate::aukf) fn course_of(
     let course = c.vel_ned_m_s.y.atan2(c.vel_ned_m_s.x);
     let prev = c.prev_vel_ned_m_s.y.atan2(c.prev_vel_ned_m_s.x);
     let rate = crate::math::wrap_pi(course - prev) / c.dt_s;
-    Some((course, rate, speed, (speed * rate).abs()))
+    Some((course, rate, speed))
 }
 
 /// The course, carried forward over the fix's latency at its own rate and turned by the
 /// mounting (`mount_yaw_deg`), as the heading of the spin axis `axis`. Its σ: the mounting and crab (`sigma_deg`), the sideslip of a turn (per m/s²
 /// of lateral acceleration), the GPS velocity's noise across the track (σ_v / speed) and what
 /// the latency's extrapolation may miss (a tenth of the turn over it). `None` below the least
-/// speed.
+/// speed. μ may adapt to it while the vehicle drives straight (a turn's sideslip is a
+/// persistent error of the course itself) and the specific force's averaged NIS/dof
+/// `gps_nis_dof` says the GPS velocity agrees with the IMU.
 pub(in crate::aukf) fn course(
     c: &CourseInput,
     cfg: &CourseConfig,
     axis: usize,
+    gps_nis_dof: f64,
 ) -> Option<Measurement<1, impl FnMut(&AttState) -> SVector<f64, 1> + use<>>> {
-    let (course, rate, speed, lateral_m_s2) = course_of(c, cfg)?;
+    let (course, rate, speed) = course_of(c, cfg)?;
+    let lateral_m_s2 = (speed * rate).abs();
     let turn_over_latency = rate * c.latency_s;
     let sigma = deg(cfg.sigma_deg)
         .hypot(deg(cfg.sigma_per_lateral_accel_deg) * lateral_m_s2)
         .hypot(c.gps_velocity_sigma_m_s / speed)
         .hypot(0.1 * turn_over_latency);
-    // μ adapts to the course only while the vehicle drives straight: in a turn the sideslip is
-    // a persistent error of the course itself, which adapting would follow.
-    let slot = if lateral_m_s2 <= ADAPT_MAX_LATERAL_M_S2 {
-        Slot::Course
-    } else {
-        Slot::Mag
-    };
     Some(Measurement {
-        slot,
+        slot: Slot::Course {
+            adapt: lateral_m_s2 <= ADAPT_MAX_LATERAL_M_S2 && gps_nis_dof <= ADAPT_MAX_GPS_NIS_DOF,
+        },
         kind: MeasurementKind::Course,
         z: SVector::<f64, 1>::new(crate::math::wrap_pi(
             course + turn_over_latency + deg(cfg.mount_yaw_deg),
@@ -95,13 +96,6 @@ pub(in crate::aukf) fn course(
         residual: wrapped,
         mask: None,
     })
-}
-
-/// The variance of the heading about the navigation frame's vertical under the attitude
-/// covariance `p` (error on the right: δθ_nav = C δθ).
-pub(in crate::aukf) fn heading_variance(x: &AttState, p: &TangentCov) -> f64 {
-    let c = x.q_ned_from_body.to_rotation_matrix().into_inner();
-    (c * p.fixed_view::<3, 3>(0, 0) * c.transpose())[(2, 2)]
 }
 
 #[cfg(test)]
@@ -126,7 +120,7 @@ mod tests {
     fn the_course_is_the_heading_of_the_spin_axis() {
         let cfg = CourseConfig::default();
         let v = Vec3::new(10.0, 10.0, 0.0) / 2f64.sqrt();
-        let mut m = course(&input(v, v), &cfg, 0).expect("moving");
+        let mut m = course(&input(v, v), &cfg, 0, 0.6).expect("moving");
         assert!((m.z[0] - 45f64.to_radians()).abs() < 1e-12);
         for spin in [0.0, 1.0, 2.5, -2.0] {
             let x = AttState {
@@ -141,8 +135,11 @@ mod tests {
         }
         let straight = deg(cfg.sigma_deg).hypot(0.05 / 10.0);
         assert!((m.r[(0, 0)].sqrt() - straight).abs() < 1e-12);
-        // Driving straight, μ may adapt to it.
-        assert_eq!(m.slot, Slot::Course);
+        // Driving straight with the GPS agreeing with the IMU, μ may adapt to it; not while
+        // the GPS disagrees (a noise burst).
+        assert_eq!(m.slot, Slot::Course { adapt: true });
+        let burst = course(&input(v, v), &cfg, 0, 12.0).expect("moving");
+        assert_eq!(burst.slot, Slot::Course { adapt: false });
     }
 
     /// An axis 30° above the horizontal has a heading, one 70° above or vertical has none.
@@ -171,13 +168,13 @@ mod tests {
         let v = Vec3::new(10.0 * rate.cos(), 10.0 * rate.sin(), 0.0);
         let mut c = input(v, prev);
         c.latency_s = 0.2;
-        let m = course(&c, &cfg, 0).expect("moving");
+        let m = course(&c, &cfg, 0, 0.6).expect("moving");
         assert!((m.z[0] - rate * 1.2).abs() < 1e-9);
         let lateral = 10.0 * rate;
         assert!(m.r[(0, 0)].sqrt() > deg(cfg.sigma_per_lateral_accel_deg) * lateral);
         // In the turn (1 m/s² lateral) its sideslip persists: μ does not adapt to it.
-        assert_eq!(m.slot, Slot::Mag);
+        assert_eq!(m.slot, Slot::Course { adapt: false });
         let slow = input(Vec3::new(2.0, 0.0, 0.0), Vec3::new(2.0, 0.0, 0.0));
-        assert!(course(&slow, &cfg, 0).is_none());
+        assert!(course(&slow, &cfg, 0, 0.6).is_none());
     }
 }

@@ -10,7 +10,7 @@ mod specific_force;
 mod tilt_fallback;
 
 pub(super) use accmag::{tilt, tilt_sigma};
-pub(super) use course::{CourseInput, course, heading_defined, heading_variance};
+pub(super) use course::{CourseInput, course, heading_defined};
 pub(super) use mag_yaw::mag_yaw;
 pub(super) use specific_force::{ForceWindow, gps_specific_force_ned, specific_force};
 pub(super) use tilt_fallback::tilt_fallback;
@@ -25,9 +25,24 @@ use crate::math::{euler_zyx, wrap_pi};
 use crate::ukf::{Innovation, UkfError};
 use nalgebra::{Matrix2, SMatrix, SVector, Vector2};
 
-/// The course adapts μ only while the specific force's averaged NIS/dof is at most this (the
-/// upper end of the band an honest filter's lies in).
-const COURSE_ADAPT_MAX_GPS_NIS_DOF: f64 = 2.0;
+/// What became of a measurement.
+pub(super) enum Fused {
+    /// Made; the correction it applied.
+    Applied(Tangent),
+    /// Beyond the gate of a slot that drops outliers (`Slot::drops_outliers`).
+    Dropped,
+    /// The core could not make it (numerically).
+    Failed,
+}
+
+impl Fused {
+    pub(super) fn correction(self) -> Option<Tangent> {
+        match self {
+            Self::Applied(dx) => Some(dx),
+            Self::Dropped | Self::Failed => None,
+        }
+    }
+}
 
 /// One measurement: z with its R and model h, and how the filter treats it.
 pub(super) struct Measurement<const M: usize, H: FnMut(&AttState) -> SVector<f64, M>> {
@@ -90,9 +105,10 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
     }
 
     /// One measurement update through the core, with the slot's adaptive scale factor;
-    /// records the innovation. Returns the correction applied.
+    /// records the innovation.
     ///
-    /// Outliers are down-weighted, not dropped: an update whose NIS exceeds the slot's gate is
+    /// Outliers are down-weighted, not dropped (but in a slot that drops them, where an
+    /// outlier is a measurement that does not apply): an update whose NIS exceeds the slot's gate is
     /// made again with R scaled by NIS / gate (so that it would sit on the gate) and no
     /// adaptation — a Huber-like bound on what one measurement can do, which neither lets a
     /// wrong measurement through whole nor ignores a real change for ever. The NIS reported is
@@ -100,7 +116,7 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
     pub(super) fn fuse<const M: usize, H: FnMut(&AttState) -> SVector<f64, M>>(
         &mut self,
         m: Measurement<M, H>,
-    ) -> Option<Tangent> {
+    ) -> Fused {
         let Measurement {
             slot,
             kind,
@@ -114,14 +130,7 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
         let gate = slot.nis_gate(&self.cfg);
         // "Model disturbance usually exists in the first stage of AUKF … μ_k is approximately
         // set to 1" (Section 3.2): no adaptation while the filter converges from its start.
-        // The course adapts only while the GPS velocity agrees with the IMU (the specific
-        // force's averaged NIS/dof within the honest band): in a burst of GPS velocity noise
-        // its disagreement is the GPS's, not the prediction's.
-        let gps_credible = self.adaptive_high.mean_nis_dof() <= COURSE_ADAPT_MAX_GPS_NIS_DOF;
-        let adaptive = self.variant.adaptive()
-            && !self.converging()
-            && slot.adapts()
-            && (slot != Slot::Course || gps_credible);
+        let adaptive = self.variant.adaptive() && !self.converging() && slot.adapts();
         // Bounded: 1/μ never inflates the attitude σ beyond `max_attitude_sigma_deg` (an
         // inflation compounds over updates; past a few degrees the sigma points leave the
         // region where the models are near linear and the filter diverges).
@@ -134,7 +143,7 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
         let mu_floor =
             (att_var_max / deg(self.cfg.adaptive.max_attitude_sigma_deg).powi(2)).clamp(0.0, 1.0);
         let scale = match slot {
-            Slot::Course => &mut self.adaptive_course,
+            Slot::Course { .. } => &mut self.adaptive_course,
             _ => &mut self.adaptive_high,
         };
         let result = self.core.update(
@@ -154,6 +163,7 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
             mask.as_ref(),
         );
         let result = match result {
+            Err(UkfError::Outlier(_)) if slot.drops_outliers() => return Fused::Dropped,
             Err(UkfError::Outlier(nis)) => {
                 self.stats.outliers_rejected += 1;
                 let r_scaled = r * (nis / gate);
@@ -175,9 +185,9 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
         match result {
             Ok(inn) => {
                 self.record_innovation(kind, &inn);
-                Some(inn.correction)
+                Fused::Applied(inn.correction)
             }
-            Err(_) => None,
+            Err(_) => Fused::Failed,
         }
     }
 }
