@@ -293,7 +293,12 @@ fn uncalibrated_sensor_shows_what_adaptation_buys_during_the_outage() {
 
 /// `aukf-rbf` with `cfg` over `rec`.
 fn aukf_rbf(rec: &Recording, cfg: &EstimatorConfig) -> onboard::eval::EstimatorResult {
-    let mut est = build_estimator("aukf-rbf", cfg, Calibrator::default()).expect("build");
+    run(rec, "aukf-rbf", cfg)
+}
+
+/// Estimator `name` with `cfg` over `rec`.
+fn run(rec: &Recording, name: &str, cfg: &EstimatorConfig) -> onboard::eval::EstimatorResult {
+    let mut est = build_estimator(name, cfg, Calibrator::default()).expect("build");
     evaluate(rec, est.as_mut(), |_, _| {})
 }
 
@@ -316,11 +321,7 @@ fn a_magnet_near_the_sensor_does_not_pull_the_heading() {
     let sc = Scenario::by_name("mag-disturbance").expect("built in");
     for seed in 1..=3 {
         let rec = recording(&sc, seed);
-        let yaw = |name: &str| {
-            let mut est = build_estimator(name, &cfg, Calibrator::default()).expect("build");
-            let r = evaluate(&rec, est.as_mut(), |_, _| {});
-            r.windows.whole.expect("whole").yaw_rms_deg
-        };
+        let yaw = |name: &str| whole_yaw_deg(&run(&rec, name, &cfg));
         let (ukf, ours, cf) = (yaw("ukf"), yaw("aukf-rbf"), yaw("cf"));
         eprintln!("seed {seed}: yaw RMS ukf {ukf:.2}°, aukf-rbf {ours:.2}°, cf {cf:.2}°");
         assert!(ours < 1.5, "seed {seed}: aukf-rbf yaw {ours:.2}°");
@@ -509,10 +510,7 @@ fn adapting_to_the_course_follows_a_g_sensitive_gyros_drift() {
     let sc = Scenario::by_name("g-sensitive").expect("built in");
     for seed in 1..=3 {
         let rec = recording(&sc, seed);
-        let yaw = |name: &str| {
-            let mut est = build_estimator(name, &cfg, Calibrator::default()).expect("build");
-            whole_yaw_deg(&evaluate(&rec, est.as_mut(), |_, _| {}))
-        };
+        let yaw = |name: &str| whole_yaw_deg(&run(&rec, name, &cfg));
         let (ukf, aukf) = (yaw("ukf"), yaw("aukf"));
         eprintln!("seed {seed}: yaw RMS ukf {ukf:.3}°, aukf {aukf:.3}°");
         assert!(
