@@ -16,13 +16,18 @@
 //! - [`allan`]: overlapping Allan deviation per axis, fitted by white noise + a first-order
 //!   Gauss–Markov bias (the model the filter uses).
 //! - [`coupling`]: Δω of the low-dynamic axes on the spin rate, after (1).
+//! - [`delay()`]: the IMU's delay against a reference attitude (the gyro against the reference's
+//!   rate at every lag).
 
 use crate::calibration::{
     AccelCalibration, Calibration, Calibrator, CouplingCalibration, GyroCalibration,
     MagCalibration, NoiseCalibration,
 };
 use crate::csvio::Recording;
+
+mod delay;
 use crate::math::Vec3;
+pub use delay::{DelayResult, delay, delay_png};
 use nalgebra::{DMatrix, DVector, Matrix3, SymmetricEigen};
 use serde::Serialize;
 

@@ -90,9 +90,10 @@ fn config_inner(data: &[u8]) -> Option<bool> {
     if let Ok(cal) = Calibration::from_toml_str("fuzz-calibration.toml", text) {
         loaded = true;
         let mut cfg = EstimatorConfig::default();
-        // A [noise] section that makes the configuration invalid is refused, not run.
-        let noise_ok = cal.apply_noise(&mut cfg).is_ok();
-        if noise_ok
+        // A [noise] or [timing] section that makes the configuration invalid is refused, not
+        // run.
+        let cfg_ok = cal.apply_to_config(&mut cfg).is_ok();
+        if cfg_ok
             && let Ok(c) = Calibrator::new(&cal)
             && let Ok(mut est) = crate::build_estimator(crate::DEFAULT_ESTIMATOR, &cfg, c)
         {

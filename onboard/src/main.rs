@@ -121,6 +121,9 @@ enum CalibrationKind {
     Allan,
     /// Coupling of the low-dynamic axes on the spin rate (compounded calibration).
     Coupling,
+    /// The IMU's delay against a reference attitude (ref_q_* columns): the gyro against the
+    /// reference's rate at every lag.
+    Delay,
 }
 
 #[derive(Debug, Args)]
@@ -139,7 +142,8 @@ struct CalibrateArgs {
     /// mag: the date for the World Magnetic Model (YYYY-MM-DD; default: today).
     #[arg(long)]
     date: Option<String>,
-    /// allan: where the log-log plot goes (default: beside --out, `<out>-allan.png`).
+    /// allan, delay: where the plot goes (default: beside --out, `<out>-allan.png`,
+    /// `<out>-delay.png`).
     #[arg(long)]
     plot: Option<PathBuf>,
     /// Print the result as one JSON object on stdout.
@@ -398,18 +402,24 @@ fn load_input(input: &str, skip_bad_rows: bool) -> Result<Recording> {
     Ok(rec)
 }
 
-/// The calibration file's models (identity without one); its `[noise]` section, if any, sets
-/// the filter's process noise in `cfg`.
+/// The calibration file's models (identity without one); its `[noise]` and `[timing]`
+/// sections, if any, set the filter's process noise and IMU delay in `cfg`.
 fn calibrator_for(path: Option<&std::path::Path>, cfg: &mut EstimatorConfig) -> Result<Calibrator> {
     let calibration = match path {
         Some(p) => Calibration::from_file(p)?,
         None => Calibration::default(),
     };
-    if calibration
-        .apply_noise(cfg)
-        .context("the configuration with the calibration's [noise] section applied")?
-    {
+    let applied = calibration
+        .apply_to_config(cfg)
+        .context("the configuration with the calibration's [noise] and [timing] applied")?;
+    if applied.noise {
         eprintln!("note: process noise and tilt σ from the calibration's [noise] section");
+    }
+    if applied.timing {
+        eprintln!(
+            "note: IMU delay {:.2} ms from the calibration's [timing] section",
+            cfg.process.imu_delay_s * 1e3
+        );
     }
     Ok(Calibrator::new(&calibration)?)
 }
@@ -767,6 +777,17 @@ fn today() -> (i32, u16) {
     }
 }
 
+/// Writes a calibration's plot to `--plot` or beside `--out` (`<out>-<suffix>.png`).
+fn write_plot(a: &CalibrateArgs, suffix: &str, what: &str, png: &[u8]) -> Result<()> {
+    let plot = a.plot.clone().unwrap_or_else(|| {
+        let stem = a.out.with_extension("");
+        PathBuf::from(format!("{}-{suffix}.png", stem.display()))
+    });
+    std::fs::write(&plot, png).with_context(|| format!("writing {}", plot.display()))?;
+    eprintln!("{what} plot {}", plot.display());
+    Ok(())
+}
+
 fn calibrate_cmd(a: &CalibrateArgs) -> Result<()> {
     use onboard::calibrate;
     let rec = load_input(&a.input, a.skip.skip_bad_rows)?;
@@ -796,19 +817,24 @@ fn calibrate_cmd(a: &CalibrateArgs) -> Result<()> {
             let r = calibrate::allan(&rec, |f| pb.set_position((f * 1000.0) as u64))?;
             pb.finish_and_clear();
             cal.noise = Some(r.noise.clone());
-            let plot = a.plot.clone().unwrap_or_else(|| {
-                let stem = a.out.with_extension("");
-                PathBuf::from(format!("{}-allan.png", stem.display()))
-            });
-            std::fs::write(&plot, calibrate::allan_png(&r)?)
-                .with_context(|| format!("writing {}", plot.display()))?;
-            eprintln!("Allan deviation plot {}", plot.display());
+            write_plot(a, "allan", "Allan deviation", &calibrate::allan_png(&r)?)?;
             ("noise", r.quality.clone(), serde_json::to_value(&r)?)
         }
         CalibrationKind::Coupling => {
             let r = calibrate::coupling(&rec, &cal)?;
             cal.coupling = r.calibration.clone();
             ("coupling", r.quality.clone(), serde_json::to_value(&r)?)
+        }
+        CalibrationKind::Delay => {
+            let r = calibrate::delay(&rec, &cal)?;
+            cal.timing = Some(r.calibration.clone());
+            write_plot(
+                a,
+                "delay",
+                "residual against the lag",
+                &calibrate::delay_png(&r)?,
+            )?;
+            ("timing", r.quality.clone(), serde_json::to_value(&r)?)
         }
     };
     // The file must stay usable by the estimator.

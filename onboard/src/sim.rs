@@ -135,6 +135,9 @@ pub struct SensorErrors {
     /// Windows in which a field is added to the magnetometer, body axes (a magnet, a motor), µT.
     pub mag_disturbances_s: Vec<[f64; 2]>,
     pub mag_disturbance_ut: [f64; 3],
+    /// The IMU's samples (gyro, accelerometer, magnetometer) describe the motion this long
+    /// before their stamps (a sensor's filter delay), s.
+    pub imu_delay_s: f64,
 }
 
 fn in_windows(windows: &[[f64; 2]], t: f64) -> bool {
@@ -178,6 +181,7 @@ impl Default for SensorErrors {
             gps_velocity_burst_factor: 1.0,
             mag_disturbances_s: Vec::new(),
             mag_disturbance_ut: [0.0; 3],
+            imu_delay_s: 0.0,
         }
     }
 }
@@ -422,6 +426,9 @@ impl Scenario {
         }
         if !self.table_mount_yaw_deg.is_finite() || self.table_mount_yaw_deg.abs() > 180.0 {
             return bad("table_mount_yaw_deg", "expected −180 to 180°");
+        }
+        if !(0.0..=0.1).contains(&self.sensor.imu_delay_s) {
+            return bad("sensor.imu_delay_s", "expected 0 to 0.1 s");
         }
         crate::config::parse_date(&self.date).map_err(|_| SimError::Invalid {
             field: "date",
@@ -1049,17 +1056,20 @@ impl Iterator for SimStream {
             self.history.pop_front();
         }
         self.history.push_back((k, lat, self.lon, alt));
-        let q = truth.attitude(t);
-        let v = truth.velocity(t);
+        let q_true = truth.attitude(t);
+        // What the IMU senses: the motion `imu_delay_s` before the stamp.
+        let ts = (t - e.imu_delay_s).max(0.0);
+        let q = truth.attitude(ts);
+        let v = truth.velocity(ts);
         let hv = 1e-4;
-        let a_ned = (truth.velocity(t + hv) - truth.velocity(t - hv)) / (2.0 * hv);
+        let a_ned = (truth.velocity(ts + hv) - truth.velocity(ts - hv)) / (2.0 * hv);
         let w_ie = earth_rate_ned(lat);
         let w_en = transport_rate_ned(lat, alt, &v);
         let g_ned = Vec3::new(0.0, 0.0, gravity_m_s2(lat, alt));
         // (26): f^n = V̇ + (2ω_ie + ω_en) × V − g.
         let f_ned = a_ned + (2.0 * w_ie + w_en).cross(&v) - g_ned;
         let w_nb = match e.gyro_output {
-            GyroOutput::Instantaneous => truth.rate_nb(t),
+            GyroOutput::Instantaneous => truth.rate_nb(ts),
             GyroOutput::IntervalAverage => rotvec_between(&self.prev_q, &q) / dt,
         };
         self.prev_q = q;
@@ -1153,8 +1163,12 @@ impl Iterator for SimStream {
                 },
                 gps,
             },
-            q_ned_from_body: q,
-            gyr_true_body_rad_s: Some(w_ib.into()),
+            q_ned_from_body: q_true,
+            gyr_true_body_rad_s: Some(if e.imu_delay_s > 0.0 {
+                (truth.rate_nb(t) + q_true.inverse() * (w_ie + w_en)).into()
+            } else {
+                w_ib.into()
+            }),
         })
     }
 }

@@ -178,3 +178,74 @@ fn capture_of_a_simulated_run_reads_back_as_the_same_samples() {
     assert!(!again.status.success());
     assert!(String::from_utf8_lossy(&again.stderr).contains("give --force"));
 }
+
+/// `calibrate delay` on a simulated run whose IMU lags by 20 ms: the delay in its JSON, a
+/// `[timing]` section in the file beside the sections already there, the plot beside it; `eval`
+/// with that file says it applies the delay. A run without a reference is refused by name.
+#[test]
+fn calibrate_delay_writes_the_timing_section_and_eval_applies_it() {
+    let scenario = tmp("delayed.toml");
+    std::fs::write(
+        &scenario,
+        "motion = \"hand-held\"\nduration_s = 40.0\ngps_outages_s = []\nspin_steps = []\n\
+         [sensor]\nimu_delay_s = 0.02\n",
+    )
+    .expect("scenario");
+    let cal = tmp("delay-cal.toml");
+    std::fs::write(&cal, "[gyro]\nbias_deg_s = [0.0, 0.0, 0.0]\n").expect("cal");
+    let out = onboard()
+        .args(["calibrate", "delay"])
+        .arg(format!("sim:{}:2", scenario.display()))
+        .arg("--out")
+        .arg(&cal)
+        .arg("--json")
+        .output()
+        .expect("run calibrate");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let v: serde_json::Value =
+        serde_json::from_str(String::from_utf8(out.stdout).expect("utf8").trim()).expect("json");
+    let ms = v["delay_ms"].as_f64().expect("delay_ms");
+    assert!((ms - 20.0).abs() < 0.3, "{ms} ms");
+    assert!(stderr.contains("IMU delay"), "{stderr}");
+    let text = std::fs::read_to_string(&cal).expect("cal written");
+    assert!(
+        text.contains("[timing]") && text.contains("[gyro]"),
+        "{text}"
+    );
+    let png = tmp("delay-cal-delay.png");
+    assert!(std::fs::metadata(&png).expect("plot").len() > 1000);
+    let out = onboard()
+        .arg("eval")
+        .arg(format!("sim:{}:2", scenario.display()))
+        .arg("--calibration")
+        .arg(&cal)
+        .args(["--estimator", "ukf", "--json"])
+        .output()
+        .expect("run eval");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("IMU delay 19.") || stderr.contains("IMU delay 20."),
+        "{stderr}"
+    );
+    // Bad input: a run without a reference attitude.
+    let csv = tmp("noref.csv");
+    std::fs::write(
+        &csv,
+        "t_s,gyr_x_rad_s,gyr_y_rad_s,gyr_z_rad_s,acc_x_m_s2,acc_y_m_s2,acc_z_m_s2\n\
+         0,0,0,0,0,0,-9.8\n0.01,0,0,0,0,0,-9.8\n",
+    )
+    .expect("csv");
+    let out = onboard()
+        .args(["calibrate", "delay"])
+        .arg(&csv)
+        .arg("--out")
+        .arg(tmp("noref-cal.toml"))
+        .output()
+        .expect("run calibrate");
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("no reference attitude"), "{stderr}");
+    assert!(stderr.contains("noref.csv"), "{stderr}");
+}

@@ -269,6 +269,48 @@ fn compounded_calibration_recovers_the_spin_coupling() {
     }
 }
 
+/// The IMU's delay against the reference: a hand-held run whose samples describe the motion
+/// 6.3 ms before their stamps (not a multiple of the 10 ms period nor of the search's steps),
+/// one with none, and one at 1 kHz with 1.7 ms, on two seeds each.
+#[test]
+fn delay_recovers_the_imu_delay_against_the_reference() {
+    for (rate_hz, delay_s) in [(100.0, 0.0063), (100.0, 0.0), (1000.0, 0.0017)] {
+        for seed in [3, 4] {
+            let mut sc = Scenario::low_dynamic();
+            sc.duration_s = 60.0;
+            sc.imu_rate_hz = rate_hz;
+            sc.sensor.imu_delay_s = delay_s;
+            let (_, rec) = run(&sc, seed);
+            let got = calibrate::delay(&rec, &Calibration::default()).unwrap();
+            let err_ms = got.delay_ms - delay_s * 1e3;
+            eprintln!(
+                "{rate_hz} Hz, delay {:.2} ms, seed {seed}: got {:.3} ms, quarters {:?}",
+                delay_s * 1e3,
+                got.delay_ms,
+                got.quarters_ms
+            );
+            // Slow hand-held motion: the delay shows only in the angular acceleration, against
+            // the gyro's noise (the quarters scatter by about 0.2 ms).
+            assert!(
+                err_ms.abs() < 0.25,
+                "{rate_hz} Hz: {:.3} ms vs {:.3} ms",
+                got.delay_ms,
+                delay_s * 1e3
+            );
+            assert!(
+                err_ms.abs() < 4.0 * got.standard_error_ms + 0.02,
+                "{rate_hz} Hz: {:.3} ms off, standard error {:.3} ms",
+                err_ms,
+                got.standard_error_ms
+            );
+            assert_eq!(got.quarters_ms.len(), 4);
+            assert!(got.residual_at_delay_deg_s <= got.residual_at_zero_deg_s);
+            // What the file gets: the delay, or none where the samples would lead.
+            assert_eq!(got.calibration.imu_delay_s, (got.delay_ms * 1e-3).max(0.0));
+        }
+    }
+}
+
 #[test]
 fn bad_data_gets_a_clear_error() {
     // Gyro without the table rate.
@@ -314,6 +356,22 @@ fn bad_data_gets_a_clear_error() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("rate too low"), "{e}");
+    // A delay without a reference attitude, and from a recording that does not turn.
+    let (_, mut rec) = run(&Scenario::turntable(), 2);
+    for r in &mut rec.rows {
+        r.ref_q_ned_from_body = None;
+    }
+    let e = calibrate::delay(&rec, &Calibration::default())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("no reference attitude"), "{e}");
+    let mut sc = Scenario::static_bench();
+    sc.duration_s = 30.0;
+    let (_, rec) = run(&sc, 2);
+    let e = calibrate::delay(&rec, &Calibration::default())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("turns at") && e.contains("°/s RMS"), "{e}");
 }
 
 /// End to end: the high-dynamic scenario with the raw Table 1 errors, estimated with and

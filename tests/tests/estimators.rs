@@ -200,11 +200,80 @@ fn low_dynamic_scenario_within_half_a_degree_on_each_axis() {
     }
 }
 
-/// Real data: the four BROAD trials beside the repository (`../shared/data/broad`, or
-/// `SPINATT_BROAD_DIR`), one configuration for all. Mean total error below Madgwick's published
-/// 4.96° and inclination below 2.71°.
+/// A spinning IMU whose samples lag the motion by 2.5 ms (its filters' group delay): at
+/// 1080 °/s that is 2.7° of roll behind. Over seeds 1–3:
+/// - given the true delay, the estimator reports the attitude at the stamp: roll within 10 %
+///   (+0.02°) of the same sensor without a delay, pitch and yaw no worse than uncompensated;
+/// - `calibrate delay` measures it from the run's reference within 0.3 ms, and given that, the
+///   estimator removes at least three quarters of the roll error the delay made.
 #[test]
-fn broad_trials_beat_madgwick() {
+fn a_delayed_imu_is_compensated_by_its_calibrated_delay() {
+    let w = |r: &onboard::eval::EstimatorResult| r.windows.whole.expect("whole");
+    let with_delay = |delay_s: f64| {
+        let mut cfg = EstimatorConfig::default();
+        cfg.process.imu_delay_s = delay_s;
+        cfg
+    };
+    for seed in 1..=3 {
+        let mut sc = Scenario::high_dynamic();
+        let undelayed = w(&aukf_rbf(
+            &recording(&sc, seed),
+            &EstimatorConfig::default(),
+        ));
+        sc.sensor.imu_delay_s = 0.0025;
+        let rec = recording(&sc, seed);
+        let plain = w(&aukf_rbf(&rec, &EstimatorConfig::default()));
+        let exact = w(&aukf_rbf(&rec, &with_delay(0.0025)));
+        let measured =
+            onboard::calibrate::delay(&rec, &onboard::calibration::Calibration::default())
+                .expect("delay");
+        let calibrated = w(&aukf_rbf(
+            &rec,
+            &with_delay(measured.calibration.imu_delay_s),
+        ));
+        eprintln!(
+            "seed {seed}: measured {:.3} ± {:.3} ms; roll undelayed {:.3}°, delayed {:.3}°, \
+             true delay {:.3}°, measured delay {:.3}°; yaw {:.3} / {:.3} / {:.3}°",
+            measured.delay_ms,
+            measured.standard_error_ms,
+            undelayed.roll_rms_deg,
+            plain.roll_rms_deg,
+            exact.roll_rms_deg,
+            calibrated.roll_rms_deg,
+            undelayed.yaw_rms_deg,
+            plain.yaw_rms_deg,
+            exact.yaw_rms_deg
+        );
+        assert!(
+            plain.roll_rms_deg > 3.0 * undelayed.roll_rms_deg,
+            "the delay must show"
+        );
+        assert!(
+            exact.roll_rms_deg < 1.1 * undelayed.roll_rms_deg + 0.02,
+            "seed {seed}: roll {:.3}° with the true delay vs {:.3}° undelayed",
+            exact.roll_rms_deg,
+            undelayed.roll_rms_deg
+        );
+        assert!(exact.pitch_rms_deg < 1.1 * plain.pitch_rms_deg + 0.02);
+        assert!(exact.yaw_rms_deg < 1.1 * plain.yaw_rms_deg + 0.02);
+        assert!(
+            (measured.delay_ms - 2.5).abs() < 0.3,
+            "seed {seed}: measured {:.3} ms",
+            measured.delay_ms
+        );
+        let removed = (plain.roll_rms_deg - calibrated.roll_rms_deg)
+            / (plain.roll_rms_deg - undelayed.roll_rms_deg);
+        assert!(
+            removed > 0.75,
+            "seed {seed}: {:.0} % removed",
+            100.0 * removed
+        );
+    }
+}
+
+/// The four BROAD trials beside the repository (`../shared/data/broad`, or
+/// `SPINATT_BROAD_DIR`), read.
+fn broad_trials() -> Vec<Recording> {
     let dir = std::env::var("SPINATT_BROAD_DIR")
         .map(std::path::PathBuf::from)
         .unwrap_or_else(|_| {
@@ -227,17 +296,30 @@ fn broad_trials_beat_madgwick() {
         "expected the four BROAD trials in {}",
         dir.display()
     );
+    files
+        .iter()
+        .map(|f| onboard::csvio::read_csv(f).expect("read trial"))
+        .collect()
+}
+
+fn movement(rec: &Recording, cfg: &EstimatorConfig) -> onboard::eval::WindowStats {
+    aukf_rbf(rec, cfg)
+        .windows
+        .movement
+        .expect("movement window")
+}
+
+/// Real data: the four BROAD trials, one configuration for all. Mean total error below
+/// Madgwick's published 4.96° and inclination below 2.71°.
+#[test]
+fn broad_trials_beat_madgwick() {
+    let trials = broad_trials();
     let cfg = EstimatorConfig::default();
     let (mut total, mut incl) = (0.0, 0.0);
-    for f in &files {
-        let rec = onboard::csvio::read_csv(f).expect("read trial");
-        let mut est = build_estimator("aukf-rbf", &cfg, Calibrator::default()).expect("build");
-        let m = evaluate(&rec, est.as_mut(), |_, _| {})
-            .windows
-            .movement
-            .expect("movement window");
-        total += m.total_rms_deg / files.len() as f64;
-        incl += m.inclination_rms_deg / files.len() as f64;
+    for rec in &trials {
+        let m = movement(rec, &cfg);
+        total += m.total_rms_deg / trials.len() as f64;
+        incl += m.inclination_rms_deg / trials.len() as f64;
     }
     assert!(
         total < 4.96,
@@ -247,6 +329,58 @@ fn broad_trials_beat_madgwick() {
         incl < 2.71,
         "mean BROAD inclination error {incl:.2}° ≥ Madgwick's 2.71°"
     );
+}
+
+/// BROAD's IMU lags its optical reference: `calibrate delay` gives one figure for the sensor
+/// (the four trials within 0.3 ms of their mean), and each trial estimated with the mean of the
+/// other three trials' delays (left out, as a held-out trial would be) has a lower total and
+/// inclination error than without.
+#[test]
+fn broads_imu_delay_is_one_figure_and_compensating_it_helps() {
+    let trials = broad_trials();
+    let delays_s: Vec<f64> = trials
+        .iter()
+        .map(|rec| {
+            onboard::calibrate::delay(rec, &onboard::calibration::Calibration::default())
+                .expect("delay")
+                .calibration
+                .imu_delay_s
+        })
+        .collect();
+    let mean = delays_s.iter().sum::<f64>() / delays_s.len() as f64;
+    eprintln!(
+        "BROAD IMU delays (ms): {:?}",
+        delays_s.iter().map(|d| d * 1e3).collect::<Vec<_>>()
+    );
+    for d in &delays_s {
+        assert!((d - mean).abs() < 3e-4, "{d} s against the mean {mean} s");
+    }
+    for (i, rec) in trials.iter().enumerate() {
+        let others = (mean * 4.0 - delays_s[i]) / 3.0;
+        let plain = movement(rec, &EstimatorConfig::default());
+        let mut cfg = EstimatorConfig::default();
+        cfg.process.imu_delay_s = others;
+        let compensated = movement(rec, &cfg);
+        eprintln!(
+            "{}: delay {:.2} ms; total {:.3} → {:.3}°, inclination {:.3} → {:.3}°",
+            rec.path,
+            others * 1e3,
+            plain.total_rms_deg,
+            compensated.total_rms_deg,
+            plain.inclination_rms_deg,
+            compensated.inclination_rms_deg
+        );
+        assert!(
+            compensated.total_rms_deg < plain.total_rms_deg,
+            "{}",
+            rec.path
+        );
+        assert!(
+            compensated.inclination_rms_deg < plain.inclination_rms_deg,
+            "{}",
+            rec.path
+        );
+    }
 }
 
 /// With the raw Table 1 errors (no calibration) the model is wrong and the adaptive factor acts:

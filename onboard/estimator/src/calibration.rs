@@ -18,6 +18,8 @@
 //! [noise]                # optional, from `onboard calibrate allan`: the filter's Q
 //! gyro_noise_density_deg_s_sqrt_hz = [0.01, 0.01, 0.01]
 //! ...
+//! [timing]               # optional, from `onboard calibrate delay`
+//! imu_delay_s = 0.0042   # the samples describe the motion this long before their stamps
 //! ```
 //!
 //! `onboard calibrate KIND` writes its own section and keeps the others; the file is read and
@@ -134,6 +136,24 @@ pub struct NoiseCalibration {
     pub accel_bias_instability_m_s2: [f64; 3],
 }
 
+/// When the IMU's samples were taken, against their stamps.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TimingCalibration {
+    /// The samples describe the motion this long before their stamps (the group delay of the
+    /// sensor's filters, a clock offset), s; sets `[process] imu_delay_s`.
+    pub imu_delay_s: f64,
+}
+
+/// What [`Calibration::apply_to_config`] set.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct AppliedToConfig {
+    /// Process noise and tilt σ from `[noise]`.
+    pub noise: bool,
+    /// The IMU delay from `[timing]`.
+    pub timing: bool,
+}
+
 /// The calibration file: one section per sensor.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -144,22 +164,37 @@ pub struct Calibration {
     pub coupling: CouplingCalibration,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub noise: Option<NoiseCalibration>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub timing: Option<TimingCalibration>,
 }
 
 impl Calibration {
-    /// Sets the filter's noise from the `[noise]` section, if there is one: the gyro's process
-    /// noise (the largest axis of each: the filter has one value for all three) and the
-    /// accelerometer's tilt σ of one window at rest (bias instability and white noise over the
-    /// window, over g; never below 0.1°, which calibration residuals exceed). Non-finite or
-    /// non-positive figures are skipped. The configuration is validated again afterwards: an
-    /// error names the field.
-    pub fn apply_noise(
+    /// Sets what the sensor's sections say of the filter:
+    /// - from `[noise]`, the gyro's process noise (the largest axis of each: the filter has
+    ///   one value for all three) and the accelerometer's tilt σ of one window at rest (bias
+    ///   instability and white noise over the window, over g; never below 0.1°, which
+    ///   calibration residuals exceed). Non-finite or non-positive figures are skipped.
+    /// - from `[timing]`, the IMU's delay.
+    ///
+    /// The configuration is validated again afterwards: an error names the field.
+    pub fn apply_to_config(
         &self,
         cfg: &mut crate::config::EstimatorConfig,
-    ) -> Result<bool, crate::config::ConfigError> {
-        let Some(n) = &self.noise else {
-            return Ok(false);
-        };
+    ) -> Result<AppliedToConfig, crate::config::ConfigError> {
+        let mut applied = AppliedToConfig::default();
+        if let Some(t) = &self.timing {
+            cfg.process.imu_delay_s = t.imu_delay_s;
+            applied.timing = true;
+        }
+        if let Some(n) = &self.noise {
+            Self::apply_noise(n, cfg);
+            applied.noise = true;
+        }
+        cfg.validate()?;
+        Ok(applied)
+    }
+
+    fn apply_noise(n: &NoiseCalibration, cfg: &mut crate::config::EstimatorConfig) {
         let ok = |v: f64| v.is_finite() && v > 0.0;
         let max = |v: &[f64; 3]| v.iter().copied().filter(|v| ok(*v)).fold(0.0_f64, f64::max);
         if max(&n.gyro_noise_density_deg_s_sqrt_hz) > 0.0 {
@@ -183,8 +218,6 @@ impl Calibration {
             let tilt = (vrw / window.sqrt()).hypot(bi) / crate::earth::STANDARD_GRAVITY_M_S2;
             cfg.low_dynamic.tilt_sigma_deg = tilt.to_degrees().max(0.1);
         }
-        cfg.validate()?;
-        Ok(true)
     }
 }
 
@@ -343,7 +376,8 @@ mod tests {
             ..Default::default()
         };
         let mut cfg = crate::config::EstimatorConfig::default();
-        assert!(cal.apply_noise(&mut cfg).expect("valid"));
+        let applied = cal.apply_to_config(&mut cfg).expect("valid");
+        assert!(applied.noise && !applied.timing);
         assert_eq!(cfg.process.gyro_noise_density_deg_s_sqrt_hz, 0.012);
         assert_eq!(cfg.process.gyro_bias_sigma_deg_s, 0.03);
         assert_eq!(cfg.process.gyro_bias_tau_s, 250.0);
@@ -351,6 +385,35 @@ mod tests {
         let want = (0.003f64).hypot(0.03) / crate::earth::STANDARD_GRAVITY_M_S2;
         assert!((cfg.low_dynamic.tilt_sigma_deg - want.to_degrees()).abs() < 1e-9);
         assert!(cfg.validate().is_ok());
+    }
+
+    /// `[timing]` sets the IMU delay; one beyond what the output may be carried over is
+    /// refused, naming the field.
+    #[test]
+    fn timing_section_sets_the_imu_delay_and_is_validated() {
+        let mut cal = Calibration {
+            timing: Some(TimingCalibration {
+                imu_delay_s: 0.0042,
+            }),
+            ..Default::default()
+        };
+        let mut cfg = crate::config::EstimatorConfig::default();
+        let applied = cal.apply_to_config(&mut cfg).expect("valid");
+        assert!(applied.timing && !applied.noise);
+        assert_eq!(cfg.process.imu_delay_s, 0.0042);
+        cal.timing = Some(TimingCalibration { imu_delay_s: 0.5 });
+        let e = cal
+            .apply_to_config(&mut crate::config::EstimatorConfig::default())
+            .expect_err("0.5 s refused")
+            .to_string();
+        assert!(e.contains("imu_delay_s"), "{e}");
+        cal.timing = Some(TimingCalibration {
+            imu_delay_s: f64::NAN,
+        });
+        assert!(
+            cal.apply_to_config(&mut crate::config::EstimatorConfig::default())
+                .is_err()
+        );
     }
 
     #[test]

@@ -378,6 +378,12 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
             // Bias-compensated already.
             q *= quat_from_rotvec(&phi);
         }
+        let delay_s = self.cfg.process.imu_delay_s;
+        if delay_s > 0.0 && self.initialised {
+            // The samples lag the motion: the attitude at the stamp is the last one carried on
+            // at the last rate.
+            q *= quat_from_rotvec(&(self.corrected_rate(&self.prev_gyr_rad_s, &x) * delay_s));
+        }
         let e = &mut self.estimate;
         e.stamp_ns = stamp_ns;
         e.set_attitude(q);
@@ -625,5 +631,57 @@ pub fn merge(input: EstimatorStats, filter: EstimatorStats) -> EstimatorStats {
         rejected_gap: input.rejected_gap,
         rejected_implausible: input.rejected_implausible,
         ..filter
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::calibration::Calibrator;
+    use crate::config::EstimatorConfig;
+    use crate::math::{Vec3, quat_from_rotvec};
+    use crate::sample::{ImuSample, SensorSample};
+
+    /// With an IMU delay d the reported attitude is the filter's own carried on over d at the
+    /// last rate, corrected (bias, spin-axis scale): the same filter without it, rotated by
+    /// exp(ω d), on every sample; the filter itself (its bias) is the same with and without.
+    #[test]
+    fn the_imu_delay_carries_the_reported_attitude_forward_at_the_last_rate() {
+        let delay_s = 0.004;
+        let mut delayed = EstimatorConfig::default();
+        delayed.process.imu_delay_s = delay_s;
+        let build = |cfg: &EstimatorConfig| {
+            crate::build_estimator("aukf-rbf", cfg, Calibrator::default(), None).expect("build")
+        };
+        let (mut plain, mut carried) = (build(&EstimatorConfig::default()), build(&delayed));
+        let mut checked = 0;
+        for k in 0..500u64 {
+            let t = k as f64 * 0.01;
+            let w = [0.3 * t.sin(), 0.2, 1.5 + 0.5 * (2.0 * t).cos()];
+            let s = SensorSample {
+                imu: ImuSample {
+                    stamp_ns: k * 10_000_000,
+                    gyr_body_rad_s: w,
+                    acc_body_m_s2: [0.1, -0.2, -9.8],
+                    mag_body_ut: Some([20.0, 1.0, 45.0]),
+                },
+                gps: None,
+            };
+            let (Ok(a), Ok(b)) = (plain.step(&s), carried.step(&s)) else {
+                continue;
+            };
+            assert_eq!(a.gyro_bias_rad_s, b.gyro_bias_rad_s);
+            if k > 0 {
+                let mut rate = Vec3::from(w) - a.gyro_bias_rad_s;
+                rate.x /= 1.0 + a.spin_scale;
+                let want = a.q_ned_from_body * quat_from_rotvec(&(rate * delay_s));
+                assert!(
+                    want.angle_to(&b.q_ned_from_body) < 1e-12,
+                    "sample {k}: {}",
+                    want.angle_to(&b.q_ned_from_body)
+                );
+                checked += 1;
+            }
+        }
+        assert!(checked > 400);
     }
 }

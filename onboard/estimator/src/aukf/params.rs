@@ -5,6 +5,9 @@ use crate::filter_core::Propagation;
 use crate::params::{ParamError, invalid, non_negative, positive};
 use serde::{Deserialize, Serialize};
 
+/// The largest IMU delay the output is carried over: beyond it the rate does not hold.
+pub const MAX_IMU_DELAY_S: f64 = 0.1;
+
 /// Process model (12)–(22).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -40,6 +43,11 @@ pub struct ProcessConfig {
     /// How the covariance is carried between updates: `linearised` (analytic Jacobian, the
     /// default) or `unscented` (sigma points through the model).
     pub propagation: Propagation,
+    /// The IMU's samples describe the motion this long before their stamps (the group delay
+    /// of its filters, or a clock offset; `onboard calibrate delay` measures it against a
+    /// reference attitude), s. The reported attitude is carried forward over it at the
+    /// bias-compensated rate; the filter itself stays on the samples' time. 0: none.
+    pub imu_delay_s: f64,
 }
 
 impl Default for ProcessConfig {
@@ -59,6 +67,7 @@ impl Default for ProcessConfig {
             subsampling: Subsampling::PolynomialFit,
             gyro_samples: GyroSamples::Instantaneous,
             propagation: Propagation::Linearised,
+            imu_delay_s: 0.0,
         }
     }
 }
@@ -369,6 +378,15 @@ impl ProcessConfig {
             "spin_scale_random_walk_per_sqrt_s",
             self.spin_scale_random_walk_per_sqrt_s,
         )?;
+        if !(0.0..=MAX_IMU_DELAY_S).contains(&self.imu_delay_s) {
+            return Err(invalid(
+                "imu_delay_s",
+                format!(
+                    "expected 0 to {MAX_IMU_DELAY_S} s (a filter's group delay), got {}",
+                    self.imu_delay_s
+                ),
+            ));
+        }
         if self.initial_spin_scale_sigma > 0.1 {
             return Err(invalid(
                 "initial_spin_scale_sigma",
