@@ -5,7 +5,7 @@
 //! lag d, is compared with it for every d: g(t + d) = R ω_ref(t) + b, with the rotation R (the
 //! reference's body axes against the IMU's, by Kabsch) and the offset b (the gyro's residual
 //! bias) fitted at each lag. The lag with the least residual is the delay: the samples stamped
-//! t describe the motion at t − d. Coarse steps of half a sample, then a twentieth around the
+//! t describe the motion at t − d. Coarse steps of half a sample, then an eighth around the
 //! least, then a parabola through the least three; the same in each quarter of the recording
 //! says whether it holds.
 
@@ -18,6 +18,8 @@ use serde::Serialize;
 
 /// Lags searched, either side of 0, s.
 const MAX_LAG_S: f64 = 0.05;
+/// The coarse search over the whole lag range uses at most this many pairs.
+const COARSE_PAIRS: usize = 20_000;
 /// Fewer rate pairs than this cannot give a delay.
 const MIN_PAIRS: usize = 500;
 /// The reference must turn at least this much (RMS about its mean), rad/s.
@@ -167,9 +169,17 @@ fn cost(gyro: &Smoothed, pairs: &[Pair], lag_s: f64) -> Option<(f64, Matrix3<f64
     sums.fit()
 }
 
-/// The least of the cost over `lo..=hi` in steps of `step`, refined by a parabola through the
-/// least three; `None` when the least is at an end (no minimum inside).
-fn least(gyro: &Smoothed, pairs: &[Pair], lo: f64, hi: f64, step: f64) -> Option<f64> {
+/// Where the least of the cost over a grid of lags fell.
+#[derive(Debug, Clone, Copy)]
+enum Least {
+    /// Inside: refined by a parabola through the least three.
+    Inside(f64),
+    /// At an end of the grid: the minimum lies beyond it (or there is none).
+    AtEnd(f64),
+}
+
+/// The least of the cost over `lo..=hi` in steps of `step`; `None` without any cost.
+fn least(gyro: &Smoothed, pairs: &[Pair], lo: f64, hi: f64, step: f64) -> Option<Least> {
     let n = ((hi - lo) / step).round() as usize;
     let curve: Vec<(f64, f64)> = (0..=n)
         .filter_map(|i| {
@@ -182,7 +192,7 @@ fn least(gyro: &Smoothed, pairs: &[Pair], lo: f64, hi: f64, step: f64) -> Option
         .enumerate()
         .min_by(|a, b| a.1.1.total_cmp(&b.1.1))?;
     if i == 0 || i + 1 >= curve.len() {
-        return None;
+        return Some(Least::AtEnd(curve[i].0));
     }
     let (c0, c1, c2) = (curve[i - 1].1, curve[i].1, curve[i + 1].1);
     let den = c0 - 2.0 * c1 + c2;
@@ -191,24 +201,34 @@ fn least(gyro: &Smoothed, pairs: &[Pair], lo: f64, hi: f64, step: f64) -> Option
     } else {
         0.0
     };
-    Some(curve[i].0 + shift * step)
+    Some(Least::Inside(curve[i].0 + shift * step))
 }
 
-/// The delay of one set of pairs: coarse over ±`MAX_LAG_S` (or `around` ± two samples), then
-/// fine.
+/// The delay of one set of pairs: coarse over ±`MAX_LAG_S` (on at most `COARSE_PAIRS` of them,
+/// evenly spread) or from `around`, then fine steps of an eighth of a sample, moved on while
+/// the least falls at their end (a flat coarse curve: slow motion against the gyro's noise);
+/// `None` when there is no minimum within ±`MAX_LAG_S`.
 fn delay_of(gyro: &Smoothed, pairs: &[Pair], period_s: f64, around: Option<f64>) -> Option<f64> {
-    let (lo, hi) = match around {
-        Some(d) => (d - 2.0 * period_s, d + 2.0 * period_s),
-        None => (-MAX_LAG_S, MAX_LAG_S),
+    let mut centre = match around {
+        Some(d) => d,
+        None => {
+            let stride = pairs.len().div_ceil(COARSE_PAIRS).max(1);
+            let some: Vec<Pair> = pairs.iter().step_by(stride).copied().collect();
+            match least(gyro, &some, -MAX_LAG_S, MAX_LAG_S, 0.5 * period_s)? {
+                Least::Inside(d) => d,
+                Least::AtEnd(_) => return None,
+            }
+        }
     };
-    let coarse = least(gyro, pairs, lo, hi, 0.5 * period_s)?;
-    least(
-        gyro,
-        pairs,
-        coarse - period_s,
-        coarse + period_s,
-        0.05 * period_s,
-    )
+    let half = 0.75 * period_s;
+    for _ in 0..(2.0 * MAX_LAG_S / half) as usize {
+        match least(gyro, pairs, centre - half, centre + half, 0.125 * period_s)? {
+            Least::Inside(d) => return Some(d),
+            Least::AtEnd(d) if d.abs() < MAX_LAG_S => centre = d,
+            Least::AtEnd(_) => return None,
+        }
+    }
+    None
 }
 
 /// The reference's rates smoothed by the gyro's kernel at their own instants; those whose
@@ -355,11 +375,11 @@ pub fn delay(rec: &Recording, existing: &Calibration) -> Result<DelayResult, Cal
     if pairs.len() < MIN_PAIRS {
         return Err(too_few(pairs.len()));
     }
-    let d = delay_of(&gyro, &pairs, period_s, None).ok_or_else(no_minimum)?;
+    let d = delay_of(&gyro, &pairs, period_s, Some(first)).ok_or_else(no_minimum)?;
     let (c_d, r) = cost(&gyro, &pairs, d).ok_or_else(no_minimum)?;
-    let curve: Vec<(f64, f64)> = (-40..=40)
+    let curve: Vec<(f64, f64)> = (-20..=20)
         .filter_map(|i| {
-            let lag = d + f64::from(i) * 0.1 * period_s;
+            let lag = d + f64::from(i) * 0.2 * period_s;
             cost(&gyro, &pairs, lag).map(|(c, _)| (lag, c))
         })
         .collect();
