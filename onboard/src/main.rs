@@ -424,6 +424,41 @@ fn calibrator_for(path: Option<&std::path::Path>, cfg: &mut EstimatorConfig) -> 
     Ok(Calibrator::new(&calibration)?)
 }
 
+/// The rows `calibrate delay` reads at most for `eval`'s note (a few minutes at 1 kHz).
+const DELAY_NOTE_ROWS: usize = 200_000;
+
+/// Says when the IMU of a recording with a reference lags it measurably (from its first
+/// `DELAY_NOTE_ROWS` rows): the scores then include that lag, which `[timing]` would remove.
+fn note_imu_delay(spec: &SourceSpec, input: &str) -> Result<()> {
+    let mut source = onboard::source::open_rows(spec, None)?;
+    let i = source.info().clone();
+    let mut rec = onboard::csvio::Recording {
+        path: i.path,
+        rows: Vec::new(),
+        ref_frame: i.ref_frame,
+        has_gps_valid: i.has_gps_valid,
+        has_movement: i.has_movement,
+    };
+    while rec.rows.len() < DELAY_NOTE_ROWS
+        && let Some(row) = source.next_row()?
+    {
+        rec.rows.push(row);
+    }
+    // A recording that does not turn enough (or has no reference rows) has no delay to say.
+    if let Ok(d) = onboard::calibrate::delay(&rec, &Calibration::default())
+        && d.delay_ms > 0.2 * d.sample_period_ms
+        && d.delay_ms > 4.0 * d.standard_error_ms
+    {
+        eprintln!(
+            "note: the IMU lags the reference by {:.2} ± {:.2} ms in {input} ({:.2} samples; \
+             `onboard calibrate delay`): the scores include that lag, which a calibration file's \
+             [timing] imu_delay_s takes out of the estimate",
+            d.delay_ms, d.standard_error_ms, d.delay_samples
+        );
+    }
+    Ok(())
+}
+
 fn eval_cmd(a: &EvalArgs) -> Result<()> {
     let mut cfg = match &a.config {
         Some(p) => EstimatorConfig::from_file(p)?,
@@ -433,13 +468,16 @@ fn eval_cmd(a: &EvalArgs) -> Result<()> {
         cfg.input.declination_deg = Some(d);
     }
     let calibrator = calibrator_for(a.calibration.as_deref(), &mut cfg)?;
-    let mut rows = onboard::source::open_rows(&input_spec(&a.input, a.skip.skip_bad_rows)?, None)?;
+    let spec = input_spec(&a.input, a.skip.skip_bad_rows)?;
+    let mut rows = onboard::source::open_rows(&spec, None)?;
     let info = rows.info().clone();
     if info.ref_frame.is_none() {
         eprintln!(
             "note: {} has no reference attitude; no errors can be scored",
             a.input
         );
+    } else if cfg.process.imu_delay_s == 0.0 {
+        note_imu_delay(&spec, &a.input)?;
     }
     let names: Vec<String> = if a.estimators.is_empty() {
         ESTIMATOR_NAMES.iter().map(|s| s.to_string()).collect()

@@ -181,7 +181,8 @@ fn capture_of_a_simulated_run_reads_back_as_the_same_samples() {
 
 /// `calibrate delay` on a simulated run whose IMU lags by 20 ms: the delay in its JSON, a
 /// `[timing]` section in the file beside the sections already there, the plot beside it; `eval`
-/// with that file says it applies the delay. A run without a reference is refused by name.
+/// with that file says it applies the delay, and without it says the IMU lags the reference. A
+/// run without a reference is refused by name.
 #[test]
 fn calibrate_delay_writes_the_timing_section_and_eval_applies_it() {
     let scenario = tmp("delayed.toml");
@@ -215,20 +216,26 @@ fn calibrate_delay_writes_the_timing_section_and_eval_applies_it() {
     );
     let png = tmp("delay-cal-delay.png");
     assert!(std::fs::metadata(&png).expect("plot").len() > 1000);
-    let out = onboard()
-        .arg("eval")
-        .arg(format!("sim:{}:2", scenario.display()))
-        .arg("--calibration")
-        .arg(&cal)
-        .args(["--estimator", "ukf", "--json"])
-        .output()
-        .expect("run eval");
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "{stderr}");
-    assert!(
-        stderr.contains("IMU delay 19.") || stderr.contains("IMU delay 20."),
-        "{stderr}"
-    );
+    // eval with that file applies the delay; without it, says the IMU lags the reference.
+    let eval_says = |calibration: Option<&std::path::Path>, what: &str| {
+        let mut c = onboard();
+        c.arg("eval").arg(format!("sim:{}:2", scenario.display()));
+        if let Some(p) = calibration {
+            c.arg("--calibration").arg(p);
+        }
+        let out = c
+            .args(["--estimator", "ukf", "--json"])
+            .output()
+            .expect("run eval");
+        let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+        assert!(out.status.success(), "{stderr}");
+        assert!(
+            stderr.contains(&format!("{what} 19.")) || stderr.contains(&format!("{what} 20.")),
+            "{stderr}"
+        );
+    };
+    eval_says(Some(&cal), "IMU delay");
+    eval_says(None, "the IMU lags the reference by");
     // Bad input: a run without a reference attitude.
     let csv = tmp("noref.csv");
     std::fs::write(
