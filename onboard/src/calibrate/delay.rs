@@ -60,6 +60,9 @@ struct Pair {
 
 /// Half-width of the smoothing kernel, in its σ.
 const KERNEL_HALF_WIDTH: f64 = 4.0;
+/// The weights of a whole kernel of σ one sample period sum to √(2π) ≈ 2.507 wherever it is
+/// read; one that sums to less lacks samples on one side.
+const MIN_KERNEL_WEIGHT: f64 = 0.95 * 2.5066;
 
 /// A rate on its own time line, smoothed by a Gaussian kernel of σ `sigma_s` (one sample
 /// period) wherever it is read. Read between samples, a linear interpolation would average the
@@ -74,7 +77,7 @@ struct Smoothed {
 
 impl Smoothed {
     /// The smoothed rate at each of `times` (ascending), `None` where the kernel does not fit
-    /// inside the recording.
+    /// inside the recording or a gap cuts it. `sigma_s` must be the sample period.
     fn at_sorted(&self, times: impl Iterator<Item = f64>) -> impl Iterator<Item = Option<Vec3>> {
         let reach = KERNEL_HALF_WIDTH * self.sigma_s;
         let (first, last) = (
@@ -100,7 +103,8 @@ impl Smoothed {
                 sum += wj * k;
                 weight += k;
             }
-            (weight > 0.0).then(|| sum / weight)
+            // A kernel cut by a gap (a lost reference, dropped samples) is off centre.
+            (weight >= MIN_KERNEL_WEIGHT).then(|| sum / weight)
         })
     }
 }
@@ -516,6 +520,33 @@ pub fn delay_png(r: &DelayResult) -> Result<Vec<u8>, crate::plot::PlotError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The kernel passes a line unchanged wherever it is read between samples (it is
+    /// symmetric; cut at ±4σ, to a thousandth of a sample), and gives nothing where a gap cuts
+    /// it or the recording ends.
+    #[test]
+    fn smoothing_keeps_a_line_and_refuses_a_cut_kernel() {
+        let t_s: Vec<f64> = (0..100)
+            .map(f64::from)
+            .filter(|t| !(50.0..60.0).contains(t))
+            .collect();
+        let w_rad_s = t_s.iter().map(|t| Vec3::new(*t, -2.0 * t, 1.0)).collect();
+        let s = Smoothed {
+            t_s,
+            w_rad_s,
+            sigma_s: 1.0,
+        };
+        let got: Vec<Option<Vec3>> = s
+            .at_sorted([2.0, 30.0, 30.4, 45.5, 52.0, 97.0].into_iter())
+            .collect();
+        assert!(got[0].is_none(), "the start");
+        for (k, t) in [(1, 30.0), (2, 30.4), (3, 45.5)] {
+            let w = got[k].expect("inside");
+            assert!((w - Vec3::new(t, -2.0 * t, 1.0)).norm() < 1e-3, "{t}: {w}");
+        }
+        assert!(got[4].is_none(), "the gap");
+        assert!(got[5].is_none(), "the end");
+    }
 
     /// The rigid fit recovers a known rotation and offset with no residual.
     #[test]
