@@ -92,7 +92,10 @@ fn tls_credentials_and_access_control_keep_outsiders_out_and_forgeries_off_the_r
         .stderr(Stdio::null())
         .spawn()
         .unwrap();
-    std::thread::sleep(Duration::from_millis(1500));
+    // The recorder's TLS session and subscription reach the router before the vehicle starts
+    // (a first sample published before they match is left to zenoh-ext's late-publisher
+    // history, which once lost the first two under load: not what this test is about).
+    std::thread::sleep(Duration::from_millis(3000));
     let run = onboard()
         .args([
             "run",
