@@ -38,7 +38,8 @@ pub struct Row {
     pub nis_dof: Vec<(String, f64)>,
 }
 
-fn median(v: &mut [f64]) -> f64 {
+/// The median (of the middle two for an even count; NaN when empty); sorts `v`.
+pub(crate) fn median(v: &mut [f64]) -> f64 {
     v.sort_by(f64::total_cmp);
     let n = v.len();
     if n == 0 {

@@ -424,28 +424,14 @@ fn calibrator_for(path: Option<&std::path::Path>, cfg: &mut EstimatorConfig) -> 
     Ok(Calibrator::new(&calibration)?)
 }
 
-/// The rows `calibrate delay` reads at most for `eval`'s note (a few minutes at 1 kHz).
+/// The rows `eval` keeps for its note on the IMU's delay (a few minutes at 1 kHz).
 const DELAY_NOTE_ROWS: usize = 200_000;
 
-/// Says when the IMU of a recording with a reference lags it measurably (from its first
-/// `DELAY_NOTE_ROWS` rows): the scores then include that lag, which `[timing]` would remove.
-fn note_imu_delay(spec: &SourceSpec, input: &str) -> Result<()> {
-    let mut source = onboard::source::open_rows(spec, None)?;
-    let i = source.info().clone();
-    let mut rec = onboard::csvio::Recording {
-        path: i.path,
-        rows: Vec::new(),
-        ref_frame: i.ref_frame,
-        has_gps_valid: i.has_gps_valid,
-        has_movement: i.has_movement,
-    };
-    while rec.rows.len() < DELAY_NOTE_ROWS
-        && let Some(row) = source.next_row()?
-    {
-        rec.rows.push(row);
-    }
+/// Says when the IMU of a recording with a reference lags it measurably (from the rows kept
+/// of it): the scores then include that lag, which `[timing]` would remove.
+fn note_imu_delay(rec: &Recording, input: &str) {
     // A recording that does not turn enough (or has no reference rows) has no delay to say.
-    if let Ok(d) = onboard::calibrate::delay(&rec, &Calibration::default())
+    if let Ok(d) = onboard::calibrate::delay(rec, &Calibration::default())
         && d.delay_ms > 0.2 * d.sample_period_ms
         && d.delay_ms > 4.0 * d.standard_error_ms
     {
@@ -456,7 +442,6 @@ fn note_imu_delay(spec: &SourceSpec, input: &str) -> Result<()> {
             d.delay_ms, d.standard_error_ms, d.delay_samples
         );
     }
-    Ok(())
 }
 
 fn eval_cmd(a: &EvalArgs) -> Result<()> {
@@ -468,17 +453,24 @@ fn eval_cmd(a: &EvalArgs) -> Result<()> {
         cfg.input.declination_deg = Some(d);
     }
     let calibrator = calibrator_for(a.calibration.as_deref(), &mut cfg)?;
-    let spec = input_spec(&a.input, a.skip.skip_bad_rows)?;
-    let mut rows = onboard::source::open_rows(&spec, None)?;
+    let mut rows = onboard::source::open_rows(&input_spec(&a.input, a.skip.skip_bad_rows)?, None)?;
     let info = rows.info().clone();
     if info.ref_frame.is_none() {
         eprintln!(
             "note: {} has no reference attitude; no errors can be scored",
             a.input
         );
-    } else if cfg.process.imu_delay_s == 0.0 {
-        note_imu_delay(&spec, &a.input)?;
     }
+    // The first rows, for the note on the IMU's delay (only where there is a reference to
+    // measure it against and no delay is configured).
+    let mut kept =
+        (info.ref_frame.is_some() && cfg.process.imu_delay_s == 0.0).then(|| Recording {
+            path: info.path.clone(),
+            rows: Vec::new(),
+            ref_frame: info.ref_frame,
+            has_gps_valid: info.has_gps_valid,
+            has_movement: info.has_movement,
+        });
     let names: Vec<String> = if a.estimators.is_empty() {
         ESTIMATOR_NAMES.iter().map(|s| s.to_string()).collect()
     } else {
@@ -516,6 +508,11 @@ fn eval_cmd(a: &EvalArgs) -> Result<()> {
     let mut samples = 0usize;
     while let Some(row) = rows.next_row()? {
         samples += 1;
+        if let Some(k) = kept.as_mut()
+            && k.rows.len() < DELAY_NOTE_ROWS
+        {
+            k.rows.push(row);
+        }
         if samples.is_multiple_of(4096) {
             pb.set_message(format!(
                 "{} samples, {:.0} s",
@@ -602,6 +599,9 @@ fn eval_cmd(a: &EvalArgs) -> Result<()> {
         println!("{}", serde_json::to_string(&report)?);
     } else {
         print!("{}", format_table(&report));
+    }
+    if let Some(k) = &kept {
+        note_imu_delay(k, &a.input);
     }
     Ok(())
 }

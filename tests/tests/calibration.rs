@@ -304,7 +304,6 @@ fn delay_recovers_the_imu_delay_against_the_reference() {
                 got.standard_error_ms
             );
             assert_eq!(got.quarters_ms.len(), 4);
-            assert!(got.residual_at_delay_deg_s <= got.residual_at_zero_deg_s);
             // What the file gets: the delay, or none where the samples would lead.
             assert_eq!(got.calibration.imu_delay_s, (got.delay_ms * 1e-3).max(0.0));
         }

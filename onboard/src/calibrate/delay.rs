@@ -9,8 +9,9 @@
 //! least, then a parabola through the least three; the same in each quarter of the recording
 //! says whether it holds.
 
-use super::{AXES, CalibrateError, Quality, data_err};
+use super::{CalibrateError, Quality, data_err};
 use crate::calibration::{Calibration, Calibrator, TimingCalibration};
+use crate::compare::median;
 use crate::csvio::Recording;
 use crate::math::{Vec3, rotvec_between};
 use nalgebra::Matrix3;
@@ -293,9 +294,8 @@ pub fn delay(rec: &Recording, existing: &Calibration) -> Result<DelayResult, Cal
         .map(|r| t_of(r.sample.imu.stamp_ns))
         .collect();
     let mut periods: Vec<f64> = t_s.windows(2).map(|w| w[1] - w[0]).collect();
-    periods.sort_by(f64::total_cmp);
-    let period_s = periods.get(periods.len() / 2).copied().unwrap_or(0.0);
-    if period_s <= 0.0 {
+    let period_s = median(&mut periods);
+    if period_s.is_nan() || period_s <= 0.0 {
         return Err(data_err(rec, "fewer than two samples"));
     }
     let gyro = Smoothed {
@@ -367,13 +367,9 @@ pub fn delay(rec: &Recording, existing: &Calibration) -> Result<DelayResult, Cal
         .zip(&pairs)
         .map(|(g, p)| g.map_or(f64::INFINITY, |g| (g - r * p.w_ref_rad_s).norm()))
         .collect();
-    let mut sorted = residuals.clone();
-    sorted.sort_by(f64::total_cmp);
-    let median = sorted[sorted.len() / 2];
+    let limit = OUTLIER_FACTOR * median(&mut residuals.clone()).max(1e-6);
     let before = pairs.len();
-    let mut keep = residuals
-        .iter()
-        .map(|e| *e <= OUTLIER_FACTOR * median.max(1e-6));
+    let mut keep = residuals.iter().map(|e| *e <= limit);
     pairs.retain(|_| keep.next().unwrap_or(false));
     let dropped = before - pairs.len();
     if pairs.len() < MIN_PAIRS {
@@ -399,7 +395,7 @@ pub fn delay(rec: &Recording, existing: &Calibration) -> Result<DelayResult, Cal
         .filter(|c| c.len() >= MIN_PAIRS && rate_rms(c) >= MIN_RATE_RMS_RAD_S)
         .filter_map(|c| delay_of(&gyro, c, period_s, Some(d)).map(|x| x * 1e3))
         .collect();
-    let to_deg_s = |ms: f64| ms.sqrt().to_degrees();
+    let to_deg_s = |mean_square: f64| mean_square.sqrt().to_degrees();
     let standard_error_ms = if quarters_ms.len() >= 2 {
         let n = quarters_ms.len() as f64;
         let mean = quarters_ms.iter().sum::<f64>() / n;
@@ -429,8 +425,8 @@ pub fn delay(rec: &Recording, existing: &Calibration) -> Result<DelayResult, Cal
     ));
     q.say(format!("per quarter: {} ms", ms_list(&quarters_ms)));
     q.say(format!(
-        "the reference's axes are {misalignment_deg:.2}° from the IMU's ({} fitted at each lag)",
-        AXES.join("/")
+        "the reference's axes are {misalignment_deg:.2}° from the IMU's (a rotation fitted at \
+         each lag)"
     ));
     let spread = quarters_ms
         .iter()
