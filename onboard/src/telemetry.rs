@@ -17,7 +17,7 @@ use crate::calibration::Calibrator;
 use crate::config::ConfigFile;
 use crate::config::EstimatorConfig;
 use crate::csvio::Row;
-use crate::estimator::{DynamicMode, Estimate, GpsAiding, MeasurementKind};
+use crate::estimator::{DynamicMode, Estimate, GpsAiding};
 use crate::math::euler_zyx;
 use crate::source::merge::{Acquired, MergeOptions, MergeSummary, Merger};
 use crate::source::{SourceContext, SourceCounters, SourceSpec, SourceSummary};
@@ -231,20 +231,6 @@ fn gps_aiding(g: GpsAiding) -> shared::messages::GpsAiding {
     }
 }
 
-fn measurement_name(m: MeasurementKind) -> &'static str {
-    match m {
-        MeasurementKind::None => "none",
-        MeasurementKind::AccMag => "acc-mag",
-        MeasurementKind::Tilt => "tilt",
-        MeasurementKind::MagYaw => "mag-yaw",
-        MeasurementKind::SpecificForce => "specific-force",
-        MeasurementKind::Course => "course",
-        MeasurementKind::RbfCorrection => "rbf-correction",
-        MeasurementKind::TiltFallback => "tilt-fallback",
-        MeasurementKind::Rejected => "rejected",
-    }
-}
-
 fn q_array(q: &crate::math::Quat) -> [f64; 4] {
     let q = q.quaternion();
     [q.w, q.i, q.j, q.k]
@@ -275,7 +261,7 @@ pub fn state_msg(
         p_diag: e.p_diag,
         mode: mode(e.mode),
         mu: e.mu,
-        measurement: measurement_name(e.measurement).into(),
+        measurement: e.measurement.name().into(),
         residual: e.residual,
         residual_var: e.residual_var,
         nis: e.nis,

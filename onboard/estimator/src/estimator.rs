@@ -73,6 +73,23 @@ pub enum MeasurementKind {
     Rejected,
 }
 
+impl MeasurementKind {
+    /// Its name in reports and telemetry (the serialised name).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::None => "none",
+            Self::AccMag => "acc-mag",
+            Self::Tilt => "tilt",
+            Self::MagYaw => "mag-yaw",
+            Self::SpecificForce => "specific-force",
+            Self::Course => "course",
+            Self::RbfCorrection => "rbf-correction",
+            Self::TiltFallback => "tilt-fallback",
+            Self::Rejected => "rejected",
+        }
+    }
+}
+
 /// What an estimator reports after every sample.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Estimate {
@@ -249,19 +266,20 @@ pub struct NisTally {
     kinds: [(u8, u64, f64, u64); 7],
 }
 
-const TALLY_KINDS: [(MeasurementKind, &str); 7] = [
-    (MeasurementKind::AccMag, "acc-mag"),
-    (MeasurementKind::Tilt, "tilt"),
-    (MeasurementKind::MagYaw, "mag-yaw"),
-    (MeasurementKind::SpecificForce, "specific-force"),
-    (MeasurementKind::Course, "course"),
-    (MeasurementKind::TiltFallback, "tilt-fallback"),
-    (MeasurementKind::RbfCorrection, "rbf-correction"),
+/// The kinds of update whose NIS is tallied.
+const TALLY_KINDS: [MeasurementKind; 7] = [
+    MeasurementKind::AccMag,
+    MeasurementKind::Tilt,
+    MeasurementKind::MagYaw,
+    MeasurementKind::SpecificForce,
+    MeasurementKind::Course,
+    MeasurementKind::TiltFallback,
+    MeasurementKind::RbfCorrection,
 ];
 
 impl NisTally {
     pub fn add(&mut self, kind: MeasurementKind, nis: f64, dof: u8) {
-        let Some(i) = TALLY_KINDS.iter().position(|(k, _)| *k == kind) else {
+        let Some(i) = TALLY_KINDS.iter().position(|k| *k == kind) else {
             return;
         };
         if dof == 0 || !nis.is_finite() {
@@ -281,8 +299,8 @@ impl NisTally {
             .iter()
             .zip(TALLY_KINDS)
             .filter(|(k, _)| k.1 > 0)
-            .map(|(k, (_, name))| KindNis {
-                kind: name,
+            .map(|(k, kind)| KindNis {
+                kind: kind.name(),
                 dof: k.0,
                 updates: k.1,
                 mean_nis_dof: k.2 / k.1 as f64,
@@ -554,6 +572,26 @@ mod tests {
             lon_deg: 123.4,
             alt_m: 50.0,
             vel_ned_m_s: [0.0; 3],
+        }
+    }
+
+    /// A kind's name is its serialised one.
+    #[test]
+    fn measurement_names_are_the_serialised_ones() {
+        use MeasurementKind::*;
+        for k in [
+            None,
+            AccMag,
+            Tilt,
+            MagYaw,
+            SpecificForce,
+            Course,
+            RbfCorrection,
+            TiltFallback,
+            Rejected,
+        ] {
+            let serialised = serde_json::to_string(&k).expect("serialise");
+            assert_eq!(serialised, format!("\"{}\"", k.name()));
         }
     }
 
