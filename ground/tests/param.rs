@@ -107,3 +107,47 @@ fn a_parameter_set_during_a_live_run_is_applied_acknowledged_and_recorded_with_w
         "{configs:?}"
     );
 }
+
+/// A query that finds no vehicle yet (zenoh finishes it at once with no reply, as it does for
+/// one the router has no route for) is asked again until the timeout: a `ground param` started
+/// before the vehicle is up gets its answer once the vehicle comes up.
+#[test]
+fn a_parameter_asked_for_before_the_vehicle_is_up_is_answered_once_it_is() {
+    let port = free_port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let router = spawn_router(port);
+    std::thread::sleep(Duration::from_millis(800));
+    let asked = ground()
+        .args(["param", "car1", "get", "low_dynamic.tilt_sigma_deg"])
+        .args(["--json", "--timeout-s", "20"])
+        .args(["--mode", "client", "--connect", &endpoint])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(1500));
+    let run = onboard()
+        .args(["run", "--source", "sim:high-dynamic:1", "--vehicle", "car1"])
+        .args([
+            "--max-seconds",
+            "30",
+            "--mode",
+            "client",
+            "--connect",
+            &endpoint,
+        ])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let out = asked.wait_with_output().unwrap();
+    let _ = stop_term(run);
+    let _ = stop_term(router);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["value"], 0.5, "{v}");
+}

@@ -113,22 +113,37 @@ pub async fn run(a: Args) -> Result<()> {
     Ok(())
 }
 
-/// One query; the vehicle's answer (`None`: none came), its refusal as the error.
+/// How long to wait before asking again after a query that found no route.
+const ASK_AGAIN_AFTER: std::time::Duration = std::time::Duration::from_millis(100);
+
+/// One query; the vehicle's answer (`None`: none came within the timeout), its refusal as the
+/// error.
+///
+/// A query that zenoh finishes with no reply long before its timeout never reached a queryable:
+/// the router had no route for it yet (zenoh issue #2767, seen here right after a session
+/// opens through a TLS router under load). It is asked again until the timeout. A query that
+/// reached the vehicle is always answered, with the value or the refusal, so it is not repeated.
 async fn ask(
     session: &zenoh::Session,
     key: &str,
     payload: Option<String>,
     timeout_s: f64,
 ) -> Result<Option<Value>> {
-    let mut get = session
-        .get(key)
-        .timeout(std::time::Duration::from_secs_f64(timeout_s));
-    if let Some(p) = payload {
-        get = get.payload(p);
-    }
-    let replies = get.await.map_err(|e| anyhow!("zenoh: {e}"))?;
-    let Ok(reply) = replies.recv_async().await else {
-        return Ok(None);
+    let deadline = tokio::time::Instant::now() + std::time::Duration::from_secs_f64(timeout_s);
+    let reply = loop {
+        let left = deadline.saturating_duration_since(tokio::time::Instant::now());
+        if left.is_zero() {
+            return Ok(None);
+        }
+        let mut get = session.get(key).timeout(left);
+        if let Some(p) = &payload {
+            get = get.payload(p.clone());
+        }
+        let replies = get.await.map_err(|e| anyhow!("zenoh: {e}"))?;
+        if let Ok(reply) = replies.recv_async().await {
+            break reply;
+        }
+        tokio::time::sleep(ASK_AGAIN_AFTER.min(left)).await;
     };
     match reply.result() {
         Ok(sample) => Ok(Some(serde_json::from_slice(&sample.payload().to_bytes())?)),
