@@ -327,7 +327,9 @@ pub fn format_table(report: &Report) -> String {
             let _ = writeln!(
                 out,
                 "consistency: mean NIS/dof per kind of update (1 when honest; share inside the \
-                 χ² 95 % interval), share of errors within 1.96 σ (roll/pitch/yaw; 0.95 when honest)"
+                 χ² 95 % interval; RMS per component of the innovation and of R's σ, and R's \
+                 share of the innovation covariance S = R + P_zz), share of errors within 1.96 σ (roll/pitch/yaw; 0.95 when \
+                 honest)"
             );
             header = true;
         }
@@ -336,12 +338,16 @@ pub fn format_table(report: &Report) -> String {
             .iter()
             .map(|k| {
                 format!(
-                    "{} {:.2} ({:.0} %, {}×{})",
+                    "{} {:.2} ({:.0} %, {}×{}; innovation {:.2} {u}, R σ {:.2} {u}, R {:.0} % of S)",
                     k.kind,
                     k.mean_nis_dof,
                     100.0 * k.inside_95,
                     k.updates,
-                    k.dof
+                    k.dof,
+                    k.innovation_rms,
+                    k.r_sigma,
+                    100.0 * k.r_share,
+                    u = k.unit
                 )
             })
             .collect();

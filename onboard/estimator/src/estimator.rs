@@ -88,6 +88,15 @@ impl MeasurementKind {
             Self::Rejected => "rejected",
         }
     }
+
+    /// The factor from its measurement's units to the report's, and the report's unit: the
+    /// specific force is in m/s², every other kind in radians, reported in degrees.
+    pub fn report_unit(self) -> (f64, &'static str) {
+        match self {
+            Self::SpecificForce => (1.0, "m/s²"),
+            _ => (1.0_f64.to_degrees(), "°"),
+        }
+    }
 }
 
 /// What an estimator reports after every sample.
@@ -256,14 +265,43 @@ pub struct KindNis {
     pub mean_nis_dof: f64,
     /// Share of updates whose NIS is inside the two-sided 95 % interval of χ²(dof).
     pub inside_95: f64,
+    /// What makes the NIS, innovation² / (R + P_zz): the innovation and R's σ, RMS per
+    /// component in the kind's unit (`unit`), and R's mean share of R + P_zz (traces; the rest
+    /// is the filter's own uncertainty). An innovation much smaller than R's σ with R most of
+    /// the sum says R is too large, or that the measurement's error is slow and the filter has
+    /// followed it; with P_zz most of it, the filter's own σ is too large.
+    pub innovation_rms: f64,
+    pub r_sigma: f64,
+    pub r_share: f64,
+    pub unit: &'static str,
+}
+
+/// One update, for [`NisTally::add`]: its NIS, dof, and the traces of εεᵀ, R and P_zz.
+#[derive(Debug, Clone, Copy)]
+pub struct UpdateStat {
+    pub nis: f64,
+    pub dof: u8,
+    pub innovation_sq: f64,
+    pub r_trace: f64,
+    pub predicted_trace: f64,
+}
+
+#[derive(Debug, Clone, Copy, Default)]
+struct KindSums {
+    dof: u8,
+    updates: u64,
+    nis_dof: f64,
+    inside_95: u64,
+    innovation_sq: f64,
+    r_trace: f64,
+    r_share: f64,
 }
 
 /// Tallies the NIS of every update by kind (a step can make more than one update: tilt and
 /// yaw), in constant memory.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct NisTally {
-    // Per kind: dof, updates, Σ NIS/dof, inside the 95 % interval.
-    kinds: [(u8, u64, f64, u64); 7],
+    kinds: [KindSums; 7],
 }
 
 /// The kinds of update whose NIS is tallied.
@@ -278,33 +316,52 @@ const TALLY_KINDS: [MeasurementKind; 7] = [
 ];
 
 impl NisTally {
-    pub fn add(&mut self, kind: MeasurementKind, nis: f64, dof: u8) {
+    pub fn add(&mut self, kind: MeasurementKind, u: &UpdateStat) {
         let Some(i) = TALLY_KINDS.iter().position(|k| *k == kind) else {
             return;
         };
-        if dof == 0 || !nis.is_finite() {
+        let finite = [u.nis, u.innovation_sq, u.r_trace, u.predicted_trace]
+            .iter()
+            .all(|v| v.is_finite());
+        if u.dof == 0 || !finite {
             return;
         }
         let k = &mut self.kinds[i];
-        k.0 = dof;
-        k.1 += 1;
-        k.2 += nis / f64::from(dof);
-        if let Some((lo, hi)) = crate::chi2::chi2_95(u32::from(dof)) {
-            k.3 += u64::from((lo..=hi).contains(&nis));
+        k.dof = u.dof;
+        k.updates += 1;
+        k.nis_dof += u.nis / f64::from(u.dof);
+        if let Some((lo, hi)) = crate::chi2::chi2_95(u32::from(u.dof)) {
+            k.inside_95 += u64::from((lo..=hi).contains(&u.nis));
         }
+        k.innovation_sq += u.innovation_sq;
+        k.r_trace += u.r_trace;
+        let s_trace = u.r_trace + u.predicted_trace;
+        k.r_share += if s_trace > 0.0 {
+            u.r_trace / s_trace
+        } else {
+            0.0
+        };
     }
 
     pub fn summary(&self) -> Vec<KindNis> {
         self.kinds
             .iter()
             .zip(TALLY_KINDS)
-            .filter(|(k, _)| k.1 > 0)
-            .map(|(k, kind)| KindNis {
-                kind: kind.name(),
-                dof: k.0,
-                updates: k.1,
-                mean_nis_dof: k.2 / k.1 as f64,
-                inside_95: k.3 as f64 / k.1 as f64,
+            .filter(|(k, _)| k.updates > 0)
+            .map(|(k, kind)| {
+                let (scale, unit) = kind.report_unit();
+                let rms = |sum: f64| (sum / (k.updates as f64 * f64::from(k.dof))).sqrt() * scale;
+                KindNis {
+                    kind: kind.name(),
+                    dof: k.dof,
+                    updates: k.updates,
+                    mean_nis_dof: k.nis_dof / k.updates as f64,
+                    inside_95: k.inside_95 as f64 / k.updates as f64,
+                    innovation_rms: rms(k.innovation_sq),
+                    r_sigma: rms(k.r_trace),
+                    r_share: k.r_share / k.updates as f64,
+                    unit,
+                }
             })
             .collect()
     }
@@ -573,6 +630,71 @@ mod tests {
             alt_m: 50.0,
             vel_ned_m_s: [0.0; 3],
         }
+    }
+
+    /// Two tilt updates and one specific force: the means, RMS and shares by hand, the tilt's
+    /// in degrees and the specific force's in m/s²; a non-finite update is not counted.
+    #[test]
+    fn the_nis_tally_gives_each_kinds_innovation_r_and_share() {
+        let mut t = NisTally::default();
+        let d = 1.0_f64.to_radians();
+        // Tilt: ε = (1°, 1°) then (3°, 1°); R = diag(2°², 2°²) both times; P_zz traces 4°², 12°².
+        for (e0, e1, p) in [(1.0, 1.0, 4.0), (3.0, 1.0, 12.0)] {
+            t.add(
+                MeasurementKind::Tilt,
+                &UpdateStat {
+                    nis: 1.0,
+                    dof: 2,
+                    innovation_sq: (e0 * d).powi(2) + (e1 * d).powi(2),
+                    r_trace: 4.0 * d * d,
+                    predicted_trace: p * d * d,
+                },
+            );
+        }
+        t.add(
+            MeasurementKind::SpecificForce,
+            &UpdateStat {
+                nis: 6.0,
+                dof: 3,
+                innovation_sq: 0.27,
+                r_trace: 0.12,
+                predicted_trace: 0.0,
+            },
+        );
+        t.add(
+            MeasurementKind::SpecificForce,
+            &UpdateStat {
+                nis: f64::NAN,
+                dof: 3,
+                innovation_sq: 1.0,
+                r_trace: 1.0,
+                predicted_trace: 1.0,
+            },
+        );
+        let s = t.summary();
+        assert_eq!(s.len(), 2);
+        let tilt = &s[0];
+        assert_eq!(
+            (tilt.kind, tilt.dof, tilt.updates, tilt.unit),
+            ("tilt", 2, 2, "°")
+        );
+        assert!((tilt.mean_nis_dof - 0.5).abs() < 1e-12);
+        // (1 + 1 + 9 + 1) / 4 = 3 deg²; R 2 deg² per component; shares 4/8 and 4/16.
+        assert!(
+            (tilt.innovation_rms - 3.0_f64.sqrt()).abs() < 1e-9,
+            "{tilt:?}"
+        );
+        assert!((tilt.r_sigma - 2.0_f64.sqrt()).abs() < 1e-9, "{tilt:?}");
+        assert!((tilt.r_share - 0.375).abs() < 1e-12, "{tilt:?}");
+        let sf = &s[1];
+        assert_eq!(
+            (sf.kind, sf.updates, sf.unit),
+            ("specific-force", 1, "m/s²")
+        );
+        assert!((sf.mean_nis_dof - 2.0).abs() < 1e-12);
+        assert!((sf.innovation_rms - 0.3).abs() < 1e-12, "{sf:?}");
+        assert!((sf.r_sigma - 0.2).abs() < 1e-12, "{sf:?}");
+        assert!((sf.r_share - 1.0).abs() < 1e-12, "{sf:?}");
     }
 
     /// A kind's name is its serialised one.

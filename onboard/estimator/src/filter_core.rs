@@ -214,12 +214,13 @@ impl<S: Manifold<D>, const D: usize, const NQ: usize> FilterCore<S, D, NQ> for E
             hx.set_column(j, &col);
         }
         let eps = residual(z, &z_hat);
-        let s = hx * self.p * hx.transpose() + r;
+        let pzz = hx * self.p * hx.transpose();
+        let s = pzz + r;
         let Some(chol) = Cholesky::new((s + s.transpose()) * 0.5) else {
             self.health.skipped_updates += 1;
             return Err(UkfError::InnovationNotPd);
         };
-        let s_true = hx * self.p * hx.transpose() + r * nis_r_scale;
+        let s_true = pzz + r * nis_r_scale;
         let nis = match Cholesky::new((s_true + s_true.transpose()) * 0.5) {
             Some(c) => eps.dot(&c.solve(&eps)),
             None => eps.dot(&chol.solve(&eps)),
@@ -248,6 +249,7 @@ impl<S: Manifold<D>, const D: usize, const NQ: usize> FilterCore<S, D, NQ> for E
         Ok(Innovation {
             residual: eps,
             covariance: s,
+            predicted: pzz,
             nis,
             mu: 1.0,
             correction: dx,

@@ -94,6 +94,9 @@ pub struct Innovation<const M: usize, const D: usize> {
     pub residual: SVector<f64, M>,
     /// Innovation covariance used in the gain (48).
     pub covariance: SMatrix<f64, M, M>,
+    /// P_zz (33): the covariance of the predicted measurement, the filter's own share of the
+    /// innovation covariance (R is the measurement's).
+    pub predicted: SMatrix<f64, M, M>,
     /// Normalised innovation squared εᵀ S₀⁻¹ ε with the unadapted S₀ = P_zz + R (μ = 1): the
     /// consistency statistic, χ²(M) when the models are right, whatever μ did.
     pub nis: f64,
@@ -398,6 +401,7 @@ impl<S: Manifold<D>, const D: usize, const NQ: usize, const NA: usize, const NS:
         Ok(Innovation {
             residual: eps,
             covariance: s,
+            predicted: pzz,
             nis,
             mu,
             correction: dx,
@@ -541,6 +545,8 @@ mod tests {
         assert!((inn.correction - k * eps).abs().max() < 1e-9, "{inn:?}");
         assert!((inn.covariance - s_gain).abs().max() < 1e-9, "{inn:?}");
         assert!((inn.nis - nis).abs() < 1e-9 * nis, "{} vs {nis}", inn.nis);
+        // The filter's own share, H P Hᵀ (H = I here).
+        assert!((inn.predicted - p0).abs().max() < 1e-9, "{inn:?}");
     }
 
     /// A gain with a frozen state (the mask) is not the Kalman gain, so P must follow the

@@ -18,7 +18,7 @@ pub(super) use tilt_fallback::tilt_fallback;
 use super::gate::Slot;
 use super::{AttState, AttitudeFilter, Tangent, deg};
 use crate::accmag::tilt_from_accel;
-use crate::estimator::MeasurementKind;
+use crate::estimator::{MeasurementKind, UpdateStat};
 use crate::filter_core::FilterCore;
 use crate::math::Vec3;
 use crate::math::{euler_zyx, wrap_pi};
@@ -89,11 +89,26 @@ pub(super) fn roll_pitch(x: &AttState) -> Vector2<f64> {
 }
 
 impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
-    fn record_innovation<const M: usize>(&mut self, kind: MeasurementKind, inn: &Innovation<M, 7>) {
+    /// `r_trace`: the trace of the measurement's own R (not scaled by `shared` or μ).
+    fn record_innovation<const M: usize>(
+        &mut self,
+        kind: MeasurementKind,
+        inn: &Innovation<M, 7>,
+        r_trace: f64,
+    ) {
         self.estimate.measurement = kind;
         self.estimate.mu = inn.mu;
         self.estimate.nis = inn.nis;
-        self.nis_tally.add(kind, inn.nis, M as u8);
+        self.nis_tally.add(
+            kind,
+            &UpdateStat {
+                nis: inn.nis,
+                dof: M as u8,
+                innovation_sq: inn.residual.norm_squared(),
+                r_trace,
+                predicted_trace: inn.predicted.trace(),
+            },
+        );
         self.estimate.dof = M as u8;
         self.estimate.nis_dof = inn.nis / M as f64;
         self.estimate.residual = [0.0; 3];
@@ -137,6 +152,7 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
         let p = self.core.covariance();
         let att_var_max = p[(0, 0)].max(p[(1, 1)]).max(p[(2, 2)]);
         let shared = shared.max(1.0);
+        let r_trace = r.trace();
         let (r, nis_r_scale) = (r * shared, 1.0 / shared);
         // Residuals of updates that share no error.
         let lag = shared.round() as usize;
@@ -184,7 +200,7 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
         };
         match result {
             Ok(inn) => {
-                self.record_innovation(kind, &inn);
+                self.record_innovation(kind, &inn, r_trace);
                 Fused::Applied(inn.correction)
             }
             Err(_) => Fused::Failed,
