@@ -1,7 +1,10 @@
 //! `ground record`: subscribes to one vehicle or all, records every message to MCAP, detects
 //! GPS-outage and link-loss windows, streams to Rerun and prints a live status line.
 
+mod reask;
+
 use crate::viz::{ViewerTarget, Viz, VizError};
+use reask::HeldGap;
 use shared::foxglove::Source;
 use shared::keys::{VehicleKeys, alive_subscription, parse_alive, parse_key, subscription};
 use shared::mcap_out::{McapOut, McapOutError};
@@ -59,6 +62,8 @@ struct Track {
     last_seq: HashMap<Topic, u64>,
     /// The stamp of each topic's latest message (where a gap in that topic starts).
     last_topic_stamp: HashMap<Topic, u64>,
+    /// The log (receive) time of each topic's latest message (where a gap's refills go).
+    last_topic_receive_ns: HashMap<Topic, u64>,
     annotation_seq: u64,
     recorder_seq: u64,
     rejected_seq: u64,
@@ -136,8 +141,12 @@ pub struct RecordSummary {
     pub late: u64,
     /// Messages of link-loss windows recovered from the publishers' caches.
     pub recovered: u64,
-    /// Samples zenoh-ext reported as missed and not recoverable.
+    /// Samples zenoh-ext reported as missed, less those the recorder then got by asking the
+    /// caches again (`refilled`).
     pub unrecovered: u64,
+    /// Messages of sequence gaps zenoh-ext's recovery left that the recorder got by asking
+    /// the publishers' caches again (zenoh issue #2767; see `record/reask.rs`).
+    pub refilled: u64,
     /// Recorded runs per vehicle id (`car1`, `car1~2`, …).
     pub runs: BTreeMap<String, Vec<String>>,
     pub duration_s: f64,
@@ -163,6 +172,10 @@ pub struct Recorder {
     recovered: u64,
     /// Shared with the sample-miss listener.
     pub unrecovered: std::sync::Arc<std::sync::atomic::AtomicU64>,
+    /// Gaps waiting for their messages from the publishers' caches ([`reask`]).
+    held_gaps: Vec<HeldGap>,
+    /// Messages of those gaps that came.
+    refilled: u64,
     next_annotation_id: u64,
     /// A window opened in the terminal: its label and each live run's onboard time at the start.
     terminal_window: Option<(String, Vec<(String, u64)>)>,
@@ -232,6 +245,8 @@ impl Recorder {
             rejected: 0,
             recovered: 0,
             unrecovered: Default::default(),
+            held_gaps: Vec::new(),
+            refilled: 0,
             next_annotation_id: 1,
             terminal_window: None,
             started: Instant::now(),
@@ -503,6 +518,7 @@ impl Recorder {
                 };
                 // Lost again before the last recovery settled: close that one first.
                 if track.recovering.is_some() {
+                    self.settle_gaps(now, Some(&run))?;
                     self.close_recovery(&run)?;
                 }
             }
@@ -537,6 +553,118 @@ impl Recorder {
             r.lost
         );
         self.annotate(run, AnnotationKind::LinkLoss, r.start_ns, r.end_ns, label)
+    }
+
+    /// `count` messages of `topic` within `window` (stamps) are lost: counted, annotated, and
+    /// added to the run's recovering window.
+    fn lost(
+        &mut self,
+        run: &str,
+        topic: Topic,
+        count: u64,
+        (start_ns, end_ns): (u64, u64),
+    ) -> Result<(), RecordError> {
+        self.sequence_gaps += count;
+        if let Some(r) = self.tracks.get_mut(run).and_then(|t| t.recovering.as_mut()) {
+            r.lost += count;
+        }
+        self.annotate(
+            run,
+            AnnotationKind::LinkLoss,
+            start_ns,
+            end_ns,
+            format!("{count} {} messages lost", topic.name()),
+        )
+    }
+
+    /// Ends the held gaps that are filled, past their hold, or (`run` given) of that run:
+    /// what is still missing is lost.
+    fn settle_gaps(&mut self, now_unix_ns: u64, run: Option<&str>) -> Result<(), RecordError> {
+        let (done, held): (Vec<HeldGap>, Vec<HeldGap>) = std::mem::take(&mut self.held_gaps)
+            .into_iter()
+            .partition(|g| {
+                g.remaining == 0
+                    || now_unix_ns >= g.deadline_unix_ns
+                    || run.is_some_and(|r| r == g.run)
+            });
+        self.held_gaps = held;
+        for g in done.into_iter().filter(|g| g.remaining > 0) {
+            self.lost(&g.run, g.topic, g.remaining, (g.start_ns, g.end_ns))?;
+        }
+        Ok(())
+    }
+
+    /// The key a message of `run` that came on `key` from `vehicle` is recorded under: its
+    /// own for the vehicle's first run, `<prefix>/<vehicle>~N/<topic>` for a later one.
+    fn recorded_key(&self, key: &str, vehicle: &str, run: &str, topic: Topic) -> String {
+        if run == vehicle {
+            key.to_string()
+        } else {
+            VehicleKeys::new(&self.prefix, run).topic(topic)
+        }
+    }
+
+    /// The caches to ask now for the messages of held gaps (one selector per key).
+    pub fn reasks_due(&mut self, now_unix_ns: u64) -> Vec<String> {
+        let mut keys: Vec<String> = Vec::new();
+        for g in &mut self.held_gaps {
+            if g.ask_due(now_unix_ns) && !keys.contains(&g.key) {
+                keys.push(g.key.clone());
+            }
+        }
+        keys.iter().map(|k| reask::cache_selector(k)).collect()
+    }
+
+    /// A message a cache sent again: recorded if a held gap misses it, otherwise ignored
+    /// (the recording has it). It is not checked as a live message is: only what decodes
+    /// as a message of a known run, at a missing sequence number, is written.
+    pub fn refill(&mut self, key: &str, payload: &[u8]) -> Result<(), RecordError> {
+        let Some((vehicle, topic_name)) = parse_key(&self.prefix, key) else {
+            return Ok(());
+        };
+        let Some(topic) = Topic::from_name(topic_name).filter(|t| t.from_network()) else {
+            return Ok(());
+        };
+        let Ok(decoded) = Decoded::from_json(topic, payload) else {
+            return Ok(());
+        };
+        let header = decoded.header();
+        let Some(run) = self.runs.get(vehicle).and_then(|runs| {
+            runs.iter()
+                .find(|(r, _)| *r == header.run_id)
+                .map(|(_, name)| name.clone())
+        }) else {
+            return Ok(());
+        };
+        let Some(log_time_ns) = self
+            .held_gaps
+            .iter_mut()
+            .find_map(|g| g.take(&run, topic, header.seq))
+        else {
+            return Ok(());
+        };
+        let out_key = self.recorded_key(key, vehicle, &run, topic);
+        self.mcap.write_decoded(
+            &out_key,
+            topic,
+            header.seq,
+            log_time_ns,
+            header.stamp_ns,
+            payload,
+            Source::of(&decoded),
+        )?;
+        self.refilled += 1;
+        match self
+            .tracks
+            .get_mut(&run)
+            .and_then(|t| t.recovering.as_mut())
+        {
+            Some(r) if header.stamp_ns > r.start_ns && header.stamp_ns <= r.end_ns => {
+                r.recovered += 1;
+            }
+            _ => self.recovered += 1,
+        }
+        Ok(())
     }
 
     /// One message from the network. It is decoded and checked before anything else: what
@@ -595,11 +723,7 @@ impl Recorder {
             self.status_count += 1;
             return self.annotate_with_note(&run, a.kind, a.start_ns, a.end_ns, a.label, a.note);
         }
-        let out_key = if run == vehicle {
-            key.to_string()
-        } else {
-            VehicleKeys::new(&self.prefix, &run).topic(topic)
-        };
+        let out_key = self.recorded_key(key, &vehicle, &run, topic);
         self.mcap.write_decoded(
             &out_key,
             topic,
@@ -624,17 +748,29 @@ impl Recorder {
             }
             if topic != Topic::Annotation {
                 match track.last_seq.get(&topic).copied() {
-                    Some(last) if seq <= last => track.late += 1,
+                    Some(last) if seq <= last => {
+                        track.late += 1;
+                        // Late, but in a held gap: no longer missing there.
+                        for g in &mut self.held_gaps {
+                            let _ = g.take(&run, topic, seq);
+                        }
+                    }
                     last => {
                         if let Some(last) = last
                             && seq > last.saturating_add(1)
                         {
                             let from = track.last_topic_stamp.get(&topic).copied();
-                            gap =
-                                Some((from.unwrap_or(track.last_stamp_ns), stamp, seq - last - 1));
+                            let logged = track.last_topic_receive_ns.get(&topic).copied();
+                            gap = Some((
+                                from.unwrap_or(track.last_stamp_ns),
+                                stamp,
+                                seq - last - 1,
+                                logged.unwrap_or(receive_unix_ns.saturating_sub(1)),
+                            ));
                         }
                         track.last_seq.insert(topic, seq);
                         track.last_topic_stamp.insert(topic, stamp);
+                        track.last_topic_receive_ns.insert(topic, receive_unix_ns);
                     }
                 }
             }
@@ -653,25 +789,31 @@ impl Recorder {
                 recovered = true;
             } else if stamp > r.end_ns
                 && receive_unix_ns >= r.back_wall_ns.saturating_add(RECOVERY_SETTLE_NS)
+                && !self.held_gaps.iter().any(|g| g.run == run)
             {
                 close = true;
-            }
-            if let Some((_, _, lost)) = gap {
-                r.lost += lost;
             }
         }
         if close {
             self.close_recovery(&run)?;
         }
-        if let Some((start, end, lost)) = gap {
-            self.sequence_gaps += lost;
-            self.annotate(
-                &run,
-                AnnotationKind::LinkLoss,
-                start,
-                end.max(start),
-                format!("{lost} {topic_name} messages lost"),
-            )?;
+        if let Some((start, end, lost, logged_ns)) = gap {
+            let window = (start, end.max(start));
+            if lost <= reask::MAX_HELD {
+                // Held: asked for again from the cache before it is called lost.
+                self.held_gaps.push(HeldGap::new(
+                    &run,
+                    topic,
+                    key,
+                    seq - lost,
+                    lost,
+                    window,
+                    (logged_ns, receive_unix_ns),
+                    receive_unix_ns,
+                ));
+            } else {
+                self.lost(&run, topic, lost, window)?;
+            }
         }
         match decoded {
             Decoded::State(m) => {
@@ -773,6 +915,7 @@ impl Recorder {
     /// Every half second: flushes the MCAP and, when recording a fleet, rebuilds the fleet
     /// status panel every [`FLEET_EVERY`] (so a vehicle gone silent shows so).
     pub fn tick(&mut self) -> Result<(), RecordError> {
+        self.settle_gaps(unix_ns(), None)?;
         self.mcap.flush()?;
         if self.fleet && self.last_fleet.elapsed() >= FLEET_EVERY {
             self.fleet_status()?;
@@ -868,6 +1011,7 @@ impl Recorder {
 
     /// Closes open windows, writes the summary and indexes, flushes the Rerun stream.
     pub fn finish(mut self) -> Result<RecordSummary, RecordError> {
+        self.settle_gaps(u64::MAX, None)?;
         let open: Vec<(String, Option<u64>, Option<u64>, u64)> = self
             .tracks
             .iter()
@@ -932,7 +1076,11 @@ impl Recorder {
             rejected: self.rejected,
             late,
             recovered: self.recovered,
-            unrecovered: self.unrecovered.load(std::sync::atomic::Ordering::Relaxed),
+            unrecovered: self
+                .unrecovered
+                .load(std::sync::atomic::Ordering::Relaxed)
+                .saturating_sub(self.refilled),
+            refilled: self.refilled,
             runs: self
                 .runs
                 .into_iter()
@@ -943,6 +1091,43 @@ impl Recorder {
             max_backlog: 0,
         })
     }
+}
+
+/// Messages sent again by the caches and not yet recorded.
+const REFILL_QUEUE: usize = 4096;
+
+/// How long one ask of a cache waits for its replies.
+const REASK_TIMEOUT: Duration = Duration::from_secs(10);
+
+/// Asks the publishers' caches under `selector` for everything they hold; the replies go to
+/// `tx` (the recorder keeps what a held gap misses).
+fn ask_cache(
+    session: &zenoh::Session,
+    selector: String,
+    tx: tokio::sync::mpsc::Sender<(String, Vec<u8>)>,
+) {
+    let session = session.clone();
+    tokio::spawn(async move {
+        let replies = session
+            .get(&selector)
+            .accept_replies(zenoh::query::ReplyKeyExpr::Any)
+            .consolidation(zenoh::query::ConsolidationMode::None)
+            .target(zenoh::query::QueryTarget::All)
+            .timeout(REASK_TIMEOUT)
+            .await;
+        let Ok(replies) = replies else { return };
+        while let Ok(reply) = replies.recv_async().await {
+            if let Ok(sample) = reply.result() {
+                let item = (
+                    sample.key_expr().as_str().to_string(),
+                    sample.payload().to_bytes().into_owned(),
+                );
+                if tx.send(item).await.is_err() {
+                    break;
+                }
+            }
+        }
+    });
 }
 
 /// Samples received and not yet recorded (about 40 s of one 1 kHz vehicle). A vehicle's mix
@@ -991,6 +1176,8 @@ pub async fn record(
         .history(true)
         .await
         .map_err(zerr)?;
+    // What the caches send again for held gaps (record/reask.rs).
+    let (refill_tx, mut refill_rx) = tokio::sync::mpsc::channel::<(String, Vec<u8>)>(REFILL_QUEUE);
     tokio::pin!(stop);
     let mut max_backlog = 0;
     let mut flush = tokio::time::interval(Duration::from_millis(500));
@@ -1027,6 +1214,7 @@ pub async fn record(
                 let payload = sample.payload().to_bytes();
                 recorder.message(sample.key_expr().as_str(), &payload, unix_ns())?;
             }
+            Some((key, payload)) = refill_rx.recv() => recorder.refill(&key, &payload)?,
             s = alive.recv_async() => {
                 let Ok(sample) = s else { break };
                 if let Some((vehicle, run)) = parse_alive(&opts.prefix, sample.key_expr().as_str()) {
@@ -1036,11 +1224,17 @@ pub async fn record(
             }
             _ = flush.tick() => recorder.tick()?,
         }
+        for selector in recorder.reasks_due(unix_ns()) {
+            ask_cache(session, selector, refill_tx.clone());
+        }
     }
     // Drain what already arrived.
     while let Ok(Some(sample)) = data.try_recv() {
         let payload = sample.payload().to_bytes();
         recorder.message(sample.key_expr().as_str(), &payload, unix_ns())?;
+    }
+    while let Ok((key, payload)) = refill_rx.try_recv() {
+        recorder.refill(&key, &payload)?;
     }
     let mut summary = recorder.finish()?;
     summary.max_backlog = max_backlog;
