@@ -588,7 +588,12 @@ impl Recorder {
                     || run.is_some_and(|r| r == g.run)
             });
         self.held_gaps = held;
-        for g in done.into_iter().filter(|g| g.remaining > 0) {
+        // What a cache no longer held of a run's beginning is not lost: the recorder started
+        // later than the run.
+        for g in done
+            .into_iter()
+            .filter(|g| g.remaining > 0 && !g.start_of_run)
+        {
             self.lost(&g.run, g.topic, g.remaining, (g.start_ns, g.end_ns))?;
         }
         Ok(())
@@ -736,6 +741,7 @@ impl Recorder {
         self.status_count += 1;
         // Sequence gaps are link loss (never a GPS outage).
         let mut gap = None;
+        let mut start_gap = None;
         {
             let track = self.tracks.entry(run.clone()).or_default();
             if let Decoded::Event(m) = &decoded
@@ -767,6 +773,9 @@ impl Recorder {
                                 seq - last - 1,
                                 logged.unwrap_or(receive_unix_ns.saturating_sub(1)),
                             ));
+                        } else if last.is_none() && seq > 0 && seq <= reask::MAX_HELD {
+                            // The first seen is not the run's first: its beginning is held.
+                            start_gap = Some(seq);
                         }
                         track.last_seq.insert(topic, seq);
                         track.last_topic_stamp.insert(topic, stamp);
@@ -789,7 +798,10 @@ impl Recorder {
                 recovered = true;
             } else if stamp > r.end_ns
                 && receive_unix_ns >= r.back_wall_ns.saturating_add(RECOVERY_SETTLE_NS)
-                && !self.held_gaps.iter().any(|g| g.run == run)
+                && !self
+                    .held_gaps
+                    .iter()
+                    .any(|g| g.run == run && !g.start_of_run)
             {
                 close = true;
             }
@@ -814,6 +826,23 @@ impl Recorder {
             } else {
                 self.lost(&run, topic, lost, window)?;
             }
+        }
+        if let Some(count) = start_gap {
+            // Logged just before the first seen, in sequence.
+            let before = receive_unix_ns.saturating_sub(count + 1);
+            self.held_gaps.push(
+                HeldGap::new(
+                    &run,
+                    topic,
+                    key,
+                    0,
+                    count,
+                    (stamp, stamp),
+                    (before, receive_unix_ns),
+                    receive_unix_ns,
+                )
+                .start_of_run(),
+            );
         }
         match decoded {
             Decoded::State(m) => {

@@ -9,7 +9,14 @@
 //! The recorder holds each gap it sees for [`HOLD_NS`] instead of annotating it at once. It asks
 //! the publisher's cache again ([`FIRST_ASK_AFTER_NS`] after the gap was seen, then every
 //! [`ASK_EVERY_NS`], at most [`MAX_ASKS`] times) and writes each missing message that comes.
-//! What is still missing when the hold ends is annotated lost, as before. A filled message is
+//! What is still missing when the hold ends is annotated lost, as before.
+//!
+//! The start of a run is held the same way: a run whose first message the recorder sees is not
+//! its first (sequence number 0) has its beginning asked for once. zenoh-ext asks a publisher
+//! it finds after the recorder started for its history, and that query can come back empty
+//! too (the recorder then missed the first two samples of a vehicle started 1.5 s after it,
+//! under load). What the cache no longer holds of a run's beginning is no loss (the recorder
+//! started later than the run) and is not annotated. A filled message is
 //! logged between the log times of the messages either side of the gap, in sequence, so that
 //! a reader in log-time order sees the topic in sequence.
 
@@ -44,8 +51,11 @@ pub(super) struct HeldGap {
     /// The log times of the topic's messages either side of the gap.
     log_times_ns: (u64, u64),
     asks: u32,
+    max_asks: u32,
     next_ask_unix_ns: u64,
     pub deadline_unix_ns: u64,
+    /// The run's beginning, before the first message seen: asked for once, never lost.
+    pub start_of_run: bool,
 }
 
 impl HeldGap {
@@ -73,8 +83,20 @@ impl HeldGap {
             end_ns,
             log_times_ns,
             asks: 0,
+            max_asks: MAX_ASKS,
             next_ask_unix_ns: now_unix_ns + FIRST_ASK_AFTER_NS,
             deadline_unix_ns: now_unix_ns + HOLD_NS,
+            start_of_run: false,
+        }
+    }
+
+    /// The same gap as the beginning of its run: asked for once, and what does not come is
+    /// not lost.
+    pub fn start_of_run(self) -> Self {
+        Self {
+            max_asks: 1,
+            start_of_run: true,
+            ..self
         }
     }
 
@@ -99,7 +121,8 @@ impl HeldGap {
 
     /// Whether to ask the cache now (counts the ask).
     pub fn ask_due(&mut self, now_unix_ns: u64) -> bool {
-        if self.remaining == 0 || self.asks >= MAX_ASKS || now_unix_ns < self.next_ask_unix_ns {
+        if self.remaining == 0 || self.asks >= self.max_asks || now_unix_ns < self.next_ask_unix_ns
+        {
             return false;
         }
         self.asks += 1;
@@ -155,5 +178,10 @@ mod tests {
         assert_eq!(g.remaining, 0);
         assert!(!g.ask_due(t), "nothing left to ask for");
         assert_eq!(cache_selector(&g.key), "spinatt/car1/state/@adv/**");
+        // A run's beginning is asked for once.
+        let mut b = HeldGap::new("car1", Topic::Imu, "k", 0, 5, (0, 1), (0, 6), now).start_of_run();
+        assert!(b.start_of_run);
+        assert!(b.ask_due(now + FIRST_ASK_AFTER_NS));
+        assert!(!b.ask_due(now + FIRST_ASK_AFTER_NS + 10 * ASK_EVERY_NS));
     }
 }
