@@ -121,6 +121,23 @@ fn report_table_matches_onboard_eval_on_the_same_run() {
         }
         assert_eq!(a["samples"], b["samples"], "{ours}");
     }
+    // Every update is in the recording (a step with a specific force and a course carries
+    // both): the report's NIS counts and averages what the filter's own tally does.
+    let updates = eval["estimators"][0]["consistency"]["updates"]
+        .as_array()
+        .unwrap();
+    let n: u64 = updates.iter().map(|u| u["updates"].as_u64().unwrap()).sum();
+    let sum: f64 = updates
+        .iter()
+        .map(|u| u["updates"].as_f64().unwrap() * u["mean_nis_dof"].as_f64().unwrap())
+        .sum();
+    let nis = &report[0]["nis"];
+    assert_eq!(nis["samples"].as_u64().unwrap(), n, "{nis} vs {updates:?}");
+    let mean = nis["mean"].as_f64().unwrap();
+    assert!(
+        (mean - sum / n as f64).abs() < 1e-6 * mean,
+        "{nis} vs {updates:?}"
+    );
     // The annotated outage 40–50 s is its own row and equals the GPS-outage window here.
     let per = table
         .iter()

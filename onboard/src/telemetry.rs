@@ -267,6 +267,16 @@ pub fn state_msg(
         nis: e.nis,
         dof: u32::from(e.dof),
         nis_dof: e.nis_dof,
+        earlier_updates: e
+            .earlier
+            .iter()
+            .filter(|u| u.kind != crate::estimator::MeasurementKind::None)
+            .map(|u| shared::messages::UpdateNisMsg {
+                measurement: u.kind.name().into(),
+                dof: u32::from(u.dof),
+                nis_dof: u.nis_dof,
+            })
+            .collect(),
         attitude_sigma_deg: e.attitude_sigma_rad.map(f64::to_degrees),
         mag_disturbed: e.mag_disturbed,
         mag_magnet_removed: e.mag_magnet_removed,

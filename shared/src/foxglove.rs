@@ -577,6 +577,7 @@ mod tests {
             nis: 3.0,
             dof: 2,
             nis_dof: 1.5,
+            earlier_updates: Vec::new(),
             attitude_sigma_deg: [0.5, 1.0, 4.0],
             mag_disturbed: false,
             mag_magnet_removed: false,

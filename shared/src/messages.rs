@@ -95,6 +95,11 @@ pub struct StateMsg {
     /// `nis / dof`: 1 on average when the filter is consistent.
     #[serde(default)]
     pub nis_dof: f64,
+    /// The step's earlier updates when it made more than one (a tilt, then a heading from
+    /// the same window; a specific force, then a course), in order (older recordings: absent,
+    /// read as none). The fields above are the last one's.
+    #[serde(default)]
+    pub earlier_updates: Vec<UpdateNisMsg>,
     /// 1σ of roll, pitch and yaw from the attitude covariance, degrees.
     #[serde(default)]
     pub attitude_sigma_deg: [f64; 3],
@@ -127,6 +132,14 @@ pub struct StateMsg {
 /// The ±1.96 σ band around the error is shown only where it is narrower than this, ° (the
 /// first seconds, from the initial yaw σ, would set a plot's scale and hide the error).
 pub const MAX_BAND_DEG: f64 = 5.0;
+
+/// One earlier update of a step: its measurement, dof and NIS/dof.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct UpdateNisMsg {
+    pub measurement: String,
+    pub dof: u32,
+    pub nis_dof: f64,
+}
 
 impl StateMsg {
     /// Estimate minus `reference`, roll/pitch/yaw, wrapped to (−180, 180] °.
@@ -673,6 +686,11 @@ mod tests {
             nis: 1.5,
             dof: 3,
             nis_dof: 0.5,
+            earlier_updates: vec![UpdateNisMsg {
+                measurement: "tilt".into(),
+                dof: 2,
+                nis_dof: 0.25,
+            }],
             attitude_sigma_deg: [0.2, 0.3, 1.5],
             mag_disturbed: true,
             mag_magnet_removed: false,

@@ -684,3 +684,68 @@ fn adaptation_changes_nothing_where_the_models_hold() {
         }
     }
 }
+
+/// Every update a step makes reaches its estimate (and so the state message, the recording
+/// and the report): on the mag-disturbance run, whose windows make a tilt and then a heading
+/// update in one step, the tilt is the step's earlier update, and the count of each kind
+/// over the estimates equals the filter's own NIS tally, as does their mean NIS/dof.
+#[test]
+fn every_update_of_a_step_reaches_the_estimate() {
+    for name in [
+        "mag-disturbance",
+        "low-dynamic",
+        "high-dynamic",
+        "uncalibrated",
+    ] {
+        every_update_reaches_the_estimate(name);
+    }
+}
+
+fn every_update_reaches_the_estimate(scenario: &str) {
+    use onboard::estimator::MeasurementKind;
+    let rec = recording(&Scenario::by_name(scenario).expect("built in"), 2);
+    let cfg = EstimatorConfig::default();
+    let mut est = build_estimator("aukf-rbf", &cfg, Calibrator::default()).expect("build");
+    let mut seen: std::collections::HashMap<&'static str, (u64, f64)> = Default::default();
+    let mut both = 0;
+    for row in &rec.rows {
+        let Ok(e) = est.step(&row.sample) else {
+            continue;
+        };
+        let mut count = |kind: MeasurementKind, dof: u8, nis_dof: f64| {
+            if dof > 0 && !matches!(kind, MeasurementKind::None | MeasurementKind::Rejected) {
+                let s = seen.entry(kind.name()).or_default();
+                s.0 += 1;
+                s.1 += nis_dof;
+            }
+        };
+        for u in e.earlier {
+            count(u.kind, u.dof, u.nis_dof);
+        }
+        count(e.measurement, e.dof, e.nis_dof);
+        if e.earlier[0].kind == MeasurementKind::Tilt && e.measurement == MeasurementKind::MagYaw {
+            both += 1;
+            assert_eq!(e.earlier[0].dof, 2);
+        }
+    }
+    if scenario == "mag-disturbance" {
+        assert!(both > 50, "tilt then heading in one step: {both}");
+    }
+    let tally = est.nis_tally().expect("a tally").summary();
+    assert!(!tally.is_empty(), "{scenario}");
+    for k in &tally {
+        let (n, sum) = seen.get(k.kind).copied().unwrap_or_default();
+        assert_eq!(
+            n, k.updates,
+            "{scenario} {}: estimates {n}, tally {}",
+            k.kind, k.updates
+        );
+        assert!(
+            (sum / n as f64 - k.mean_nis_dof).abs() < 1e-9,
+            "{}: {} vs {}",
+            k.kind,
+            sum / n as f64,
+            k.mean_nis_dof
+        );
+    }
+}

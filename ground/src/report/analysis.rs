@@ -26,6 +26,20 @@ pub(super) fn nis_per_dof(m: &shared::messages::StateMsg) -> (f64, u32) {
     }
 }
 
+/// The NIS per dof and dof of each update a state reports: the step's earlier ones (when it
+/// made more than one), then its last; neither a rejected measurement nor the RBF's
+/// correction.
+pub(super) fn updates_nis(m: &shared::messages::StateMsg) -> impl Iterator<Item = (f64, u32)> + '_ {
+    let counted = |kind: &str| !matches!(kind, "" | "none" | "rejected" | "rbf-correction");
+    let earlier = m
+        .earlier_updates
+        .iter()
+        .filter(move |u| counted(&u.measurement) && u.dof > 0)
+        .map(|u| (u.nis_dof, u.dof));
+    let last = counted(&m.measurement).then(|| nis_per_dof(m));
+    earlier.chain(last).filter(|(x, _)| x.is_finite())
+}
+
 /// One row of the table.
 #[derive(Debug, Clone, Serialize)]
 pub struct WindowRow {
@@ -190,8 +204,7 @@ pub fn analyse(l: &Loaded, vehicle: Option<&str>) -> Result<RunReport, ReportErr
                 mu_min = mu_min.min(m.mu);
                 mu_below += u64::from(m.mu < 1.0 - 1e-9);
             }
-            let (x, dof) = nis_per_dof(m);
-            if x.is_finite() && !matches!(m.measurement.as_str(), "rejected" | "rbf-correction") {
+            for (x, dof) in updates_nis(m) {
                 s.nis.push((t, x));
                 nis_n += 1;
                 nis_sum += x;

@@ -99,6 +99,14 @@ impl MeasurementKind {
     }
 }
 
+/// One update's kind, dof and NIS/dof.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+pub struct UpdateNis {
+    pub kind: MeasurementKind,
+    pub dof: u8,
+    pub nis_dof: f64,
+}
+
 /// What an estimator reports after every sample.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Estimate {
@@ -125,6 +133,10 @@ pub struct Estimate {
     pub dof: u8,
     /// `nis / dof` (expectation 1; 0 when there was no update).
     pub nis_dof: f64,
+    /// The step's earlier updates when it made more than one (a tilt, then a heading from the
+    /// same window; a specific force, then a course), in order; unused slots have kind
+    /// `None`. The fields above are the last one's.
+    pub earlier: [UpdateNis; 2],
     /// 1σ of roll, pitch and yaw (ZYX Euler angles) from the attitude covariance, rad.
     pub attitude_sigma_rad: [f64; 3],
     /// The magnetometer's field is disturbed (norm, dip or their rate off the learned field):
@@ -159,6 +171,7 @@ impl Default for Estimate {
             nis: 0.0,
             dof: 0,
             nis_dof: 0.0,
+            earlier: [UpdateNis::default(); 2],
             attitude_sigma_rad: [0.0; 3],
             mag_disturbed: false,
             mag_magnet_removed: false,

@@ -424,6 +424,7 @@ impl<C: FilterCore<AttState, 7, 7> + Send> AttitudeFilter<C> {
         }
         self.now_ns = s.stamp_ns;
         self.estimate.measurement = MeasurementKind::None;
+        self.estimate.earlier = Default::default();
         self.update_gps(&s);
         self.update_mode(&s);
         self.accumulate_rbf_input(&s);

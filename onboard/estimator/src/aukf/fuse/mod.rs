@@ -96,6 +96,23 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
         inn: &Innovation<M, 7>,
         r_trace: f64,
     ) {
+        // Another update in this step: the one before is kept among the earlier ones (the
+        // oldest goes if there were more than three).
+        if self.estimate.measurement != MeasurementKind::None && self.estimate.dof > 0 {
+            let e = &mut self.estimate.earlier;
+            let before = crate::estimator::UpdateNis {
+                kind: self.estimate.measurement,
+                dof: self.estimate.dof,
+                nis_dof: self.estimate.nis_dof,
+            };
+            match e.iter().position(|u| u.kind == MeasurementKind::None) {
+                Some(i) => e[i] = before,
+                None => {
+                    e.rotate_left(1);
+                    e[e.len() - 1] = before;
+                }
+            }
+        }
         self.estimate.measurement = kind;
         self.estimate.mu = inn.mu;
         self.estimate.nis = inn.nis;
