@@ -4,7 +4,8 @@
 //! Entities under `/<vehicle>`: `world/body` (a box with axes rotated by `q_ned_from_body`, NED
 //! axes), `attitude/{roll,pitch,yaw}/{estimate,reference}`, `error/{roll,pitch,yaw}` with
 //! `error/band_95/{roll,pitch,yaw}_{hi,lo}` (±1.96 σ), `filter/{residual_0..2, mu, nis}`,
-//! `consistency/{nis_dof, chi2_95_lo, chi2_95_hi}`, `bias/{x,y,z}`, `sigma/{roll,pitch,yaw}`
+//! `consistency/{nis_dof, chi2_95_lo, chi2_95_hi}` (the last update of a state; its step's
+//! earlier ones under `consistency/earlier/<kind>`), `bias/{x,y,z}`, `sigma/{roll,pitch,yaw}`
 //! (° ; `sigma/{att_x,att_y,att_z}`, √P in body axes, for recordings without σ),
 //! `lanes/{gps,mode,imu,mag,annotations}` (state lanes), `events` (text log).
 
@@ -486,6 +487,14 @@ impl Viz {
                 self.scalar(format!("{v}/consistency/nis_dof"), m.nis_dof)?;
                 self.scalar(format!("{v}/consistency/chi2_95_lo"), lo / dof)?;
                 self.scalar(format!("{v}/consistency/chi2_95_hi"), hi / dof)?;
+            }
+        }
+        // The step's earlier updates (a tilt before a heading, a specific force before a
+        // course), each kind its own series.
+        for u in &m.earlier_updates {
+            if u.dof > 0 && u.nis_dof.is_finite() {
+                let kind = u.measurement.replace('-', "_");
+                self.scalar(format!("{v}/consistency/earlier/{kind}"), u.nis_dof)?;
             }
         }
         for (i, axis) in ["x", "y", "z"].iter().enumerate() {

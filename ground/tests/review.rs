@@ -273,6 +273,11 @@ fn annotations_survive_round_trips() {
         "outage lane missing"
     );
     assert!(printed.contains("pitch wobble"), "the note is in the log");
+    // A GPS epoch's specific force, before its course in the same step, has its own series.
+    assert!(
+        printed.contains("/demo/consistency/earlier/specific_force"),
+        "the step's earlier update is not in the .rrd"
+    );
     assert!(
         !printed.contains("to be removed"),
         "a removed window is in the .rrd"
