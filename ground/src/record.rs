@@ -269,11 +269,20 @@ impl Recorder {
 
     /// The recorded name of a vehicle's run (a new run gets the next `~N`, and an event says
     /// whether it is a restart or a second publisher).
+    /// The recorded name of a run already seen.
+    fn known_run(&self, vehicle: &str, run_id: u64) -> Option<String> {
+        self.runs.get(vehicle).and_then(|runs| {
+            runs.iter()
+                .find(|(r, _)| *r == run_id)
+                .map(|(_, name)| name.clone())
+        })
+    }
+
     fn run_of(&mut self, vehicle: &str, run_id: u64) -> Result<String, RecordError> {
-        let runs = self.runs.entry(vehicle.to_string()).or_default();
-        if let Some((_, name)) = runs.iter().find(|(r, _)| *r == run_id) {
-            return Ok(name.clone());
+        if let Some(name) = self.known_run(vehicle, run_id) {
+            return Ok(name);
         }
+        let runs = self.runs.entry(vehicle.to_string()).or_default();
         let n = runs.len() + 1;
         let name = if n == 1 {
             vehicle.to_string()
@@ -634,11 +643,7 @@ impl Recorder {
             return Ok(());
         };
         let header = decoded.header();
-        let Some(run) = self.runs.get(vehicle).and_then(|runs| {
-            runs.iter()
-                .find(|(r, _)| *r == header.run_id)
-                .map(|(_, name)| name.clone())
-        }) else {
+        let Some(run) = self.known_run(vehicle, header.run_id) else {
             return Ok(());
         };
         let Some(log_time_ns) = self

@@ -126,20 +126,7 @@ fn a_parameter_asked_for_before_the_vehicle_is_up_is_answered_once_it_is() {
         .spawn()
         .unwrap();
     std::thread::sleep(Duration::from_millis(1500));
-    let run = onboard()
-        .args(["run", "--source", "sim:high-dynamic:1", "--vehicle", "car1"])
-        .args([
-            "--max-seconds",
-            "30",
-            "--mode",
-            "client",
-            "--connect",
-            &endpoint,
-        ])
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
+    let run = spawn_onboard(&endpoint, "sim:high-dynamic:1", "30");
     let out = asked.wait_with_output().unwrap();
     let _ = stop_term(run);
     let _ = stop_term(router);

@@ -9,16 +9,20 @@
 //! The recorder holds each gap it sees for [`HOLD_NS`] instead of annotating it at once. It asks
 //! the publisher's cache again ([`FIRST_ASK_AFTER_NS`] after the gap was seen, then every
 //! [`ASK_EVERY_NS`], at most [`MAX_ASKS`] times) and writes each missing message that comes.
-//! What is still missing when the hold ends is annotated lost, as before.
+//! What is still missing when the hold ends is annotated lost, as before. A filled message is
+//! logged between the log times of the messages either side of the gap, in sequence, so that a
+//! reader in log-time order sees the topic in sequence.
 //!
 //! The start of a run is held the same way: a run whose first message the recorder sees is not
 //! its first (sequence number 0) has its beginning asked for once. zenoh-ext asks a publisher
 //! it finds after the recorder started for its history, and that query can come back empty
-//! too (the recorder then missed the first two samples of a vehicle started 1.5 s after it,
-//! under load). What the cache no longer holds of a run's beginning is no loss (the recorder
-//! started later than the run) and is not annotated. A filled message is
-//! logged between the log times of the messages either side of the gap, in sequence, so that
-//! a reader in log-time order sees the topic in sequence.
+//! too (possibly how the recorder once missed the first two samples of a vehicle started
+//! 1.5 s after it, under load; not shown). What the cache no longer holds of a run's
+//! beginning is no loss (the recorder started later than the run) and is not annotated.
+//!
+//! This does not mend every loss: in 1 of 20 runs of the 10 s router-outage test the
+//! recorder's own asks got nothing either, for a cause not found (the test then checks that
+//! the loss is annotated exactly and that the black box fills it).
 
 use shared::messages::Topic;
 

@@ -192,6 +192,19 @@ pub struct LiveRun {
 }
 
 #[allow(dead_code)]
+/// `onboard run` of `source` as vehicle `car1`, a zenoh client of `endpoint`, for
+/// `max_seconds`; its JSON summary on stdout (piped).
+pub fn spawn_onboard(endpoint: &str, source: &str, max_seconds: &str) -> Child {
+    onboard()
+        .args(["run", "--source", source, "--vehicle", "car1"])
+        .args(["--max-seconds", max_seconds])
+        .args(["--mode", "client", "--connect", endpoint, "--json"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap()
+}
+
 pub fn start_live_run(name: &str, source: &str, max_seconds: &str) -> LiveRun {
     let dir = tmp_dir(name);
     let port = free_port();
@@ -201,14 +214,7 @@ pub fn start_live_run(name: &str, source: &str, max_seconds: &str) -> LiveRun {
     let mcap = dir.join("rec.mcap");
     let recorder = spawn_recorder(&endpoint, "car1", &mcap);
     std::thread::sleep(std::time::Duration::from_millis(1500));
-    let onboard = onboard()
-        .args(["run", "--source", source, "--vehicle", "car1"])
-        .args(["--max-seconds", max_seconds])
-        .args(["--mode", "client", "--connect", &endpoint, "--json"])
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
+    let onboard = spawn_onboard(&endpoint, source, max_seconds);
     LiveRun {
         endpoint,
         mcap,
