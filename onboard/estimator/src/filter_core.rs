@@ -45,7 +45,7 @@ pub trait FilterCore<S: Manifold<D>, const D: usize, const NQ: usize> {
         h: impl FnMut(&S) -> SVector<f64, M>,
         residual: impl Fn(&SVector<f64, M>, &SVector<f64, M>) -> SVector<f64, M>,
         mu_of: impl FnOnce(f64, &SMatrix<f64, M, M>, &SMatrix<f64, M, M>, &SVector<f64, M>) -> f64,
-        gain_mask: Option<&SVector<f64, D>>,
+        gain_mask: Option<&SMatrix<f64, D, D>>,
     ) -> Result<Innovation<M, D>, UkfError>;
 }
 
@@ -94,7 +94,7 @@ impl<S: Manifold<D>, const D: usize, const NQ: usize, const NA: usize, const NS:
         h: impl FnMut(&S) -> SVector<f64, M>,
         residual: impl Fn(&SVector<f64, M>, &SVector<f64, M>) -> SVector<f64, M>,
         mu_of: impl FnOnce(f64, &SMatrix<f64, M, M>, &SMatrix<f64, M, M>, &SVector<f64, M>) -> f64,
-        gain_mask: Option<&SVector<f64, D>>,
+        gain_mask: Option<&SMatrix<f64, D, D>>,
     ) -> Result<Innovation<M, D>, UkfError> {
         UkfCore::update(
             self,
@@ -203,7 +203,7 @@ impl<S: Manifold<D>, const D: usize, const NQ: usize> FilterCore<S, D, NQ> for E
         mut h: impl FnMut(&S) -> SVector<f64, M>,
         residual: impl Fn(&SVector<f64, M>, &SVector<f64, M>) -> SVector<f64, M>,
         _mu_of: impl FnOnce(f64, &SMatrix<f64, M, M>, &SMatrix<f64, M, M>, &SVector<f64, M>) -> f64,
-        gain_mask: Option<&SVector<f64, D>>,
+        gain_mask: Option<&SMatrix<f64, D, D>>,
     ) -> Result<Innovation<M, D>, UkfError> {
         let z_hat = h(&self.x);
         let mut hx = SMatrix::<f64, M, D>::zeros();
@@ -230,11 +230,7 @@ impl<S: Manifold<D>, const D: usize, const NQ: usize> FilterCore<S, D, NQ> for E
         }
         let mut k: SMatrix<f64, D, M> = chol.solve(&(hx * self.p)).transpose();
         if let Some(mask) = gain_mask {
-            for row in 0..D {
-                for col in 0..M {
-                    k[(row, col)] *= mask[row];
-                }
-            }
+            k = mask * k;
         }
         let dx = k * eps;
         // Joseph form.

@@ -312,8 +312,9 @@ impl<S: Manifold<D>, const D: usize, const NQ: usize, const NA: usize, const NS:
     /// - `h`: measurement model on a sigma point;
     /// - `residual(a, b)`: a − b in measurement space (wraps angles);
     /// - `mu_of(NIS with μ = 1, P_zz without R, R, ε)`: returns μ_k ∈ (0, 1]; 1 gives the plain UKF (34)–(36);
-    /// - `gain_mask`: each row of K is multiplied by its entry (1 keeps, 0 freezes that state);
-    ///   P then follows the general form for that gain, P − K P_xzᵀ − P_xz Kᵀ + K S Kᵀ;
+    /// - `gain_mask`: K becomes M K (a diagonal M of 1 and 0 freezes the states of its zeros;
+    ///   a projection keeps the correction in a subspace); P then follows the general form for
+    ///   that gain, P − K P_xzᵀ − P_xz Kᵀ + K S Kᵀ;
     /// - `nis_r_scale`: R × this is the measurement's real error covariance, for the NIS and μ
     ///   (less than 1 where R in the gain is inflated for measurements that share errors);
     /// - `nis_gate`: an innovation whose NIS (with μ = 1) exceeds it is not applied
@@ -328,7 +329,7 @@ impl<S: Manifold<D>, const D: usize, const NQ: usize, const NA: usize, const NS:
         mut h: impl FnMut(&S) -> SVector<f64, M>,
         residual: impl Fn(&SVector<f64, M>, &SVector<f64, M>) -> SVector<f64, M>,
         mu_of: impl FnOnce(f64, &SMatrix<f64, M, M>, &SMatrix<f64, M, M>, &SVector<f64, M>) -> f64,
-        gain_mask: Option<&SVector<f64, D>>,
+        gain_mask: Option<&SMatrix<f64, D, D>>,
     ) -> Result<Innovation<M, D>, UkfError> {
         if !self.sigma_valid {
             self.redraw_sigma();
@@ -379,11 +380,7 @@ impl<S: Manifold<D>, const D: usize, const NQ: usize, const NA: usize, const NS:
         // (50): K = P_xz S⁻¹  ⇔  S Kᵀ = P_xzᵀ.
         let mut k: SMatrix<f64, D, M> = chol.solve(&pxz.transpose()).transpose();
         let p_new = if let Some(mask) = gain_mask {
-            for row in 0..D {
-                for col in 0..M {
-                    k[(row, col)] *= mask[row];
-                }
-            }
+            k = mask * k;
             let kp = k * pxz.transpose();
             self.p / mu - kp - kp.transpose() + k * s * k.transpose()
         } else {
@@ -549,46 +546,58 @@ mod tests {
         assert!((inn.predicted - p0).abs().max() < 1e-9, "{inn:?}");
     }
 
-    /// A gain with a frozen state (the mask) is not the Kalman gain, so P must follow the
-    /// general (Joseph) form with that gain: (I − K'H) P (I − K'H)ᵀ + K' R K'ᵀ. P − K'SK'ᵀ, the
-    /// optimal gain's shortcut, leaves the cross-covariance of the frozen state unreduced (a
-    /// filter fusing tilt with a frozen bias that way diverges on BROAD).
-    #[test]
-    fn a_masked_gain_updates_p_in_the_joseph_form() {
+    /// One linear update of a 2-state filter with the gain masked by `mask` (h = `h_row` x):
+    /// returns the filter's correction and P, and the Joseph form's for the gain M K.
+    fn masked_update(
+        h_row: [f64; 2],
+        mask: Matrix2<f64>,
+    ) -> (Vector2<f64>, Matrix2<f64>, Vector2<f64>, Matrix2<f64>) {
         let p0 = Matrix2::new(2.0, 0.6, 0.6, 1.0);
         let x0 = Vector2::new(0.5, -1.0);
         let r = Matrix1::new(0.4);
         let z = Vector1::new(1.7);
-        let h = SMatrix::<f64, 1, 2>::new(1.0, 0.0);
+        let h = SMatrix::<f64, 1, 2>::new(h_row[0], h_row[1]);
         let mut ukf =
             UkfCore::<Vector2<f64>, 2, 2, 4, 9>::new(x0, p0, &UkfParams::default()).expect("ok");
-        let mask = Vector2::new(1.0, 0.0);
         let inn = ukf
             .update(
                 &z,
                 &r,
                 1.0,
                 f64::INFINITY,
-                |s| Vector1::new(s[0]),
+                |s| Vector1::new(h_row[0] * s[0] + h_row[1] * s[1]),
                 |a, b| a - b,
                 |_, _, _, _| 1.0,
                 Some(&mask),
             )
             .expect("update");
         let s = h * p0 * h.transpose() + r;
-        let k = p0 * h.transpose() * s.try_inverse().expect("S invertible");
-        let k_masked = Matrix2::from_diagonal(&mask) * k;
-        let i_kh = Matrix2::identity() - k_masked * h;
-        let p_joseph = i_kh * p0 * i_kh.transpose() + k_masked * r * k_masked.transpose();
-        assert!((inn.correction - k_masked * (z - h * x0)).abs().max() < 1e-9);
-        assert!(
-            (ukf.p - p_joseph).abs().max() < 1e-9,
-            "{} vs {p_joseph}",
-            ukf.p
-        );
+        let k = mask * p0 * h.transpose() * s.try_inverse().expect("S invertible");
+        let i_kh = Matrix2::identity() - k * h;
+        let p_joseph = i_kh * p0 * i_kh.transpose() + k * r * k.transpose();
+        (inn.correction, ukf.p, k * (z - h * x0), p_joseph)
+    }
+
+    /// A gain with a frozen state (the mask) is not the Kalman gain, so P must follow the
+    /// general (Joseph) form with that gain: (I − K'H) P (I − K'H)ᵀ + K' R K'ᵀ. P − K'SK'ᵀ, the
+    /// optimal gain's shortcut, leaves the cross-covariance of the frozen state unreduced (a
+    /// filter fusing tilt with a frozen bias that way diverges on BROAD). A projection of the
+    /// gain (the magnetometer's heading kept about the vertical) the same: the correction lies
+    /// in the projection's range.
+    #[test]
+    fn a_masked_gain_updates_p_in_the_joseph_form() {
+        let (dx, p, dx_want, p_joseph) =
+            masked_update([1.0, 0.0], Matrix2::from_diagonal(&Vector2::new(1.0, 0.0)));
+        assert!((dx - dx_want).abs().max() < 1e-9);
+        assert!((p - p_joseph).abs().max() < 1e-9, "{p} vs {p_joseph}");
         // The frozen state's variance is unchanged, its cross-covariance reduced.
-        assert!((ukf.p[(1, 1)] - p0[(1, 1)]).abs() < 1e-9);
-        assert!(ukf.p[(0, 1)].abs() < p0[(0, 1)].abs());
+        assert!((p[(1, 1)] - 1.0).abs() < 1e-9);
+        assert!(p[(0, 1)].abs() < 0.6);
+        let v = Vector2::new(1.0, 1.0) / 2f64.sqrt();
+        let (dx, p, dx_want, p_joseph) = masked_update([1.0, 0.5], v * v.transpose());
+        assert!((dx - dx_want).abs().max() < 1e-9);
+        assert!((dx[0] - dx[1]).abs() < 1e-12 && dx[0].abs() > 1e-3, "{dx}");
+        assert!((p - p_joseph).abs().max() < 1e-9, "{p} vs {p_joseph}");
     }
 
     #[test]

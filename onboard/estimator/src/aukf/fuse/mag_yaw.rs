@@ -8,15 +8,25 @@ use crate::estimator::MeasurementKind;
 use crate::math::{Vec3, euler_zyx};
 use nalgebra::{SMatrix, SVector};
 
-fn yaw(x: &AttState) -> SVector<f64, 1> {
-    SVector::<f64, 1>::new(euler_zyx(&x.q_ned_from_body).z)
-}
-
 /// Yaw of the field `m_body_ut` (a window's mean) levelled with the estimate's roll and pitch
-/// (the accelerometer's are corrupted by vehicle acceleration when GPS is aiding). Its σ: the
-/// field's own `sigma_mag_rad` and the filter's tilt uncertainty, which enters the heading with
-/// the factor tan(dip) (a tilt error δ moves the level field by δ·B_z). `shared`: how many
-/// updates share its error.
+/// (the accelerometer's are corrupted by vehicle acceleration when GPS is aiding).
+/// `shared`: how many updates share its error.
+///
+/// The heading so measured depends on the tilt it was levelled with: a tilt error δ about the
+/// horizontal field's direction moves the level field across by δ·B_z, the heading by
+/// tan(dip)·δ. The model says so: h(χ) is the yaw of the field a body at χ would sense,
+/// levelled with the estimate's roll and pitch, so that P_zz carries the tilt's share and the
+/// cross-covariance the link (later tilt updates then correct the heading they moved). The
+/// correction is kept about the vertical (the heading and the gyro bias about it): the
+/// accelerometer owns the tilt, and a field the model does not know (soft iron, a nearby
+/// magnet not yet detected) must not tip it.
+///
+/// R is the field's own `sigma_mag_rad`² plus the tilt's share, tan²(dip) times the tilt
+/// variance `p` gives — counted again beside P_zz, so that the field weighs no more than it
+/// did before the link was modelled: the link holds only while the field is the one modelled,
+/// and a heading off by an iron error the model does not know would otherwise carry a later
+/// correction of it into the tilt (the uncalibrated sensor, seed 15: roll 0.72 → 1.20° with
+/// the share counted once, 0.78° counted twice).
 pub(in crate::aukf) fn mag_yaw(
     m_body_ut: &Vec3,
     x: &AttState,
@@ -24,50 +34,101 @@ pub(in crate::aukf) fn mag_yaw(
     sigma_mag_rad: f64,
     declination_rad: f64,
     shared: f64,
-) -> Measurement<1, fn(&AttState) -> SVector<f64, 1>> {
+) -> Measurement<1, impl FnMut(&AttState) -> SVector<f64, 1> + use<>> {
     let m = *m_body_ut;
     let e = euler_zyx(&x.q_ned_from_body);
-    let yaw_m = yaw_from_mag(&m, e.x, e.y, declination_rad);
-    let norm = m.norm();
-    let dip = (mag_level_projection(&m, e.x, e.y).z / norm.max(1e-9))
-        .clamp(-1.0, 1.0)
-        .asin();
+    let (roll, pitch) = (e.x, e.y);
+    let yaw_m = yaw_from_mag(&m, roll, pitch, declination_rad);
+    // The field in NED: its level and vertical parts as measured, toward magnetic north.
+    let level = mag_level_projection(&m, roll, pitch);
+    let h_ut = level.x.hypot(level.y);
+    let m_ned = Vec3::new(
+        h_ut * declination_rad.cos(),
+        h_ut * declination_rad.sin(),
+        level.z,
+    );
+    let h = move |s: &AttState| {
+        let sensed = s.q_ned_from_body.inverse() * m_ned;
+        SVector::<f64, 1>::new(yaw_from_mag(&sensed, roll, pitch, declination_rad))
+    };
+    let down_body = x.q_ned_from_body.inverse() * Vec3::z();
+    let about_vertical = down_body * down_body.transpose();
+    let mut mask = TangentCov::identity();
+    mask.fixed_view_mut::<3, 3>(0, 0).copy_from(&about_vertical);
+    mask.fixed_view_mut::<3, 3>(3, 3).copy_from(&about_vertical);
     let c = x.q_ned_from_body.to_rotation_matrix().into_inner();
     let p_nav = c * p.fixed_view::<3, 3>(0, 0) * c.transpose();
     let tilt_var = 0.5 * (p_nav[(0, 0)] + p_nav[(1, 1)]);
-    let k = dip.tan().abs().min(3.0);
-    let sigma_yaw = (sigma_mag_rad * sigma_mag_rad + k * k * tilt_var).sqrt();
-    let cos_p = e.y.cos().abs().max(0.1);
+    let tan_dip = (level.z / h_ut.max(1e-9)).abs().min(3.0);
+    let sigma_yaw = (sigma_mag_rad * sigma_mag_rad + tan_dip * tan_dip * tilt_var).sqrt();
+    let cos_p = pitch.cos().abs().max(0.1);
     Measurement {
         slot: Slot::Mag,
         kind: MeasurementKind::MagYaw,
         z: SVector::<f64, 1>::new(yaw_m),
         r: SMatrix::<f64, 1, 1>::new((sigma_yaw / cos_p).powi(2)),
         shared,
-        h: yaw,
+        h,
         residual: wrapped,
-        mask: None,
+        mask: Some(mask),
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::math::Quat;
+    use crate::aukf::Tangent;
+    use crate::math::{Quat, quat_from_rotvec};
 
-    /// Level, no tilt uncertainty to speak of: the heading of the field and R = σ².
-    #[test]
-    fn a_level_field_gives_its_heading_with_the_fields_own_sigma() {
-        let x = AttState {
-            q_ned_from_body: Quat::identity(),
+    fn level(q: Quat) -> AttState {
+        AttState {
+            q_ned_from_body: q,
             gyro_bias_rad_s: Vec3::zeros(),
             spin_scale: 0.0,
-        };
+        }
+    }
+
+    /// Level, no tilt uncertainty to speak of: the heading of the field, R = σ², and h at the
+    /// estimate is the estimate's yaw.
+    #[test]
+    fn a_level_field_gives_its_heading_with_the_fields_own_sigma() {
+        let x = level(Quat::identity());
         let p = TangentCov::identity() * 1e-12;
-        let m = mag_yaw(&Vec3::new(20.0, 5.0, 45.0), &x, &p, 0.01, 0.0, 4.0);
-        assert!((m.r[(0, 0)] / 1e-4 - 1.0).abs() < 1e-3);
+        let mut m = mag_yaw(&Vec3::new(20.0, 5.0, 45.0), &x, &p, 0.01, 0.0, 4.0);
+        assert!((m.r[(0, 0)] / 1e-4 - 1.0).abs() < 1e-6);
         assert_eq!(m.shared, 4.0);
         // A field 5 µT east of north in body axes: the body's x axis points west of north.
         assert!((m.z[0] + 5.0f64.atan2(20.0)).abs() < 1e-9);
+        assert!((m.h)(&x)[0].abs() < 1e-12);
+        let turned = level(quat_from_rotvec(&Vec3::new(0.0, 0.0, 0.3)));
+        assert!(((m.h)(&turned)[0] - 0.3).abs() < 1e-12);
+    }
+
+    /// Known answer for the coupling: a body rolled by δ about north (field along north, dip
+    /// 60°), levelled as if it were level, senses the vertical field across and reads the
+    /// heading −tan(60°)·δ; turned by ψ about the vertical it reads ψ. The correction's
+    /// projection keeps the turn and removes the roll.
+    #[test]
+    fn the_heading_model_carries_the_tilt_it_was_levelled_with() {
+        let dip = 60f64.to_radians();
+        let field = Vec3::new(dip.cos(), 0.0, dip.sin()) * 50.0;
+        let x = level(Quat::identity());
+        // A tilt σ of 1° adds tan(60°) · 1° to the field's 0.5° in R.
+        let p = TangentCov::identity() * 1f64.to_radians().powi(2);
+        let mut m = mag_yaw(&field, &x, &p, 0.5f64.to_radians(), 0.0, 1.0);
+        let want_r = 0.5f64.to_radians().powi(2) + 3.0 * 1f64.to_radians().powi(2);
+        assert!((m.r[(0, 0)] / want_r - 1.0).abs() < 1e-9);
+        let delta = 0.2f64.to_radians();
+        let rolled = level(quat_from_rotvec(&Vec3::new(delta, 0.0, 0.0)));
+        let read = (m.h)(&rolled)[0];
+        assert!((read + dip.tan() * delta).abs() < 1e-3 * delta, "{read}");
+        let psi = 3f64.to_radians();
+        let turned = level(quat_from_rotvec(&Vec3::new(0.0, 0.0, psi)));
+        assert!(((m.h)(&turned)[0] - psi).abs() < 1e-9);
+        let mask = m.mask.expect("projected");
+        let roll_and_turn = Tangent::from_column_slice(&[delta, 0.0, psi, 0.1, 0.0, 0.2, 0.3]);
+        let kept = mask * roll_and_turn;
+        let want = Tangent::from_column_slice(&[0.0, 0.0, psi, 0.0, 0.0, 0.2, 0.3]);
+        assert!((kept - want).abs().max() < 1e-12, "{kept}");
     }
 }

@@ -16,7 +16,7 @@ pub(super) use specific_force::{ForceWindow, gps_specific_force_ned, specific_fo
 pub(super) use tilt_fallback::tilt_fallback;
 
 use super::gate::Slot;
-use super::{AttState, AttitudeFilter, Tangent, deg};
+use super::{AttState, AttitudeFilter, Tangent, TangentCov, deg};
 use crate::accmag::tilt_from_accel;
 use crate::estimator::{MeasurementKind, UpdateStat};
 use crate::filter_core::FilterCore;
@@ -57,8 +57,9 @@ pub(super) struct Measurement<const M: usize, H: FnMut(&AttState) -> SVector<f64
     pub h: H,
     /// a − b in measurement space (wraps angles).
     pub residual: fn(&SVector<f64, M>, &SVector<f64, M>) -> SVector<f64, M>,
-    /// Each row of K multiplied by its entry (0 freezes that state).
-    pub mask: Option<Tangent>,
+    /// K becomes this times K: a diagonal of 1 and 0 freezes states, a projection keeps the
+    /// correction in a subspace.
+    pub mask: Option<TangentCov>,
 }
 
 pub(super) fn wrapped<const M: usize>(a: &SVector<f64, M>, b: &SVector<f64, M>) -> SVector<f64, M> {

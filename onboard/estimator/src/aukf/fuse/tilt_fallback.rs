@@ -2,7 +2,7 @@
 
 use super::{Measurement, roll_pitch, tilt_of, wrapped};
 use crate::aukf::gate::Slot;
-use crate::aukf::{AttState, Tangent};
+use crate::aukf::{AttState, Tangent, TangentCov};
 use crate::estimator::MeasurementKind;
 use crate::math::Vec3;
 use nalgebra::Vector2;
@@ -22,8 +22,8 @@ pub(in crate::aukf) fn tilt_fallback(
         shared: 1.0,
         h: roll_pitch,
         residual: wrapped,
-        mask: Some(Tangent::from_column_slice(&[
+        mask: Some(TangentCov::from_diagonal(&Tangent::from_column_slice(&[
             1.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0,
-        ])),
+        ]))),
     }
 }
