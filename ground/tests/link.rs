@@ -31,6 +31,17 @@ fn assert_complete(v: &Value, published: &Value, what: &str) {
     );
 }
 
+/// `ground merge INPUTS… --out OUT --json`: its summary.
+fn merge<P: AsRef<std::ffi::OsStr>>(inputs: &[P], out: &Path) -> Value {
+    let mut c = ground();
+    c.arg("merge")
+        .args(inputs)
+        .arg("--out")
+        .arg(out)
+        .arg("--json");
+    serde_json::from_slice(&run_ok(c).stdout).unwrap()
+}
+
 struct Run {
     published: Value,
     recorded: Value,
@@ -48,14 +59,14 @@ fn run_with_outage(
     black_box: &Path,
     extra: &[&str],
 ) -> Run {
-    let dir = tmp_dir(name);
-    let port = free_port();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    let r = spawn_router(port);
-    std::thread::sleep(Duration::from_millis(800));
-    let mcap = dir.join("rec.mcap");
-    let rec = spawn_recorder(&endpoint, "car1", &mcap);
-    std::thread::sleep(Duration::from_millis(1500));
+    let Recording {
+        port,
+        endpoint,
+        mcap,
+        router: r,
+        recorder: rec,
+        ..
+    } = start_recording(name);
     let t0 = Instant::now();
     let run = onboard()
         .args([
@@ -139,7 +150,7 @@ fn a_router_down_for_10_s_loses_nothing_at_2_khz() {
         .sum();
     if missing > 0 {
         // zenoh's recovery (its queries of the caches, and the recorder's own again) lost
-        // part of the outage (1 run in 20 here with the re-ask, 2 in 6 without) although the
+        // part of the outage (1 run in 27 here with the re-ask, 2 in 6 without) although the
         // caches held it: what is missing is annotated as lost, exactly, and the black box fills it.
         eprintln!("the recovery lost {missing} messages: checking the annotations and the merge");
         assert_eq!(r.recorded["sequence_gaps"], missing, "{}", r.recorded);
@@ -150,14 +161,7 @@ fn a_router_down_for_10_s_loses_nothing_at_2_khz() {
             .sum();
         assert_eq!(lost, missing, "{:?}", link_windows(&v));
         let merged = dir.join("merged.mcap");
-        let mut c = ground();
-        c.args(["merge"])
-            .arg(&r.mcap)
-            .arg(&bb)
-            .arg("--out")
-            .arg(&merged)
-            .arg("--json");
-        run_ok(c);
+        merge(&[r.mcap.as_path(), bb.as_path()], &merged);
         assert_complete(&check_mcap(&merged, false), &r.published, "merged");
         return;
     }
@@ -216,14 +220,10 @@ fn a_60_s_cable_pull_ends_in_a_complete_merged_recording() {
         .collect();
     assert_eq!(parts[0], bb.display().to_string());
     let merged = dir.join("merged.mcap");
-    let mut c = ground();
-    c.args(["merge"])
-        .arg(&r.mcap)
-        .args(&parts)
-        .arg("--out")
-        .arg(&merged)
-        .arg("--json");
-    let m: Value = serde_json::from_slice(&run_ok(c).stdout).unwrap();
+    let inputs: Vec<&str> = std::iter::once(r.mcap.to_str().unwrap())
+        .chain(parts.iter().map(String::as_str))
+        .collect();
+    let m = merge(&inputs, &merged);
     eprintln!("merge {m}");
     let v = check_mcap(&merged, false);
     assert_complete(&v, &r.published, "merged");
@@ -251,15 +251,11 @@ fn a_60_s_cable_pull_ends_in_a_complete_merged_recording() {
     );
     // Merging again, with the black box given twice, adds nothing twice.
     let again = dir.join("again.mcap");
-    let mut c = ground();
-    c.args(["merge"])
-        .arg(&merged)
-        .args(&parts)
-        .args(&parts)
-        .arg("--out")
-        .arg(&again)
-        .arg("--json");
-    let m2: Value = serde_json::from_slice(&run_ok(c).stdout).unwrap();
+    let inputs: Vec<&str> = std::iter::once(merged.to_str().unwrap())
+        .chain(parts.iter().map(String::as_str))
+        .chain(parts.iter().map(String::as_str))
+        .collect();
+    let m2 = merge(&inputs, &again);
     assert_eq!(m2["backfilled"], serde_json::json!({}), "{m2}");
     assert_eq!(check_mcap(&again, false)["channels"], v["channels"]);
 }
@@ -328,15 +324,15 @@ impl Cut {
 /// ends as the lease runs out can leave the client's session dead: README, "Where this does not
 /// help").
 fn a_link_cut_of_14_s_with_no_reset_loses_nothing_after_merge() {
-    let dir = tmp_dir("link-cut");
-    let port = free_port();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    let r = spawn_router(port);
-    std::thread::sleep(Duration::from_millis(800));
+    let Recording {
+        dir,
+        port,
+        mcap,
+        router: r,
+        recorder: rec,
+        ..
+    } = start_recording("link-cut");
     let cut = Cut::to(port);
-    let mcap = dir.join("rec.mcap");
-    let rec = spawn_recorder(&endpoint, "car1", &mcap);
-    std::thread::sleep(Duration::from_millis(1500));
     let run = onboard()
         .args([
             "run",
@@ -400,12 +396,6 @@ fn a_link_cut_of_14_s_with_no_reset_loses_nothing_after_merge() {
     );
     // With the black box: all of it, each once.
     let merged = dir.join("merged.mcap");
-    let mut c = ground();
-    c.arg("merge")
-        .arg(&mcap)
-        .arg(dir.join("bb.mcap"))
-        .arg("--out")
-        .arg(&merged);
-    run_ok(c);
+    merge(&[mcap.clone(), dir.join("bb.mcap")], &merged);
     assert_complete(&check_mcap(&merged, false), &published, "merged");
 }

@@ -26,14 +26,13 @@ fn event(seq: u64) -> String {
 
 #[test]
 fn a_gap_the_cache_still_holds_is_asked_for_again_and_recorded_in_sequence() {
-    let dir = tmp_dir("refill");
-    let port = free_port();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    let router = spawn_router(port);
-    std::thread::sleep(Duration::from_millis(800));
-    let mcap = dir.join("rec.mcap");
-    let rec = spawn_recorder(&endpoint, "car1", &mcap);
-    std::thread::sleep(Duration::from_millis(1500));
+    let Recording {
+        endpoint,
+        mcap,
+        router,
+        recorder: rec,
+        ..
+    } = start_recording("refill");
     let mut config = zenoh::Config::default();
     config.insert_json5("mode", r#""client""#).unwrap();
     config

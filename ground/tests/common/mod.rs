@@ -205,7 +205,19 @@ pub fn spawn_onboard(endpoint: &str, source: &str, max_seconds: &str) -> Child {
         .unwrap()
 }
 
-pub fn start_live_run(name: &str, source: &str, max_seconds: &str) -> LiveRun {
+/// A router on a free loopback port and a recorder of `car1` into `DIR/rec.mcap`, both up.
+#[allow(dead_code)] // not every test binary uses it
+pub struct Recording {
+    pub dir: PathBuf,
+    pub port: u16,
+    pub endpoint: String,
+    pub mcap: PathBuf,
+    pub router: Child,
+    pub recorder: Child,
+}
+
+#[allow(dead_code)]
+pub fn start_recording(name: &str) -> Recording {
     let dir = tmp_dir(name);
     let port = free_port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
@@ -214,12 +226,25 @@ pub fn start_live_run(name: &str, source: &str, max_seconds: &str) -> LiveRun {
     let mcap = dir.join("rec.mcap");
     let recorder = spawn_recorder(&endpoint, "car1", &mcap);
     std::thread::sleep(std::time::Duration::from_millis(1500));
-    let onboard = spawn_onboard(&endpoint, source, max_seconds);
-    LiveRun {
+    Recording {
+        dir,
+        port,
         endpoint,
         mcap,
         router,
         recorder,
+    }
+}
+
+#[allow(dead_code)]
+pub fn start_live_run(name: &str, source: &str, max_seconds: &str) -> LiveRun {
+    let r = start_recording(name);
+    let onboard = spawn_onboard(&r.endpoint, source, max_seconds);
+    LiveRun {
+        endpoint: r.endpoint,
+        mcap: r.mcap,
+        router: r.router,
+        recorder: r.recorder,
         onboard,
     }
 }

@@ -164,6 +164,14 @@ pub(super) fn across_horizontal_field(
     (q_ned_from_body.inverse() * across, h)
 }
 
+/// The projection onto rotations about the vertical, in body axes of `q_ned_from_body`: d dᵀ
+/// with d the down direction in body axes (what of an attitude error or correction turns the
+/// heading and leaves the tilt).
+pub(super) fn about_vertical(q_ned_from_body: &crate::math::Quat) -> nalgebra::Matrix3<f64> {
+    let down_body = q_ned_from_body.inverse() * crate::math::Vec3::z();
+    down_body * down_body.transpose()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

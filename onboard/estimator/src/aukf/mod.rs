@@ -533,10 +533,9 @@ impl<C: FilterCore<AttState, 7, 7> + Send> AttitudeFilter<C> {
         let q = self.core.state().q_ned_from_body;
         let (across_body, h) = field::across_horizontal_field(&q, &(q * m_body_ut));
         let d_yaw_rad = moved_ut.dot(&across_body) / h;
-        let down_body = q.inverse() * Vec3::z();
         let mut add = TangentCov::zeros();
         add.fixed_view_mut::<3, 3>(0, 0)
-            .copy_from(&(down_body * down_body.transpose() * d_yaw_rad * d_yaw_rad));
+            .copy_from(&(field::about_vertical(&q) * d_yaw_rad * d_yaw_rad));
         self.core.inflate(&add);
     }
 }

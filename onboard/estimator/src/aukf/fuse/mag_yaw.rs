@@ -2,6 +2,7 @@
 
 use super::{Measurement, wrapped};
 use crate::accmag::{mag_level_projection, yaw_from_mag};
+use crate::aukf::field::about_vertical;
 use crate::aukf::gate::Slot;
 use crate::aukf::{AttState, TangentCov};
 use crate::estimator::MeasurementKind;
@@ -51,8 +52,7 @@ pub(in crate::aukf) fn mag_yaw(
         let sensed = s.q_ned_from_body.inverse() * m_ned;
         SVector::<f64, 1>::new(yaw_from_mag(&sensed, roll, pitch, declination_rad))
     };
-    let down_body = x.q_ned_from_body.inverse() * Vec3::z();
-    let about_vertical = down_body * down_body.transpose();
+    let about_vertical = about_vertical(&x.q_ned_from_body);
     let mut mask = TangentCov::identity();
     mask.fixed_view_mut::<3, 3>(0, 0).copy_from(&about_vertical);
     mask.fixed_view_mut::<3, 3>(3, 3).copy_from(&about_vertical);
