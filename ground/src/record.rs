@@ -267,8 +267,6 @@ impl Recorder {
         })
     }
 
-    /// The recorded name of a vehicle's run (a new run gets the next `~N`, and an event says
-    /// whether it is a restart or a second publisher).
     /// The recorded name of a run already seen.
     fn known_run(&self, vehicle: &str, run_id: u64) -> Option<String> {
         self.runs.get(vehicle).and_then(|runs| {
@@ -278,6 +276,8 @@ impl Recorder {
         })
     }
 
+    /// The recorded name of a vehicle's run (a new run gets the next `~N`, and an event says
+    /// whether it is a restart or a second publisher).
     fn run_of(&mut self, vehicle: &str, run_id: u64) -> Result<String, RecordError> {
         if let Some(name) = self.known_run(vehicle, run_id) {
             return Ok(name);
@@ -520,30 +520,36 @@ impl Recorder {
         if !alive {
             if track.link_lost_at_ns.is_none() && !track.finished {
                 track.link_lost_at_ns = Some(track.last_stamp_ns);
+                // Lost again before the last recovery settled (zenoh's liveliness can also
+                // drop and return at once while a reconnection settles): that window goes on,
+                // down again from when the link last came back at the earliest.
+                let back_wall_ns = track.recovering.map_or(0, |r| r.back_wall_ns);
                 track.lost_wall_ns = if track.last_receive_unix_ns > 0 {
-                    track.last_receive_unix_ns.min(now)
+                    track.last_receive_unix_ns.max(back_wall_ns).min(now)
                 } else {
                     now
                 };
-                // Lost again before the last recovery settled: close that one first.
-                if track.recovering.is_some() {
-                    self.settle_gaps(now, Some(&run))?;
-                    self.close_recovery(&run)?;
-                }
             }
-        } else {
-            let track = self.tracks.entry(run.clone()).or_default();
-            if let Some(start) = track.link_lost_at_ns.take() {
-                let down_ns = now.saturating_sub(track.lost_wall_ns);
-                let span = (down_ns as f64 * track.stamp_rate()) as u64;
-                track.recovering = Some(Recovery {
-                    start_ns: start,
-                    end_ns: start.saturating_add(span),
-                    down_ns,
-                    back_wall_ns: now,
-                    recovered: 0,
-                    lost: 0,
-                });
+        } else if let Some(start) = track.link_lost_at_ns.take() {
+            let down_ns = now.saturating_sub(track.lost_wall_ns);
+            let span = (down_ns as f64 * track.stamp_rate()) as u64;
+            let end_ns = start.saturating_add(span);
+            match track.recovering.as_mut() {
+                Some(r) => {
+                    r.end_ns = r.end_ns.max(end_ns);
+                    r.down_ns += down_ns;
+                    r.back_wall_ns = now;
+                }
+                None => {
+                    track.recovering = Some(Recovery {
+                        start_ns: start,
+                        end_ns,
+                        down_ns,
+                        back_wall_ns: now,
+                        recovered: 0,
+                        lost: 0,
+                    });
+                }
             }
         }
         Ok(())
@@ -586,16 +592,11 @@ impl Recorder {
         )
     }
 
-    /// Ends the held gaps that are filled, past their hold, or (`run` given) of that run:
-    /// what is still missing is lost.
-    fn settle_gaps(&mut self, now_unix_ns: u64, run: Option<&str>) -> Result<(), RecordError> {
+    /// Ends the held gaps that are filled or past their hold: what is still missing is lost.
+    fn settle_gaps(&mut self, now_unix_ns: u64) -> Result<(), RecordError> {
         let (done, held): (Vec<HeldGap>, Vec<HeldGap>) = std::mem::take(&mut self.held_gaps)
             .into_iter()
-            .partition(|g| {
-                g.remaining == 0
-                    || now_unix_ns >= g.deadline_unix_ns
-                    || run.is_some_and(|r| r == g.run)
-            });
+            .partition(|g| g.remaining == 0 || now_unix_ns >= g.deadline_unix_ns);
         self.held_gaps = held;
         // What a cache no longer held of a run's beginning is not lost: the recorder started
         // later than the run.
@@ -802,6 +803,7 @@ impl Recorder {
                 r.recovered += 1;
                 recovered = true;
             } else if stamp > r.end_ns
+                && track.link_lost_at_ns.is_none()
                 && receive_unix_ns >= r.back_wall_ns.saturating_add(RECOVERY_SETTLE_NS)
                 && !self
                     .held_gaps
@@ -949,7 +951,7 @@ impl Recorder {
     /// Every half second: flushes the MCAP and, when recording a fleet, rebuilds the fleet
     /// status panel every [`FLEET_EVERY`] (so a vehicle gone silent shows so).
     pub fn tick(&mut self) -> Result<(), RecordError> {
-        self.settle_gaps(unix_ns(), None)?;
+        self.settle_gaps(unix_ns())?;
         self.mcap.flush()?;
         if self.fleet && self.last_fleet.elapsed() >= FLEET_EVERY {
             self.fleet_status()?;
@@ -1045,7 +1047,7 @@ impl Recorder {
 
     /// Closes open windows, writes the summary and indexes, flushes the Rerun stream.
     pub fn finish(mut self) -> Result<RecordSummary, RecordError> {
-        self.settle_gaps(u64::MAX, None)?;
+        self.settle_gaps(u64::MAX)?;
         let open: Vec<(String, Option<u64>, Option<u64>, u64)> = self
             .tracks
             .iter()
@@ -1273,4 +1275,74 @@ pub async fn record(
     let mut summary = recorder.finish()?;
     summary.max_backlog = max_backlog;
     Ok(summary)
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used, clippy::expect_used)] // tests: a failed expectation is the failure
+    use super::*;
+
+    fn event(seq: u64, stamp_ns: u64) -> Vec<u8> {
+        format!(
+            r#"{{"stamp_ns":{stamp_ns},"seq":{seq},"run_id":7,"kind":"source","severity":"info","text":"e{seq}"}}"#
+        )
+        .into_bytes()
+    }
+
+    /// A liveliness that drops and returns at once while the last recovery is still open (as
+    /// zenoh's can while a reconnection settles) is the same link-loss window, its down time
+    /// added: one window, not a second "link down 0.0 s" one. A loss after it settled is a
+    /// window of its own.
+    #[test]
+    fn a_loss_before_the_recovery_settled_continues_its_window() {
+        let dir = std::env::temp_dir().join(format!("spinatt-record-unit-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let opts = RecordOptions {
+            prefix: "spinatt".into(),
+            vehicle: Some("car1".into()),
+            mcap: dir.join("flap.mcap"),
+            rrd: None,
+            viewer: ViewerTarget::None,
+            status: false,
+            force: true,
+            terminal_marks: false,
+            web: None,
+            foxglove: None,
+        };
+        let mut r = Recorder::new(&opts).unwrap();
+        let key = "spinatt/car1/event";
+        let ms = 1_000_000;
+        let mut seq = 0;
+        let mut send = |r: &mut Recorder, stamp_ms: u64, receive_ns: u64| {
+            r.message(key, &event(seq, stamp_ms * ms), receive_ns)
+                .unwrap();
+            seq += 1;
+        };
+        for k in 0..5 {
+            send(&mut r, 100 * k, unix_ns());
+        }
+        r.liveliness("car1", 7, false).unwrap();
+        std::thread::sleep(Duration::from_millis(300));
+        r.liveliness("car1", 7, true).unwrap();
+        // The flap.
+        r.liveliness("car1", 7, false).unwrap();
+        r.liveliness("car1", 7, true).unwrap();
+        // Live again, past the settle time: the window closes.
+        send(&mut r, 5_000, unix_ns() + RECOVERY_SETTLE_NS + 1);
+        // A real loss later: its own window.
+        r.liveliness("car1", 7, false).unwrap();
+        r.liveliness("car1", 7, true).unwrap();
+        send(&mut r, 9_000, unix_ns() + 2 * RECOVERY_SETTLE_NS + 1);
+        let summary = r.finish().unwrap();
+        let windows: Vec<&str> = summary
+            .annotations
+            .iter()
+            .filter(|a| a.kind == AnnotationKind::LinkLoss)
+            .map(|a| a.label.as_str())
+            .collect();
+        assert_eq!(windows.len(), 2, "{windows:?}");
+        assert!(windows[0].starts_with("link down 0.3 s"), "{windows:?}");
+        assert!(windows[1].starts_with("link down 0.0 s"), "{windows:?}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }
