@@ -244,23 +244,32 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
         }
     }
 
-    /// Tilt from the specific force low-passed in the gyro's frame (`tilt_lowpass_tau_s`),
-    /// or from the window's mean `w` while converging (the low-pass has not yet settled, and
-    /// the quarter windows would count its one error four times) or when it is off. The
-    /// motion within the window sets the σ of either.
+    /// Tilt from the specific force low-passed in the gyro's frame (`tilt_lowpass_tau_s`;
+    /// its model knows what the bias estimate's error does to it, see `tilt_lowpass`), or
+    /// from the window's mean `w` while converging (the low-pass has not yet settled, and the
+    /// quarter windows would count its one error four times) or when it is off. The motion
+    /// within the window sets the σ of either.
     fn tilt_update(&mut self, w: &WindowMeans) {
         let lc = self.cfg.low_dynamic;
+        let g = self.gps.gravity();
+        let bias = self.core.state().gyro_bias_rad_s;
         let lowpassed = if lc.tilt_lowpass_tau_s > 0.0 && !self.converging() {
-            self.dv.lowpass_body_m_s2()
+            self.tilt_lp.output(&bias)
         } else {
             None
         };
-        let (f, per_motion) = match lowpassed {
-            Some(f) => (f, lc.tilt_lowpass_sigma_per_motion),
-            None => (w.f_body_m_s2, lc.tilt_sigma_per_motion),
-        };
-        let sigma = fuse::tilt_sigma(&f, w.motion_m_s2, per_motion, &lc, self.gps.gravity());
-        self.fuse(fuse::tilt(&f, sigma));
+        match lowpassed {
+            Some(lp) => {
+                let per_motion = lc.tilt_lowpass_sigma_per_motion;
+                let sigma = fuse::tilt_sigma(&lp.f_body_m_s2, w.motion_m_s2, per_motion, &lc, g);
+                self.fuse(fuse::tilt_lowpassed(&lp, &bias, sigma));
+            }
+            None => {
+                let per_motion = lc.tilt_sigma_per_motion;
+                let sigma = fuse::tilt_sigma(&w.f_body_m_s2, w.motion_m_s2, per_motion, &lc, g);
+                self.fuse(fuse::tilt(&w.f_body_m_s2, sigma));
+            }
+        }
     }
 
     /// Yaw from the magnetometer, (8)–(9), from the window's mean field, tilt-compensated with

@@ -44,6 +44,7 @@ mod mag_offset;
 pub mod params;
 mod process;
 mod state;
+mod tilt_lowpass;
 mod window;
 
 pub use adaptive::AdaptiveScale;
@@ -53,6 +54,7 @@ pub use latency::LatencyEstimator;
 use process::ProcessStep;
 pub use state::{AttState, AttitudeEkf, AttitudeUkf};
 pub(crate) use state::{Tangent, TangentCov};
+use tilt_lowpass::TiltLowpass;
 use window::DeltaVBuffer;
 
 /// Over a gap the rate is assumed to hold to within this fraction of the turn it makes.
@@ -108,6 +110,8 @@ pub struct AttitudeFilter<C: FilterCore<AttState, 7, 7> = AttitudeUkf> {
     initialised: bool,
     integrator: ConingIntegrator,
     dv: DeltaVBuffer,
+    /// The specific force low-passed in body axes for the tilt (`tilt_lowpass_tau_s`).
+    tilt_lp: TiltLowpass,
     gps: GpsTracker,
     declination: Declination,
     mode: DynamicMode,
@@ -220,6 +224,7 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
             initialised: false,
             integrator: ConingIntegrator::new(p.coning, p.subsampling, p.gyro_samples),
             dv: DeltaVBuffer::new(),
+            tilt_lp: TiltLowpass::new(),
             gps: GpsTracker::new(),
             declination: Declination::new(cfg, declination),
             mode: DynamicMode::Low,
@@ -448,6 +453,7 @@ impl<C: FilterCore<AttState, 7, 7> + Send> AttitudeFilter<C> {
     fn on_gap(&mut self) {
         self.integrator.reset();
         self.dv.clear();
+        self.tilt_lp.clear();
         self.gps.clear_history();
         if self.initialised {
             self.coast_over_gap(self.frontend.last_gap_s);
@@ -492,9 +498,18 @@ impl<C: FilterCore<AttState, 7, 7> + Send> AttitudeFilter<C> {
                 pending = self.integrator.partial().map(|p| (p.phi_rad, p.dt_s));
             }
         }
+        let dq = quat_from_rotvec(&phi_sample);
+        self.tilt_lp.push(
+            &dq,
+            &s.acc_body_m_s2,
+            dt,
+            self.cfg.low_dynamic.tilt_lowpass_tau_s,
+            &removed.bias_rad_s,
+        );
         self.dv.push(
             s.stamp_ns,
             &phi_sample,
+            &dq,
             &s.acc_body_m_s2,
             s.mag_body_ut.as_ref(),
             dt,

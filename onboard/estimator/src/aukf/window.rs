@@ -5,7 +5,7 @@ use super::hard_iron::HardIron;
 use super::mag_delay::MagDelay;
 use super::mag_offset::MagOffset;
 use super::params::LowDynamicConfig;
-use crate::math::{Quat, Vec3, quat_from_rotvec};
+use crate::math::{Quat, Vec3};
 
 pub(super) const DV_CAPACITY: usize = 16_384;
 
@@ -25,10 +25,6 @@ pub(super) struct DeltaVBuffer {
     pub(super) q_int: Quat,
     pub(super) sum: Prefix,
     pub(super) last_f: Option<Vec3>,
-    /// The specific force low-passed in the frame of q_int: two first-order stages (gravity
-    /// is constant there, so the filter delays nothing of it and attenuates a linear
-    /// acceleration of frequency f by about (2π f τ)²); `None` until the first sample.
-    pub(super) lowpass: Option<(Vec3, Vec3)>,
     /// The magnetometer's delay behind the gyro, learned from the field in this frame.
     pub(super) mag_delay: MagDelay,
     /// A magnet on the body, learned from the raw field samples.
@@ -152,7 +148,6 @@ impl DeltaVBuffer {
             q_int: Quat::identity(),
             sum: Prefix::ZERO,
             last_f: None,
-            lowpass: None,
             mag_delay: MagDelay::default(),
             hard_iron: HardIron::default(),
             mag_offset: MagOffset::default(),
@@ -162,19 +157,16 @@ impl DeltaVBuffer {
         self.len = 0;
         self.head = 0;
         self.last_f = None;
-        self.lowpass = None;
         self.mag_delay.restart();
     }
-    /// The low-passed specific force in the current body axes (see `lowpass`).
-    pub(super) fn lowpass_body_m_s2(&self) -> Option<Vec3> {
-        self.lowpass.map(|(_, lp2)| self.q_int.inverse() * lp2)
-    }
-    // One sample's five inputs, and what the field's learning needs from the filter.
+    // One sample's five inputs (the rotation increment `phi_rad` also as its quaternion `dq`),
+    // and what the field's learning needs from the filter.
     #[allow(clippy::too_many_arguments)]
     pub(super) fn push(
         &mut self,
         stamp_ns: u64,
         phi_rad: &Vec3,
+        dq: &Quat,
         f_body_m_s2: &Vec3,
         mag_body_ut: Option<&Vec3>,
         dt_s: f64,
@@ -182,16 +174,11 @@ impl DeltaVBuffer {
         field_norm_ut: Option<f64>,
         field_disturbed: bool,
     ) {
-        let lowpass_tau_s = cfg.tilt_lowpass_tau_s;
         // The sample is the specific force at its own instant: rotate it with the attitude at
         // that instant (at 1080 °/s and 100 Hz half a period is already 5.4°).
-        self.q_int *= quat_from_rotvec(phi_rad);
+        self.q_int *= dq;
         let f_int = self.q_int * f_body_m_s2;
         self.sum.f_dt += f_int * dt_s;
-        let (lp1, lp2) = self.lowpass.get_or_insert((f_int, f_int));
-        let a = dt_s / (lowpass_tau_s + dt_s);
-        *lp1 += (f_int - *lp1) * a;
-        *lp2 += (*lp1 - *lp2) * a;
         self.sum.f2_dt += f_body_m_s2.norm_squared() * dt_s;
         if let Some(last) = self.last_f.replace(*f_body_m_s2) {
             self.sum.df2_dt += (f_body_m_s2 - last).norm_squared() * dt_s;
@@ -290,76 +277,5 @@ impl DeltaVBuffer {
             noise_m_s2: ((p1.df2_dt - p0.df2_dt) / t_s / 6.0).max(0.0).sqrt(),
             mag_body_ut: (mag_t > 0.5 * t_s).then(|| to_body * ((p1.mag_dt - p0.mag_dt) / mag_t)),
         })
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    const G_NED: Vec3 = Vec3::new(0.0, 0.0, -9.81);
-
-    /// Gravity seen by a body spinning at 360 °/s about a tilted axis is a constant in the
-    /// gyro's frame: the low-pass gives the current body-axes value without delay.
-    #[test]
-    fn lowpass_of_gravity_in_a_spinning_body_has_no_delay() {
-        let dt = 0.001;
-        let w = Vec3::new(1.0, 0.5, 2.0).normalize() * std::f64::consts::TAU;
-        let mut dv = DeltaVBuffer::new();
-        let mut q = Quat::identity();
-        for k in 0..5000 {
-            let phi = w * dt;
-            if k > 0 {
-                q *= quat_from_rotvec(&phi);
-            }
-            let f_body = q.inverse() * G_NED;
-            dv.push(
-                k * 1_000_000,
-                &phi,
-                &f_body,
-                None,
-                dt,
-                &LowDynamicConfig::default(),
-                None,
-                false,
-            );
-        }
-        let now = q.inverse() * G_NED;
-        let lp = dv.lowpass_body_m_s2().expect("filled");
-        assert!((lp - now).norm() < 1e-9, "{lp} vs {now}");
-    }
-
-    /// A linear acceleration of 5 m/s² at 1.3 Hz passes two stages of τ = 1 s as
-    /// 5 / (1 + (2π·1.3)²) ≈ 0.074 m/s² (analytic steady state), within 5 %.
-    #[test]
-    fn lowpass_attenuates_a_linear_acceleration_as_two_stages() {
-        let dt = 0.001;
-        let (amp, hz, tau) = (5.0, 1.3, 1.0);
-        let mut dv = DeltaVBuffer::new();
-        let mut peak: f64 = 0.0;
-        for k in 0..20_000 {
-            let t = k as f64 * dt;
-            let a = amp * (std::f64::consts::TAU * hz * t).sin();
-            let f_body = G_NED + Vec3::new(a, 0.0, 0.0);
-            dv.push(
-                k * 1_000_000,
-                &Vec3::zeros(),
-                &f_body,
-                None,
-                dt,
-                &LowDynamicConfig {
-                    tilt_lowpass_tau_s: tau,
-                    ..Default::default()
-                },
-                None,
-                false,
-            );
-            if t > 15.0 {
-                let lp = dv.lowpass_body_m_s2().expect("filled");
-                peak = peak.max(lp.x.abs());
-            }
-        }
-        let expected = amp / (1.0 + (std::f64::consts::TAU * hz * tau).powi(2));
-        assert!((peak / expected - 1.0).abs() < 0.05, "{peak} vs {expected}");
     }
 }

@@ -2,8 +2,10 @@
 //! gyro's frame or averaged over a window.
 
 use super::{Measurement, roll_pitch, tilt_of, wrapped};
+use crate::accmag::tilt_from_accel;
 use crate::aukf::gate::Slot;
 use crate::aukf::params::LowDynamicConfig;
+use crate::aukf::tilt_lowpass::LowpassOutput;
 use crate::aukf::{AttState, deg};
 use crate::estimator::MeasurementKind;
 use crate::math::Vec3;
@@ -43,6 +45,35 @@ pub(in crate::aukf) fn tilt(
     }
 }
 
+/// Roll and pitch of the low-passed specific force `lp`, whose value depends on the gyro bias
+/// it was carried with (see `tilt_lowpass`): h(χ) is the tilt of the specific force a body at
+/// χ would give, C(q_χ)ᵀ f^n, less what the low-pass makes of the bias difference
+/// b_χ − b̂ (`bias_rad_s` the estimate b̂ it is referred to). A tilt innovation that the
+/// low-pass's lag behind a bias error explains then goes to the bias, not to the tilt.
+pub(in crate::aukf) fn tilt_lowpassed(
+    lp: &LowpassOutput,
+    bias_rad_s: &Vec3,
+    sigma_rad: f64,
+) -> Measurement<2, impl FnMut(&AttState) -> Vector2<f64> + use<>> {
+    let (z, r) = tilt_of(&lp.f_body_m_s2, sigma_rad);
+    let f_ned = Vec3::new(0.0, 0.0, -lp.f_body_m_s2.norm());
+    let (s, b0) = (lp.sensitivity, *bias_rad_s);
+    Measurement {
+        slot: Slot::Low,
+        kind: MeasurementKind::Tilt,
+        z,
+        r,
+        shared: 1.0,
+        h: move |x: &AttState| {
+            let f = x.q_ned_from_body.inverse() * f_ned - s * (x.gyro_bias_rad_s - b0);
+            let (roll, pitch) = tilt_from_accel(&f);
+            Vector2::new(roll, pitch)
+        },
+        residual: wrapped,
+        mask: None,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -73,5 +104,47 @@ mod tests {
         assert!((m.z[0] - roll).abs() < 1e-12);
         assert!(m.z[1].abs() < 1e-12);
         assert!((m.r[(1, 1)] - 1e-4).abs() < 1e-15);
+    }
+
+    /// The low-passed tilt's model: at the estimate it is the estimate's roll and pitch; a
+    /// sigma point whose bias differs by δ reads the tilt of C(q)ᵀ f^n less S δ, the low-pass
+    /// it would have seen (S of a force held 2 s behind: δ = 0.5 °/s about y tips a level
+    /// body's by about 1° in pitch).
+    #[test]
+    fn the_lowpassed_tilt_sees_a_bias_difference_through_the_lowpass() {
+        use crate::math::{quat_from_euler_zyx, skew};
+        let g = 9.81;
+        let x = AttState {
+            q_ned_from_body: quat_from_euler_zyx(0.02, -0.03, 1.0),
+            gyro_bias_rad_s: Vec3::new(0.001, 0.002, -0.001),
+            spin_scale: 0.0,
+        };
+        let f = x.q_ned_from_body.inverse() * Vec3::new(0.0, 0.0, -g);
+        // ∂f/∂b of a force held 2 s behind a bias error: −[f]× · 2 s.
+        let lp = LowpassOutput {
+            f_body_m_s2: f,
+            sensitivity: -skew(&f) * 2.0,
+        };
+        let mut m = tilt_lowpassed(&lp, &x.gyro_bias_rad_s, 0.01);
+        let at_mean = (m.h)(&x);
+        assert!((at_mean - m.z).norm() < 1e-12, "{at_mean} vs {}", m.z);
+        let level = AttState {
+            q_ned_from_body: quat_from_euler_zyx(0.0, 0.0, 0.3),
+            ..x
+        };
+        let d = 0.5f64.to_radians();
+        let shifted = AttState {
+            gyro_bias_rad_s: level.gyro_bias_rad_s + Vec3::new(0.0, d, 0.0),
+            ..level
+        };
+        let lp_level = LowpassOutput {
+            f_body_m_s2: Vec3::new(0.0, 0.0, -g),
+            sensitivity: -skew(&Vec3::new(0.0, 0.0, -g)) * 2.0,
+        };
+        let mut m = tilt_lowpassed(&lp_level, &level.gyro_bias_rad_s, 0.01);
+        let rp = (m.h)(&shifted);
+        // f − S δ = f + 2 (f × δ) = (0, 0, −g) + 2 (g d, 0, 0) → pitch atan(2d).
+        assert!(rp[0].abs() < 1e-12, "{rp}");
+        assert!((rp[1] - (2.0 * d).atan()).abs() < 1e-12, "{rp}");
     }
 }

@@ -9,7 +9,7 @@ mod rbf;
 mod specific_force;
 mod tilt_fallback;
 
-pub(super) use accmag::{tilt, tilt_sigma};
+pub(super) use accmag::{tilt, tilt_lowpassed, tilt_sigma};
 pub(super) use course::{CourseInput, course, heading_defined};
 pub(super) use mag_yaw::mag_yaw;
 pub(super) use specific_force::{ForceWindow, gps_specific_force_ned, specific_force};
