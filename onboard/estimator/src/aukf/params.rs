@@ -90,6 +90,8 @@ pub struct LowDynamicConfig {
     /// constant in that frame, so the filter delays nothing of it, while a linear
     /// acceleration of frequency f is attenuated by 1 + (2π f τ)² (68 at 1.3 Hz, the pace of
     /// hand-held motion, where a 1 s mean passes a fifth of it: |sin(π f T)/(π f T)| = 0.20).
+    /// A bias error δb tips the low-pass by about δb · 2τ; the tilt update's model knows that
+    /// (`aukf/tilt_lowpass.rs`).
     pub tilt_lowpass_tau_s: f64,
     /// The low-passed tilt's added σ per unit of motion (as `tilt_sigma_per_motion`, which
     /// the window's mean uses).
