@@ -494,7 +494,7 @@ fn eval_cmd(a: &EvalArgs) -> Result<()> {
                  bias_x_deg_s,bias_y_deg_s,bias_z_deg_s,res_0,res_1,res_2,\
                  roll_sigma_deg,pitch_sigma_deg,yaw_sigma_deg,nis_dof,dof,mag_disturbed,\
                  mag_magnet_removed,mag_offset_removed,mag_delay_ms,roll_err_deg,pitch_err_deg,yaw_err_deg,\
-                 heading_err_deg,inclination_err_deg"
+                 heading_err_deg,inclination_err_deg,spin_scale_ppm"
             )?;
             Some(w)
         }
@@ -547,7 +547,7 @@ fn eval_cmd(a: &EvalArgs) -> Result<()> {
                 };
                 writeln!(
                     t,
-                    "{},{:.4},{:.4},{:.4},{:.4},{:?},{:.4},{:.4},{:?},{:?},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.4},{:.4},{:.4},{:.4},{},{},{},{},{:.3},{}",
+                    "{},{:.4},{:.4},{:.4},{:.4},{:?},{:.4},{:.4},{:?},{:?},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.4},{:.4},{:.4},{:.4},{},{},{},{},{:.3},{},{:.1}",
                     est.name(),
                     e.stamp_ns as f64 * 1e-9,
                     d.x,
@@ -573,7 +573,8 @@ fn eval_cmd(a: &EvalArgs) -> Result<()> {
                     u8::from(e.mag_magnet_removed),
                     u8::from(e.mag_offset_removed),
                     e.mag_delay_s * 1e3,
-                    err
+                    err,
+                    e.spin_scale * 1e6
                 )?;
             }
         }
