@@ -1341,8 +1341,17 @@ mod tests {
             .map(|a| a.label.as_str())
             .collect();
         assert_eq!(windows.len(), 2, "{windows:?}");
-        assert!(windows[0].starts_with("link down 0.3 s"), "{windows:?}");
-        assert!(windows[1].starts_with("link down 0.0 s"), "{windows:?}");
+        // "link down D s: …": the 0.3 s outage (more if the sleep overran), then the later
+        // instant one.
+        let down_s = |label: &str| -> f64 {
+            let rest = label.strip_prefix("link down ").expect(label);
+            rest.split(' ')
+                .next()
+                .and_then(|d| d.parse().ok())
+                .expect(label)
+        };
+        assert!((0.3..1.0).contains(&down_s(windows[0])), "{windows:?}");
+        assert!(down_s(windows[1]) < 0.3, "{windows:?}");
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

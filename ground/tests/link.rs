@@ -150,7 +150,7 @@ fn a_router_down_for_10_s_loses_nothing_at_2_khz() {
         .sum();
     if missing > 0 {
         // zenoh's recovery (its queries of the caches, and the recorder's own again) lost
-        // part of the outage (1 run in 27 here with the re-ask, 2 in 6 without) although the
+        // part of the outage (1 run in 29 here with the re-ask, 2 in 6 without) although the
         // caches held it: what is missing is annotated as lost, exactly, and the black box fills it.
         eprintln!("the recovery lost {missing} messages: checking the annotations and the merge");
         assert_eq!(r.recorded["sequence_gaps"], missing, "{}", r.recorded);

@@ -20,7 +20,7 @@
 //! 1.5 s after it, under load; not shown). What the cache no longer holds of a run's
 //! beginning is no loss (the recorder started later than the run) and is not annotated.
 //!
-//! This does not mend every loss: in 1 of 27 runs of the 10 s router-outage test the
+//! This does not mend every loss: in 1 of 29 runs of the 10 s router-outage test the
 //! recorder's own asks got nothing either, for a cause not found (the test then checks that
 //! the loss is annotated exactly and that the black box fills it).
 

@@ -251,25 +251,21 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
     /// within the window sets the σ of either.
     fn tilt_update(&mut self, w: &WindowMeans) {
         let lc = self.cfg.low_dynamic;
-        let g = self.gps.gravity();
         let bias = self.core.state().gyro_bias_rad_s;
         let lowpassed = if lc.tilt_lowpass_tau_s > 0.0 && !self.converging() {
             self.tilt_lp.output(&bias)
         } else {
             None
         };
+        let (f, per_motion) = match &lowpassed {
+            Some(lp) => (lp.f_body_m_s2, lc.tilt_lowpass_sigma_per_motion),
+            None => (w.f_body_m_s2, lc.tilt_sigma_per_motion),
+        };
+        let sigma = fuse::tilt_sigma(&f, w.motion_m_s2, per_motion, &lc, self.gps.gravity());
         match lowpassed {
-            Some(lp) => {
-                let per_motion = lc.tilt_lowpass_sigma_per_motion;
-                let sigma = fuse::tilt_sigma(&lp.f_body_m_s2, w.motion_m_s2, per_motion, &lc, g);
-                self.fuse(fuse::tilt_lowpassed(&lp, &bias, sigma));
-            }
-            None => {
-                let per_motion = lc.tilt_sigma_per_motion;
-                let sigma = fuse::tilt_sigma(&w.f_body_m_s2, w.motion_m_s2, per_motion, &lc, g);
-                self.fuse(fuse::tilt(&w.f_body_m_s2, sigma));
-            }
-        }
+            Some(lp) => self.fuse(fuse::tilt_lowpassed(&lp, &bias, sigma)),
+            None => self.fuse(fuse::tilt(&f, sigma)),
+        };
     }
 
     /// Yaw from the magnetometer, (8)–(9), from the window's mean field, tilt-compensated with

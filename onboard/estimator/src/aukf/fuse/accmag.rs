@@ -32,17 +32,7 @@ pub(in crate::aukf) fn tilt(
     f_body_m_s2: &Vec3,
     sigma_rad: f64,
 ) -> Measurement<2, fn(&AttState) -> Vector2<f64>> {
-    let (z, r) = tilt_of(f_body_m_s2, sigma_rad);
-    Measurement {
-        slot: Slot::Low,
-        kind: MeasurementKind::Tilt,
-        z,
-        r,
-        shared: 1.0,
-        h: roll_pitch,
-        residual: wrapped,
-        mask: None,
-    }
+    tilt_measured_by(f_body_m_s2, sigma_rad, roll_pitch)
 }
 
 /// Roll and pitch of the low-passed specific force `lp`, whose value depends on the gyro bias
@@ -55,20 +45,29 @@ pub(in crate::aukf) fn tilt_lowpassed(
     bias_rad_s: &Vec3,
     sigma_rad: f64,
 ) -> Measurement<2, impl FnMut(&AttState) -> Vector2<f64> + use<>> {
-    let (z, r) = tilt_of(&lp.f_body_m_s2, sigma_rad);
     let f_ned = Vec3::new(0.0, 0.0, -lp.f_body_m_s2.norm());
     let (s, b0) = (lp.sensitivity, *bias_rad_s);
+    tilt_measured_by(&lp.f_body_m_s2, sigma_rad, move |x: &AttState| {
+        let f = x.q_ned_from_body.inverse() * f_ned - s * (x.gyro_bias_rad_s - b0);
+        let (roll, pitch) = tilt_from_accel(&f);
+        Vector2::new(roll, pitch)
+    })
+}
+
+/// The tilt update of the force `f_body_m_s2` with σ `sigma_rad` and the model `h`.
+fn tilt_measured_by<H: FnMut(&AttState) -> Vector2<f64>>(
+    f_body_m_s2: &Vec3,
+    sigma_rad: f64,
+    h: H,
+) -> Measurement<2, H> {
+    let (z, r) = tilt_of(f_body_m_s2, sigma_rad);
     Measurement {
         slot: Slot::Low,
         kind: MeasurementKind::Tilt,
         z,
         r,
         shared: 1.0,
-        h: move |x: &AttState| {
-            let f = x.q_ned_from_body.inverse() * f_ned - s * (x.gyro_bias_rad_s - b0);
-            let (roll, pitch) = tilt_from_accel(&f);
-            Vector2::new(roll, pitch)
-        },
+        h,
         residual: wrapped,
         mask: None,
     }
