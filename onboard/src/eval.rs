@@ -372,6 +372,14 @@ pub fn format_table(report: &Report) -> String {
             r.stats.mag_offset_nt,
             r.stats.mag_offset_ms,
         );
+        let new_fields = if r.stats.mag_new_fields > 0 {
+            format!(
+                " | new magnetic field {}× (a steady disturbance; its direction from the held heading)",
+                r.stats.mag_new_fields
+            )
+        } else {
+            String::new()
+        };
         let course = if r.stats.course_disagreed > 0 {
             format!(
                 " | GPS course not used {}× (it disagreed with the heading)",
@@ -382,7 +390,7 @@ pub fn format_table(report: &Report) -> String {
         };
         let _ = writeln!(
             out,
-            "{:<14} {} | σ cover {}{delay}{magnet}{offset}{course}",
+            "{:<14} {} | σ cover {}{delay}{magnet}{offset}{new_fields}{course}",
             r.name,
             kinds.join(", "),
             cover

@@ -261,7 +261,7 @@ struct EvalArgs {
 #[derive(Debug, Args)]
 struct CompareArgs {
     /// Scenarios (repeatable): high-dynamic, low-dynamic, a model-mismatch one (uncalibrated,
-    /// g-sensitive, bias-ramp, vibration-bursts, gps-noise-bursts, mag-disturbance) or a TOML
+    /// g-sensitive, bias-ramp, vibration-bursts, gps-noise-bursts, mag-disturbance, field-shift) or a TOML
     /// file; default: high-dynamic and every mismatch scenario.
     #[arg(long = "scenario")]
     scenarios: Vec<String>,

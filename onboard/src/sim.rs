@@ -135,6 +135,12 @@ pub struct SensorErrors {
     /// Windows in which a field is added to the magnetometer, body axes (a magnet, a motor), µT.
     pub mag_disturbances_s: Vec<[f64; 2]>,
     pub mag_disturbance_ut: [f64; 3],
+    /// Windows [start, end] (s) in which a field fixed in the world is added, NED, µT: the
+    /// field the sensor sees shifts (carried near a steel structure, into another room). Each
+    /// window's edges ramp over `mag_world_ramp_s` (a raised cosine).
+    pub mag_world_disturbances_s: Vec<[f64; 2]>,
+    pub mag_world_disturbance_ned_ut: [f64; 3],
+    pub mag_world_ramp_s: f64,
     /// The IMU's samples (gyro, accelerometer, magnetometer) describe the motion this long
     /// before their stamps (a sensor's filter delay), s.
     pub imu_delay_s: f64,
@@ -142,6 +148,24 @@ pub struct SensorErrors {
 
 fn in_windows(windows: &[[f64; 2]], t: f64) -> bool {
     windows.iter().any(|w| t >= w[0] && t < w[1])
+}
+
+/// How much of a windowed effect is on at `t`: 1 inside [start, end], rising over `ramp_s`
+/// before the start and falling over `ramp_s` after the end as a raised cosine, else 0.
+fn ramped_share(windows: &[[f64; 2]], ramp_s: f64, t: f64) -> f64 {
+    windows
+        .iter()
+        .map(|w| {
+            let outside_s = (w[0] - t).max(t - w[1]);
+            if outside_s <= 0.0 {
+                1.0
+            } else if outside_s < ramp_s {
+                0.5 + 0.5 * (PI * outside_s / ramp_s).cos()
+            } else {
+                0.0
+            }
+        })
+        .fold(0.0, f64::max)
 }
 
 impl Default for SensorErrors {
@@ -181,6 +205,9 @@ impl Default for SensorErrors {
             gps_velocity_burst_factor: 1.0,
             mag_disturbances_s: Vec::new(),
             mag_disturbance_ut: [0.0; 3],
+            mag_world_disturbances_s: Vec::new(),
+            mag_world_disturbance_ned_ut: [0.0; 3],
+            mag_world_ramp_s: 1.0,
             imu_delay_s: 0.0,
         }
     }
@@ -207,7 +234,7 @@ impl SensorErrors {
 
 /// The model-mismatch scenarios (`onboard/scenarios/*.toml`, built in by name): what the
 /// estimator does not model, where μ or the RBF should earn their place.
-pub const MISMATCH_SCENARIOS: [(&str, &str); 6] = [
+pub const MISMATCH_SCENARIOS: [(&str, &str); 7] = [
     (
         "uncalibrated",
         include_str!("../scenarios/uncalibrated.toml"),
@@ -226,6 +253,7 @@ pub const MISMATCH_SCENARIOS: [(&str, &str); 6] = [
         "mag-disturbance",
         include_str!("../scenarios/mag-disturbance.toml"),
     ),
+    ("field-shift", include_str!("../scenarios/field-shift.toml")),
 ];
 
 /// A scenario: trajectory, rates, GPS outages and sensor errors.
@@ -429,6 +457,17 @@ impl Scenario {
         }
         if !(0.0..=0.1).contains(&self.sensor.imu_delay_s) {
             return bad("sensor.imu_delay_s", "expected 0 to 0.1 s");
+        }
+        if !(self.sensor.mag_world_ramp_s > 0.0 && self.sensor.mag_world_ramp_s <= 600.0) {
+            return bad("sensor.mag_world_ramp_s", "expected 0 < ramp ≤ 600 s");
+        }
+        if !self
+            .sensor
+            .mag_world_disturbance_ned_ut
+            .iter()
+            .all(|v| v.is_finite())
+        {
+            return bad("sensor.mag_world_disturbance_ned_ut", "expected finite µT");
         }
         crate::config::parse_date(&self.date).map_err(|_| SimError::Invalid {
             field: "date",
@@ -1089,6 +1128,10 @@ impl Iterator for SimStream {
         let mut m_body = q.inverse() * self.m_ned;
         if in_windows(&e.mag_disturbances_s, t) {
             m_body += Vec3::from(e.mag_disturbance_ut);
+        }
+        let world = ramped_share(&e.mag_world_disturbances_s, e.mag_world_ramp_s, t);
+        if world > 0.0 {
+            m_body += q.inverse() * (Vec3::from(e.mag_world_disturbance_ned_ut) * world);
         }
         let g_sens = f_true_body * (e.gyro_g_sensitivity_deg_s_per_g * d2r / 9.80665);
         let ramp = Vec3::from(e.gyro_bias_ramp_deg_s_per_min) * (d2r * t / 60.0);

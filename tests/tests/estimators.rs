@@ -445,6 +445,72 @@ fn whole_yaw_deg(r: &onboard::eval::EstimatorResult) -> f64 {
     r.windows.whole.expect("whole").yaw_rms_deg
 }
 
+/// A field fixed in the world (−8, 12, −6) µT NED from 70 s to 100 s with 2 s ramps — the
+/// sensor carried near a steel structure — on the real fast-translation trial (the reference
+/// attitude turns it into body axes). It turns the horizontal field by about 65° and takes 14 %
+/// off its norm: caught, the heading held on the gyro, and after 20 s unchanged while the
+/// sensor turns it becomes the new field. Its direction is then taken from the held heading (an
+/// offset of the declination that decays over `mag_new_field_heading_tau_s`): the heading RMS
+/// stays within 4° of the undisturbed run's, where taking the new field's direction as north
+/// (`mag_new_field_heading_tau_s = 0`) follows the field by tens of degrees.
+#[test]
+fn a_new_field_keeps_the_heading_the_gyro_held() {
+    let mut rec = broad_trials()
+        .into_iter()
+        .find(|r| r.path.contains("fast_translation"))
+        .expect("the fast-translation trial");
+    let clean = movement(&rec, &EstimatorConfig::default()).heading_rms_deg;
+    let shift_ned_ut = nalgebra::Vector3::new(-8.0, 12.0, -6.0);
+    let (start_s, end_s, ramp_s) = (70.0, 100.0, 2.0);
+    let mut last_ref = None;
+    for row in &mut rec.rows {
+        last_ref = row.ref_q_ned_from_body.or(last_ref);
+        let t = row.sample.imu.stamp_ns as f64 * 1e-9;
+        let outside_s = f64::max(start_s - t, t - end_s);
+        let share = if outside_s <= 0.0 {
+            1.0
+        } else if outside_s < ramp_s {
+            0.5 + 0.5 * (std::f64::consts::PI * outside_s / ramp_s).cos()
+        } else {
+            0.0
+        };
+        if let (Some(q), Some(m)) = (last_ref, row.sample.imu.mag_body_ut.as_mut()) {
+            let add = q.inverse() * (shift_ned_ut * share);
+            for (v, a) in m.iter_mut().zip(add.iter()) {
+                *v += a;
+            }
+        }
+    }
+    let kept = aukf_rbf(&rec, &EstimatorConfig::default());
+    let mut north_cfg = EstimatorConfig::default();
+    north_cfg.low_dynamic.mag_new_field_heading_tau_s = 0.0;
+    let north = aukf_rbf(&rec, &north_cfg);
+    let heading = |r: &onboard::eval::EstimatorResult| {
+        r.windows.movement.expect("movement window").heading_rms_deg
+    };
+    eprintln!(
+        "heading RMS: undisturbed {clean:.2}°, shifted field kept {:.2}° ({} new fields), \
+         taken as north {:.2}°",
+        heading(&kept),
+        kept.stats.mag_new_fields,
+        heading(&north)
+    );
+    assert!(
+        kept.stats.mag_new_fields >= 1,
+        "the shift never became the new field"
+    );
+    assert!(
+        heading(&north) > 10.0,
+        "the shift is not a real one: followed, the heading is {:.2}°",
+        heading(&north)
+    );
+    assert!(
+        heading(&kept) < clean + 4.0,
+        "kept {:.2}° against {clean:.2}° undisturbed",
+        heading(&kept)
+    );
+}
+
 /// A magnet near the sensor for 40 s of hand-held motion without GPS (`mag-disturbance`): the
 /// field is judged disturbed and the heading held on the gyro — yaw stays within 1.5° RMS over
 /// the run, where the complementary filter, following the field, is pulled by several degrees —

@@ -241,6 +241,8 @@ pub struct EstimatorStats {
     pub rbf_corrections: u64,
     /// Windows in which the magnetometer's field was judged disturbed (heading held).
     pub mag_disturbed_windows: u64,
+    /// Disturbances that stayed steady long enough to become the new field.
+    pub mag_new_fields: u64,
     /// The magnetometer's delay behind the gyro as learned and compensated, µs.
     pub mag_delay_us: u64,
     /// Time during which a magnet's field learned on the body was taken out of the field, ms.

@@ -9,7 +9,7 @@ use super::{AttState, AttitudeFilter, Tangent, Variant, deg};
 use crate::aukf::field::FieldVerdict;
 use crate::estimator::{Accepted, DynamicMode, GpsAiding, rotate_yaw};
 use crate::filter_core::FilterCore;
-use crate::math::Vec3;
+use crate::math::{Vec3, wrap_pi};
 use crate::rbf::RBF_IN;
 use crate::sample::GpsEpoch;
 
@@ -186,10 +186,14 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
         // window's accelerometer.
         let m_ned = self.core.state().q_ned_from_body * m_body_ut;
         let dip = (m_ned.z / norm).clamp(-1.0, 1.0).asin();
+        let heading = wrap_pi(m_ned.y.atan2(m_ned.x) - self.declination.rad);
         let learn = !self.converging();
         let turned = std::mem::take(&mut self.turned_since_field_rad);
         self.turned_since_yaw_rad += turned;
-        match self.field.judge(&lc, norm, dip, now_ns, learn, turned) {
+        match self
+            .field
+            .judge(&lc, norm, dip, heading, now_ns, learn, turned)
+        {
             FieldVerdict::Unlearned => {
                 Some(deg(lc.yaw_sigma_deg).hypot(self.model_norm_sigma_rad(norm, dip)))
             }
@@ -308,7 +312,7 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
             &x,
             &p,
             sigma_mag,
-            self.declination.rad,
+            self.declination.rad + self.field.heading_offset_rad,
             shared,
         ));
     }

@@ -17,6 +17,15 @@ pub struct MagField {
     /// Mean square of the clean windows' norm deviations from the learned norm (µT²), from the
     /// prior `yaw_sigma_deg` × B_h when the field is first learned.
     pub(super) residual_ms_ut2: f64,
+    /// The heading of the learned field in the filter's frame, less the declination, when it
+    /// became the new field (rad), decaying with `mag_new_field_heading_tau_s`: a field that
+    /// turned while the heading was held on the gyro is not taken to have turned the body.
+    pub(super) heading_offset_rad: f64,
+    /// The field first learned (norm µT, dip rad): a new field like it is that field back,
+    /// whose direction is north's again.
+    pub(super) home: Option<(f64, f64)>,
+    /// New fields accepted, since start.
+    pub new_fields: u64,
     /// The last window was disturbed.
     pub disturbed: bool,
     /// Windows judged disturbed, since start.
@@ -39,11 +48,15 @@ impl MagField {
     /// `turned_rad`: how far the body turned during the window (a field fixed to the body
     /// stays steady only while the body does not turn: a new field is accepted only after the
     /// body has turned through it, at `mag_new_field_min_rate_deg_s` on average).
+    /// `heading_rad`: the heading of the window's field in the filter's frame less the
+    /// declination (what the field's direction is taken to be when it becomes the new field).
+    #[allow(clippy::too_many_arguments)]
     pub fn judge(
         &mut self,
         cfg: &crate::config::LowDynamicConfig,
         norm_ut: f64,
         dip_rad: f64,
+        heading_rad: f64,
         now_ns: u64,
         learn: bool,
         turned_rad: f64,
@@ -59,6 +72,7 @@ impl MagField {
                 dip_rad,
                 known: true,
                 residual_ms_ut2: prior_ut * prior_ut,
+                home: Some((norm_ut, dip_rad)),
                 ..*self
             };
         }
@@ -87,6 +101,17 @@ impl MagField {
                         self.dip_rad = dip_rad;
                         self.candidate = None;
                         self.disturbed = false;
+                        self.new_fields += 1;
+                        let home = self.home.is_some_and(|h| {
+                            (norm_ut - h.0).abs() < 0.5 * th_norm
+                                && (dip_rad - h.1).abs() < 0.5 * th_dip
+                        });
+                        self.heading_offset_rad = if cfg.mag_new_field_heading_tau_s > 0.0 && !home
+                        {
+                            heading_rad
+                        } else {
+                            0.0
+                        };
                         return FieldVerdict::Clean {
                             norm_dev_ut: 0.0,
                             dip_dev_deg: 0.0,
@@ -100,6 +125,9 @@ impl MagField {
         }
         self.candidate = None;
         self.disturbed = false;
+        if cfg.mag_new_field_heading_tau_s > 0.0 {
+            self.heading_offset_rad *= (-cfg.window_s / cfg.mag_new_field_heading_tau_s).exp();
+        }
         let a = (cfg.window_s / cfg.field_learning_tau_s).min(1.0);
         self.norm_ut += a * dn;
         self.dip_rad += a * dd;
@@ -182,7 +210,7 @@ mod tests {
 
     fn learned(cfg: &LowDynamicConfig) -> MagField {
         let mut f = MagField::default();
-        f.judge(cfg, NORM_UT, DIP_DEG.to_radians(), 0, true, 0.0);
+        f.judge(cfg, NORM_UT, DIP_DEG.to_radians(), 0.0, 0, true, 0.0);
         f
     }
 
@@ -210,6 +238,7 @@ mod tests {
                 &cfg,
                 norm,
                 DIP_DEG.to_radians(),
+                0.0,
                 k * 1_000_000_000,
                 true,
                 0.1,
@@ -240,6 +269,7 @@ mod tests {
                 &cfg,
                 1.5 * NORM_UT,
                 DIP_DEG.to_radians(),
+                0.0,
                 k * 1_000_000_000,
                 true,
                 0.0,
@@ -247,5 +277,73 @@ mod tests {
             assert_eq!(v, FieldVerdict::Disturbed);
         }
         assert_eq!(f.residual_rad(), before);
+    }
+
+    /// Feeds windows of one field (norm µT, dip DIP_DEG, heading rad) turning 0.5 rad each
+    /// from second `from_s` until it is accepted as the new field; returns when it was.
+    fn until_new(
+        f: &mut MagField,
+        cfg: &LowDynamicConfig,
+        norm: f64,
+        heading: f64,
+        from_s: u64,
+    ) -> u64 {
+        for k in from_s..from_s + 100 {
+            let before = f.new_fields;
+            f.judge(
+                cfg,
+                norm,
+                DIP_DEG.to_radians(),
+                heading,
+                k * 1_000_000_000,
+                true,
+                0.5,
+            );
+            if f.new_fields > before {
+                return k;
+            }
+        }
+        panic!("{norm} µT never became the new field");
+    }
+
+    /// Known answers: a disturbance that becomes the new field after `mag_new_field_s` keeps
+    /// the heading held through it (the offset is the field's heading it was accepted with),
+    /// the offset decays by exp(−window/τ) each clean window, the first field back is north's
+    /// again (offset 0), and with τ = 0 a new field is north's at once.
+    #[test]
+    fn a_new_field_is_taken_as_turned_until_the_first_comes_back() {
+        let cfg = LowDynamicConfig::default();
+        let mut f = learned(&cfg);
+        let shifted = 1.3 * NORM_UT;
+        let at = until_new(&mut f, &cfg, shifted, 0.4, 1);
+        // The first disturbed window starts the candidate; it is accepted 20 s later.
+        assert_eq!(at, 1 + cfg.mag_new_field_s as u64);
+        assert_eq!(f.heading_offset_rad, 0.4);
+        for k in 1..=30u64 {
+            let v = f.judge(
+                &cfg,
+                shifted,
+                DIP_DEG.to_radians(),
+                0.4,
+                (at + k) * 1_000_000_000,
+                true,
+                0.5,
+            );
+            assert!(matches!(v, FieldVerdict::Clean { .. }), "{v:?}");
+        }
+        let want = 0.4 * (-30.0 * cfg.window_s / cfg.mag_new_field_heading_tau_s).exp();
+        assert!(
+            (f.heading_offset_rad - want).abs() < 1e-12,
+            "{} vs {want}",
+            f.heading_offset_rad
+        );
+        until_new(&mut f, &cfg, NORM_UT, 0.0, at + 31);
+        assert_eq!(f.heading_offset_rad, 0.0, "the first field back is north's");
+
+        let mut cfg0 = cfg;
+        cfg0.mag_new_field_heading_tau_s = 0.0;
+        let mut f0 = learned(&cfg0);
+        until_new(&mut f0, &cfg0, shifted, 0.4, 1);
+        assert_eq!(f0.heading_offset_rad, 0.0);
     }
 }

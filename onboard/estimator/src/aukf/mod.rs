@@ -618,6 +618,7 @@ impl<C: FilterCore<AttState, 7, 7> + Send> Estimator for AttitudeFilter<C> {
             covariance_resets: h.covariance_resets,
             skipped_updates: h.skipped_updates,
             mag_disturbed_windows: self.field.disturbed_windows,
+            mag_new_fields: self.field.new_fields,
             mag_delay_us: (self.dv.mag_delay.delay_s * 1e6).round() as u64,
             mag_hard_iron_ms: (self.dv.hard_iron.active_s * 1e3).round() as u64,
             mag_hard_iron_nt: self

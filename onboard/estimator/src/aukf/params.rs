@@ -157,6 +157,11 @@ pub struct LowDynamicConfig {
     /// …if the body turned meanwhile at this mean rate at least (a field fixed to the body —
     /// a magnet on it — is steady only while the body does not turn), °/s.
     pub mag_new_field_min_rate_deg_s: f64,
+    /// A new field keeps the heading the gyro held through the disturbance: its direction
+    /// in the filter's frame is taken as an offset of the declination, which decays with this
+    /// time constant (so the magnetometer is again the heading's reference after a few of
+    /// them), s; 0: the new field's direction is north's at once.
+    pub mag_new_field_heading_tau_s: f64,
     /// Updates with a normalised innovation squared above this are outliers: made with R
     /// scaled up to put them on the gate.
     pub nis_gate: f64,
@@ -194,6 +199,7 @@ impl Default for LowDynamicConfig {
             mag_dip_threshold_deg: 10.0,
             mag_new_field_s: 20.0,
             mag_new_field_min_rate_deg_s: 20.0,
+            mag_new_field_heading_tau_s: 120.0,
             nis_gate: 25.0,
             window_s: 1.0,
             initial_convergence_s: 2.0,
@@ -424,6 +430,10 @@ impl LowDynamicConfig {
         non_negative(
             "mag_new_field_min_rate_deg_s",
             self.mag_new_field_min_rate_deg_s,
+        )?;
+        non_negative(
+            "mag_new_field_heading_tau_s",
+            self.mag_new_field_heading_tau_s,
         )?;
         non_negative("tilt_sigma_per_motion", self.tilt_sigma_per_motion)?;
         non_negative("tilt_lowpass_tau_s", self.tilt_lowpass_tau_s)?;
