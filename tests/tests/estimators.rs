@@ -445,6 +445,46 @@ fn whole_yaw_deg(r: &onboard::eval::EstimatorResult) -> f64 {
     r.windows.whole.expect("whole").yaw_rms_deg
 }
 
+/// A 1 Hz receiver (u-blox's and most NMEA receivers' default) on the high-dynamic run: its
+/// fixes are further apart than the 0.5 s outage timeout and the 0.5 s velocity window, so the
+/// filter must learn the cadence (the timeout becomes 2.5 fix intervals, the window one
+/// interval) — else every second is an outage and the tilt comes from the accelerometer in a
+/// spinning car (roll/pitch 6.7 / 7.8° RMS before this was fixed). Known window: one outage
+/// (40–50 s) and one only, roll and pitch within 0.5° RMS over the run, and the RBF, with a
+/// held-out set of 10 epochs, not used.
+#[test]
+fn a_1_hz_gps_aids_as_a_10_hz_one_does() {
+    let mut sc = Scenario::high_dynamic();
+    sc.gps_rate_hz = 1.0;
+    for seed in 1..=3 {
+        let rec = recording(&sc, seed);
+        let r = aukf_rbf(&rec, &EstimatorConfig::default());
+        let w = r.windows.whole.expect("whole");
+        eprintln!(
+            "seed {seed}: roll/pitch/yaw {:.3}/{:.3}/{:.3}°, outages {}, RBF corrections {}",
+            w.roll_rms_deg,
+            w.pitch_rms_deg,
+            w.yaw_rms_deg,
+            r.stats.gps_outages,
+            r.stats.rbf_corrections
+        );
+        assert_eq!(
+            r.stats.gps_outages, 1,
+            "seed {seed}: a fix a second is not an outage"
+        );
+        assert!(
+            w.roll_rms_deg < 0.5 && w.pitch_rms_deg < 0.5,
+            "seed {seed}: roll/pitch {:.3}/{:.3}°",
+            w.roll_rms_deg,
+            w.pitch_rms_deg
+        );
+        assert_eq!(
+            r.stats.rbf_corrections, 0,
+            "seed {seed}: the RBF must not be used"
+        );
+    }
+}
+
 /// A field fixed in the world (−8, 12, −6) µT NED from 70 s to 100 s with 2 s ramps — the
 /// sensor carried near a steel structure — on the real fast-translation trial (the reference
 /// attitude turns it into body axes). It turns the horizontal field by about 65° and takes 14 %

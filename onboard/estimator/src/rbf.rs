@@ -204,6 +204,15 @@ impl Job {
     }
 }
 
+/// The share of predicting no correction that a held-out error of `n_val` samples must stay
+/// under for an output to be used: `configured`, and 3 σ of the held-out error's own spread
+/// under 1 — a sum of n squared errors spreads by about √(2/n) of itself, so a few held-out
+/// samples (a slow GPS, the first trainings) cannot tell a network from noise: no output is
+/// used below 18 samples, and `configured` = 0.5 holds from 72 on.
+fn useful_ratio(configured: f64, n_val: usize) -> f64 {
+    configured.min(1.0 - 3.0 * (2.0 / n_val.max(1) as f64).sqrt())
+}
+
 /// RBF network (56)–(62).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -221,7 +230,8 @@ pub struct RbfConfig {
     /// Learning rate η of the online update (62) (normalised).
     pub learning_rate: f64,
     /// An output of the network is used only where its squared error on the held-out newest
-    /// quarter of the window is below this share of predicting no correction.
+    /// quarter of the window is below this share of predicting no correction (and below what
+    /// the held-out set's size can vouch for, see `useful_ratio`).
     pub useful_sse_ratio: f64,
 }
 
@@ -676,10 +686,10 @@ impl RbfNetwork {
         self.inv_two_sigma2 = best.inv_two_sigma2;
         self.weights = best.weights;
         self.centres = best.centres;
+        let ratio = useful_ratio(self.cfg.useful_sse_ratio, n_val);
         let mut useful_axes = [false; RBF_OUT];
         for k in 0..RBF_OUT {
-            useful_axes[k] =
-                j.zero_sse[k] > 0.0 && best.sse_val[k] < self.cfg.useful_sse_ratio * j.zero_sse[k];
+            useful_axes[k] = j.zero_sse[k] > 0.0 && best.sse_val[k] < ratio * j.zero_sse[k];
         }
         let sse_val: f64 = best.sse_val.iter().sum();
         let zero_sse: f64 = j.zero_sse.iter().sum();
@@ -705,6 +715,41 @@ mod tests {
 
     fn cfg() -> RbfConfig {
         RbfConfig::default()
+    }
+
+    /// Known answers: 3 σ of a sum of n squared errors (√(2/n) of itself) under 1, capped by
+    /// the configured share.
+    #[test]
+    fn the_useful_share_is_what_the_held_out_size_vouches_for() {
+        assert_eq!(useful_ratio(0.5, 18), 0.0);
+        assert!(useful_ratio(0.5, 5) < 0.0);
+        assert!((useful_ratio(0.5, 72) - 0.5).abs() < 1e-12);
+        assert_eq!(useful_ratio(0.5, 500), 0.5);
+        assert!((useful_ratio(0.9, 200) - (1.0 - 0.3)).abs() < 1e-12);
+    }
+
+    /// The smooth function of `learns_a_smooth_function_of_the_inputs` from 40 epochs (a 1 Hz
+    /// GPS's first 40 s): the network fits its 10 held-out samples well enough for the
+    /// configured share, but 10 samples cannot vouch for it, so no output is used.
+    #[test]
+    fn a_few_held_out_samples_do_not_make_a_network_useful() {
+        let mut net = RbfNetwork::new(&cfg());
+        for i in 0..40 {
+            let w = (i as f64 * 0.37).sin() * 18.0;
+            let mut x = [0.0; RBF_IN];
+            x[0] = w;
+            let mut y = [0.0; RBF_OUT];
+            y[0] = 1e-4 * w + 2e-6 * w * w;
+            net.window.push(&x, &y);
+        }
+        let status = net.train(1);
+        assert!(status.trained, "{status:?}");
+        assert!(
+            status.validation_mse < 0.5 * status.zero_mse,
+            "the fit itself must pass the configured share: {status:?}"
+        );
+        assert!(!status.useful, "{status:?}");
+        assert_eq!(net.predict(&[0.0; RBF_IN]), [0.0; RBF_OUT]);
     }
 
     #[test]

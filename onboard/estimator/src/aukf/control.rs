@@ -23,9 +23,20 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
         } else {
             self.deferred_fix.take()
         };
+        // A receiver whose second fix is later than the outage timeout (1 Hz) is not in an
+        // outage (its cadence is not known yet), but there is no specific force to take the
+        // tilt from until that fix: the accelerometer gives it meanwhile, as without GPS.
+        let awaiting_second_fix = self.gps.fixes_seen == 1
+            && s.stamp_ns.saturating_sub(self.gps.last_fix_stamp_ns)
+                > (self.cfg.high_dynamic.gps_timeout_s * 1e9) as u64;
         match (self.mode, self.gps.status) {
             (DynamicMode::Low, GpsAiding::None | GpsAiding::Outage)
             | (DynamicMode::High, GpsAiding::None) => {
+                if let Some(t0) = self.low_update_due(s) {
+                    self.accmag_update(s, t0);
+                }
+            }
+            (DynamicMode::Low, GpsAiding::Normal) if awaiting_second_fix => {
                 if let Some(t0) = self.low_update_due(s) {
                     self.accmag_update(s, t0);
                 }
@@ -102,7 +113,7 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
                     self.gps.clear_history();
                 }
                 self.gps.status = GpsAiding::Normal;
-                self.gps.last_fix_stamp_ns = s.stamp_ns;
+                self.gps.note_fix(s.stamp_ns);
                 self.gps.lat_rad = fix.lat_deg.to_radians();
                 self.gps.alt_m = fix.alt_m;
                 self.gps.vel_ned_m_s = Vec3::from(fix.vel_ned_m_s);
@@ -113,7 +124,9 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
                 }
             }
             None => {
-                let timeout_ns = (self.cfg.high_dynamic.gps_timeout_s * 1e9) as u64;
+                let timeout_ns = self
+                    .gps
+                    .outage_after_ns(self.cfg.high_dynamic.gps_timeout_s);
                 if self.gps.status == GpsAiding::Normal
                     && s.stamp_ns - self.gps.last_fix_stamp_ns > timeout_ns
                 {
@@ -328,7 +341,9 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
         let epochs = self.gps.epochs_per_window(hc.velocity_window_s);
         let prev = self.gps.fix_back(epochs)?;
         let t_s = (s.stamp_ns - prev.t_ns) as f64 * 1e-9;
-        if !(0.5 * hc.velocity_window_s..=1.5 * hc.velocity_window_s).contains(&t_s) {
+        // At least one epoch: a receiver slower than the window spans one of its intervals.
+        let span_s = self.gps.span_s(epochs);
+        if !(0.5 * span_s..=1.5 * span_s).contains(&t_s) {
             return None;
         }
         let z = fuse::gps_specific_force_ned(

@@ -21,8 +21,16 @@ pub(super) struct GpsTracker {
     pub(super) status: GpsAiding,
     pub(super) last_fix_stamp_ns: u64,
     pub(super) epoch_interval_ns: u64,
-    /// The mean fix interval (exponentially averaged: arrival jitter does not move it).
+    /// The receiver's cadence: the mean interval between consecutive fixes (exponentially
+    /// averaged: arrival jitter does not move it), learned from every fix's arrival whatever
+    /// became of the history (a 1 Hz receiver's fixes are further apart than a 10 Hz one's
+    /// outage timeout).
     pub(super) mean_interval_ns: f64,
+    /// Fixes seen, and gaps in a row too long to be the cadence (a dropout; three in a row
+    /// that agree are a receiver whose rate changed).
+    pub(super) fixes_seen: u64,
+    long_gaps: u32,
+    last_long_gap_ns: u64,
     pub(super) lat_rad: f64,
     pub(super) alt_m: f64,
     pub(super) vel_ned_m_s: Vec3,
@@ -41,20 +49,59 @@ impl GpsTracker {
             last_fix_stamp_ns: 0,
             epoch_interval_ns: 100_000_000,
             mean_interval_ns: 100_000_000.0,
+            fixes_seen: 0,
+            long_gaps: 0,
+            last_long_gap_ns: 0,
             lat_rad: 0.0,
             alt_m: 0.0,
             vel_ned_m_s: Vec3::zeros(),
         }
     }
-    pub(super) fn push(&mut self, rec: FixRecord) {
-        if self.len > 0 {
-            let prev = self.fixes[(self.head + FIX_CAPACITY - 1) % FIX_CAPACITY];
-            let gap = rec.t_ns.saturating_sub(prev.t_ns);
-            if gap > 0 && gap < 2_000_000_000 {
-                self.epoch_interval_ns = gap;
-                self.mean_interval_ns += 0.1 * (gap as f64 - self.mean_interval_ns);
+    /// Notes a fix's arrival at `t_ns` (every fix, before any outage logic): the cadence is the
+    /// first gap, then the running mean of the gaps shorter than 2.5 of it; three longer gaps
+    /// in a row within 10 % of each other become the new cadence; gaps of 5 s or more are
+    /// outages, never a cadence.
+    pub(super) fn note_fix(&mut self, t_ns: u64) {
+        let gap_ns = t_ns.saturating_sub(self.last_fix_stamp_ns);
+        if self.fixes_seen > 0 && gap_ns > 0 && gap_ns < 5_000_000_000 {
+            let gap = gap_ns as f64;
+            if self.fixes_seen == 1 {
+                self.mean_interval_ns = gap;
+                self.epoch_interval_ns = gap_ns;
+            } else if gap < 2.5 * self.mean_interval_ns {
+                self.long_gaps = 0;
+                self.mean_interval_ns += 0.1 * (gap - self.mean_interval_ns);
+                self.epoch_interval_ns = gap_ns;
+            } else {
+                let agrees = (gap - self.last_long_gap_ns as f64).abs() < 0.1 * gap;
+                self.long_gaps = if agrees { self.long_gaps + 1 } else { 1 };
+                self.last_long_gap_ns = gap_ns;
+                if self.long_gaps >= 3 {
+                    self.mean_interval_ns = gap;
+                    self.epoch_interval_ns = gap_ns;
+                    self.long_gaps = 0;
+                }
             }
         }
+        self.fixes_seen += 1;
+        self.last_fix_stamp_ns = t_ns;
+    }
+    /// No fix for this long is an outage: `timeout_s`, or 2.5 fix intervals of a slower
+    /// receiver once its cadence is known (2.5 s after the first fix, before it is: a 1 Hz
+    /// receiver's second fix is not late), ns.
+    pub(super) fn outage_after_ns(&self, timeout_s: f64) -> u64 {
+        let cadence = if self.fixes_seen >= 2 {
+            2.5 * self.mean_interval_ns
+        } else {
+            2.5e9
+        };
+        (timeout_s * 1e9).max(cadence) as u64
+    }
+    /// The span of `epochs` fix intervals, s.
+    pub(super) fn span_s(&self, epochs: usize) -> f64 {
+        epochs as f64 * self.mean_interval_ns * 1e-9
+    }
+    pub(super) fn push(&mut self, rec: FixRecord) {
         self.fixes[self.head] = rec;
         self.head = (self.head + 1) % FIX_CAPACITY;
         self.len = (self.len + 1).min(FIX_CAPACITY);
