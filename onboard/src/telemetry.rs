@@ -349,6 +349,21 @@ fn field_events(
     events
 }
 
+/// A warning when a steady disturbance became the new magnetic field between the stats `prev`
+/// and `now` (the heading is kept from the gyro; the field's turn decays into the heading).
+fn new_field_event(
+    prev: &crate::estimator::EstimatorStats,
+    now: &crate::estimator::EstimatorStats,
+) -> Option<String> {
+    (now.mag_new_fields > prev.mag_new_fields).then(|| {
+        format!(
+            "magnetic field changed and stayed: taken as the new field ({} so far), its \
+             direction from the heading the gyro held",
+            now.mag_new_fields
+        )
+    })
+}
+
 /// Courses not used between two warnings: the first disagreement warns at once, a run of them
 /// once a minute at the course's 1 Hz.
 const COURSE_WARN_EVERY: u64 = 60;
@@ -592,6 +607,9 @@ impl Stage {
                 }
                 if let Some(text) = course_event(&stats, &mut self.course_warned) {
                     self.event(out, stamp, EventKind::Course, Severity::Warn, text);
+                }
+                if let Some(text) = new_field_event(&self.last_stats, &stats) {
+                    self.event(out, stamp, EventKind::MagField, Severity::Warn, text);
                 }
                 if stats.covariance_resets > self.last_stats.covariance_resets {
                     self.event(
@@ -1198,6 +1216,19 @@ mod tests {
             taken_over[0].1,
             "magnet on the body learned (-7.50, -1.00, 57.60) µT: taken out of the field"
         );
+    }
+
+    /// A new field warns once per field, with the count; nothing while the count stays.
+    #[test]
+    fn a_new_magnetic_field_warns_once() {
+        let mut prev = crate::estimator::EstimatorStats::default();
+        let mut now = prev;
+        assert_eq!(new_field_event(&prev, &now), None);
+        now.mag_new_fields = 1;
+        let text = new_field_event(&prev, &now).expect("warns");
+        assert!(text.contains("new field (1 so far)"), "{text}");
+        prev = now;
+        assert_eq!(new_field_event(&prev, &now), None, "no change, no event");
     }
 
     /// The first course not used warns at once; more of them once per `COURSE_WARN_EVERY`.
