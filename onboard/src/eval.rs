@@ -259,6 +259,15 @@ pub struct Report {
     pub estimators: Vec<EstimatorResult>,
 }
 
+/// " | LABEL N× (WHY)" for a count that happened, nothing for none.
+fn counted(label: &str, n: u64, why: &str) -> String {
+    if n == 0 {
+        String::new()
+    } else {
+        format!(" | {label} {n}× ({why})")
+    }
+}
+
 /// A text table shaped like the paper's Tables 2 and 3.
 pub fn format_table(report: &Report) -> String {
     use std::fmt::Write as _;
@@ -372,22 +381,16 @@ pub fn format_table(report: &Report) -> String {
             r.stats.mag_offset_nt,
             r.stats.mag_offset_ms,
         );
-        let new_fields = if r.stats.mag_new_fields > 0 {
-            format!(
-                " | new magnetic field {}× (a steady disturbance; its direction from the held heading)",
-                r.stats.mag_new_fields
-            )
-        } else {
-            String::new()
-        };
-        let course = if r.stats.course_disagreed > 0 {
-            format!(
-                " | GPS course not used {}× (it disagreed with the heading)",
-                r.stats.course_disagreed
-            )
-        } else {
-            String::new()
-        };
+        let new_fields = counted(
+            "new magnetic field",
+            r.stats.mag_new_fields,
+            "a steady disturbance; its direction from the held heading",
+        );
+        let course = counted(
+            "GPS course not used",
+            r.stats.course_disagreed,
+            "it disagreed with the heading",
+        );
         let _ = writeln!(
             out,
             "{:<14} {} | σ cover {}{delay}{magnet}{offset}{new_fields}{course}",

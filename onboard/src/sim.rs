@@ -152,7 +152,7 @@ fn in_windows(windows: &[[f64; 2]], t: f64) -> bool {
 
 /// How much of a windowed effect is on at `t`: 1 inside [start, end], rising over `ramp_s`
 /// before the start and falling over `ramp_s` after the end as a raised cosine, else 0.
-fn ramped_share(windows: &[[f64; 2]], ramp_s: f64, t: f64) -> f64 {
+pub fn ramped_share(windows: &[[f64; 2]], ramp_s: f64, t: f64) -> f64 {
     windows
         .iter()
         .map(|w| {

@@ -449,7 +449,7 @@ fn whole_yaw_deg(r: &onboard::eval::EstimatorResult) -> f64 {
 /// fixes are further apart than the 0.5 s outage timeout and the 0.5 s velocity window, so the
 /// filter must learn the cadence (the timeout becomes 2.5 fix intervals, the window one
 /// interval) — else every second is an outage and the tilt comes from the accelerometer in a
-/// spinning car (roll/pitch 6.7 / 7.8° RMS before this was fixed). Known window: one outage
+/// spinning car (seeds 6–25: roll/pitch 6.98 / 9.33° RMS before this was fixed). Known window: one outage
 /// (40–50 s) and one only, roll and pitch within 0.5° RMS over the run, and the RBF, with a
 /// held-out set of 10 epochs, not used.
 #[test]
@@ -501,19 +501,12 @@ fn a_new_field_keeps_the_heading_the_gyro_held() {
         .expect("the fast-translation trial");
     let clean = movement(&rec, &EstimatorConfig::default()).heading_rms_deg;
     let shift_ned_ut = nalgebra::Vector3::new(-8.0, 12.0, -6.0);
-    let (start_s, end_s, ramp_s) = (70.0, 100.0, 2.0);
     let mut last_ref = None;
     for row in &mut rec.rows {
         last_ref = row.ref_q_ned_from_body.or(last_ref);
         let t = row.sample.imu.stamp_ns as f64 * 1e-9;
-        let outside_s = f64::max(start_s - t, t - end_s);
-        let share = if outside_s <= 0.0 {
-            1.0
-        } else if outside_s < ramp_s {
-            0.5 + 0.5 * (std::f64::consts::PI * outside_s / ramp_s).cos()
-        } else {
-            0.0
-        };
+        // As the simulator's `mag_world_disturbances_s` (2 s raised-cosine edges).
+        let share = onboard::sim::ramped_share(&[[70.0, 100.0]], 2.0, t);
         if let (Some(q), Some(m)) = (last_ref, row.sample.imu.mag_body_ut.as_mut()) {
             let add = q.inverse() * (shift_ned_ut * share);
             for (v, a) in m.iter_mut().zip(add.iter()) {

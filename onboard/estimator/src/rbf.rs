@@ -717,6 +717,18 @@ mod tests {
         RbfConfig::default()
     }
 
+    /// A smooth target of the roll rate `w` (input 0), like a scale-factor residual, with an
+    /// unrelated input 4 (`other`).
+    fn smooth_sample(w: f64, other: f64) -> ([f64; RBF_IN], [f64; RBF_OUT]) {
+        let mut x = [0.0; RBF_IN];
+        x[0] = w;
+        x[4] = other;
+        let mut y = [0.0; RBF_OUT];
+        y[0] = 1e-4 * w + 2e-6 * w * w;
+        y[3] = -1e-5 * w;
+        (x, y)
+    }
+
     /// Known answers: 3 σ of a sum of n squared errors (√(2/n) of itself) under 1, capped by
     /// the configured share.
     #[test]
@@ -735,11 +747,7 @@ mod tests {
     fn a_few_held_out_samples_do_not_make_a_network_useful() {
         let mut net = RbfNetwork::new(&cfg());
         for i in 0..40 {
-            let w = (i as f64 * 0.37).sin() * 18.0;
-            let mut x = [0.0; RBF_IN];
-            x[0] = w;
-            let mut y = [0.0; RBF_OUT];
-            y[0] = 1e-4 * w + 2e-6 * w * w;
+            let (x, y) = smooth_sample((i as f64 * 0.37).sin() * 18.0, 0.0);
             net.window.push(&x, &y);
         }
         let status = net.train(1);
@@ -755,15 +763,8 @@ mod tests {
     #[test]
     fn learns_a_smooth_function_of_the_inputs() {
         let mut net = RbfNetwork::new(&cfg());
-        // Target: a smooth function of the roll rate (input 0), like a scale-factor residual.
         for i in 0..800 {
-            let w = (i as f64 * 0.037).sin() * 18.0;
-            let mut x = [0.0; RBF_IN];
-            x[0] = w;
-            x[4] = (i as f64 * 0.11).cos();
-            let mut y = [0.0; RBF_OUT];
-            y[0] = 1e-4 * w + 2e-6 * w * w;
-            y[3] = -1e-5 * w;
+            let (x, y) = smooth_sample((i as f64 * 0.037).sin() * 18.0, (i as f64 * 0.11).cos());
             net.window.push(&x, &y);
         }
         let status = net.train(1);

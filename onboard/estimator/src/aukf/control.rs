@@ -6,7 +6,7 @@ use super::fuse::{self, ForceWindow, Fused};
 use super::gps::FixRecord;
 use super::window::WindowMeans;
 use super::{AttState, AttitudeFilter, Tangent, Variant, deg};
-use crate::aukf::field::FieldVerdict;
+use crate::aukf::field::{FieldVerdict, WindowField};
 use crate::estimator::{Accepted, DynamicMode, GpsAiding, rotate_yaw};
 use crate::filter_core::FilterCore;
 use crate::math::{Vec3, wrap_pi};
@@ -23,12 +23,11 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
         } else {
             self.deferred_fix.take()
         };
-        // A receiver whose second fix is later than the outage timeout (1 Hz) is not in an
-        // outage (its cadence is not known yet), but there is no specific force to take the
-        // tilt from until that fix: the accelerometer gives it meanwhile, as without GPS.
-        let awaiting_second_fix = self.gps.fixes_seen == 1
-            && s.stamp_ns.saturating_sub(self.gps.last_fix_stamp_ns)
-                > (self.cfg.high_dynamic.gps_timeout_s * 1e9) as u64;
+        // Until a slow receiver's overdue second fix there is no specific force to take the
+        // tilt from: the accelerometer gives it meanwhile, as without GPS.
+        let awaiting_second_fix = self
+            .gps
+            .second_fix_overdue(s.stamp_ns, self.cfg.high_dynamic.gps_timeout_s);
         match (self.mode, self.gps.status) {
             (DynamicMode::Low, GpsAiding::None | GpsAiding::Outage)
             | (DynamicMode::High, GpsAiding::None) => {
@@ -203,10 +202,12 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
         let learn = !self.converging();
         let turned = std::mem::take(&mut self.turned_since_field_rad);
         self.turned_since_yaw_rad += turned;
-        match self
-            .field
-            .judge(&lc, norm, dip, heading, now_ns, learn, turned)
-        {
+        let window = WindowField {
+            norm_ut: norm,
+            dip_rad: dip,
+            heading_rad: heading,
+        };
+        match self.field.judge(&lc, window, now_ns, learn, turned) {
             FieldVerdict::Unlearned => {
                 Some(deg(lc.yaw_sigma_deg).hypot(self.model_norm_sigma_rad(norm, dip)))
             }

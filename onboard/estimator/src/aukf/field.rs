@@ -21,9 +21,9 @@ pub struct MagField {
     /// became the new field (rad), decaying with `mag_new_field_heading_tau_s`: a field that
     /// turned while the heading was held on the gyro is not taken to have turned the body.
     pub(super) heading_offset_rad: f64,
-    /// The field first learned (norm µT, dip rad): a new field like it is that field back,
-    /// whose direction is north's again.
-    pub(super) home: Option<(f64, f64)>,
+    /// The field first learned (norm µT, dip rad; set with `known`): a new field like it is
+    /// that field back, whose direction is north's again.
+    pub(super) home: (f64, f64),
     /// New fields accepted, since start.
     pub new_fields: u64,
     /// The last window was disturbed.
@@ -43,24 +43,34 @@ pub enum FieldVerdict {
     Disturbed,
 }
 
+/// One window's field as the filter sees it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WindowField {
+    pub norm_ut: f64,
+    pub dip_rad: f64,
+    /// Its heading in the filter's frame less the declination (what the field's direction is
+    /// taken to be when it becomes the new field).
+    pub heading_rad: f64,
+}
+
 impl MagField {
-    /// Judges one window's field (norm µT, dip rad) at `now_ns`; learns it when clean.
+    /// Judges one window's field at `now_ns`; learns it when clean.
     /// `turned_rad`: how far the body turned during the window (a field fixed to the body
     /// stays steady only while the body does not turn: a new field is accepted only after the
     /// body has turned through it, at `mag_new_field_min_rate_deg_s` on average).
-    /// `heading_rad`: the heading of the window's field in the filter's frame less the
-    /// declination (what the field's direction is taken to be when it becomes the new field).
-    #[allow(clippy::too_many_arguments)]
     pub fn judge(
         &mut self,
         cfg: &crate::config::LowDynamicConfig,
-        norm_ut: f64,
-        dip_rad: f64,
-        heading_rad: f64,
+        field: WindowField,
         now_ns: u64,
         learn: bool,
         turned_rad: f64,
     ) -> FieldVerdict {
+        let WindowField {
+            norm_ut,
+            dip_rad,
+            heading_rad,
+        } = field;
         let last = self.last.replace((norm_ut, dip_rad));
         if !learn {
             return FieldVerdict::Unlearned;
@@ -72,7 +82,7 @@ impl MagField {
                 dip_rad,
                 known: true,
                 residual_ms_ut2: prior_ut * prior_ut,
-                home: Some((norm_ut, dip_rad)),
+                home: (norm_ut, dip_rad),
                 ..*self
             };
         }
@@ -102,10 +112,8 @@ impl MagField {
                         self.candidate = None;
                         self.disturbed = false;
                         self.new_fields += 1;
-                        let home = self.home.is_some_and(|h| {
-                            (norm_ut - h.0).abs() < 0.5 * th_norm
-                                && (dip_rad - h.1).abs() < 0.5 * th_dip
-                        });
+                        let home = (norm_ut - self.home.0).abs() < 0.5 * th_norm
+                            && (dip_rad - self.home.1).abs() < 0.5 * th_dip;
                         self.heading_offset_rad = if cfg.mag_new_field_heading_tau_s > 0.0 && !home
                         {
                             heading_rad
@@ -208,9 +216,17 @@ mod tests {
     const NORM_UT: f64 = 50.0;
     const DIP_DEG: f64 = 60.0;
 
+    fn window(norm_ut: f64, heading_rad: f64) -> WindowField {
+        WindowField {
+            norm_ut,
+            dip_rad: DIP_DEG.to_radians(),
+            heading_rad,
+        }
+    }
+
     fn learned(cfg: &LowDynamicConfig) -> MagField {
         let mut f = MagField::default();
-        f.judge(cfg, NORM_UT, DIP_DEG.to_radians(), 0.0, 0, true, 0.0);
+        f.judge(cfg, window(NORM_UT, 0.0), 0, true, 0.0);
         f
     }
 
@@ -234,15 +250,7 @@ mod tests {
         let mut verdict = None;
         for k in 1..2000u64 {
             let norm = NORM_UT + delta_ut * (k as f64 * 0.7).sin();
-            verdict = Some(f.judge(
-                &cfg,
-                norm,
-                DIP_DEG.to_radians(),
-                0.0,
-                k * 1_000_000_000,
-                true,
-                0.1,
-            ));
+            verdict = Some(f.judge(&cfg, window(norm, 0.0), k * 1_000_000_000, true, 0.1));
         }
         assert!(
             matches!(verdict, Some(FieldVerdict::Clean { .. })),
@@ -267,9 +275,7 @@ mod tests {
         for k in 1..50u64 {
             let v = f.judge(
                 &cfg,
-                1.5 * NORM_UT,
-                DIP_DEG.to_radians(),
-                0.0,
+                window(1.5 * NORM_UT, 0.0),
                 k * 1_000_000_000,
                 true,
                 0.0,
@@ -290,15 +296,7 @@ mod tests {
     ) -> u64 {
         for k in from_s..from_s + 100 {
             let before = f.new_fields;
-            f.judge(
-                cfg,
-                norm,
-                DIP_DEG.to_radians(),
-                heading,
-                k * 1_000_000_000,
-                true,
-                0.5,
-            );
+            f.judge(cfg, window(norm, heading), k * 1_000_000_000, true, 0.5);
             if f.new_fields > before {
                 return k;
             }
@@ -322,9 +320,7 @@ mod tests {
         for k in 1..=30u64 {
             let v = f.judge(
                 &cfg,
-                shifted,
-                DIP_DEG.to_radians(),
-                0.4,
+                window(shifted, 0.4),
                 (at + k) * 1_000_000_000,
                 true,
                 0.5,

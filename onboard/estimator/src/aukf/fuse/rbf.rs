@@ -68,7 +68,7 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
     /// During an outage in the high-dynamic mode, once per GPS epoch interval: (56), the
     /// network's output applied as the correction.
     pub(in crate::aukf) fn rbf_correction(&mut self, s: &Accepted) {
-        if s.stamp_ns.saturating_sub(self.last_outage_aid_ns) < self.gps.epoch_interval_ns {
+        if s.stamp_ns.saturating_sub(self.last_outage_aid_ns) < self.gps.interval_ns() {
             return;
         }
         let input = self.rbf_input_mean();
