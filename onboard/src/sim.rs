@@ -264,6 +264,9 @@ pub struct Scenario {
     pub duration_s: f64,
     pub imu_rate_hz: f64,
     pub gps_rate_hz: f64,
+    /// Magnetometer rate, Hz (a magnetometer slower than the IMU: a field on every n-th
+    /// sample only); absent: on every IMU sample.
+    pub mag_rate_hz: Option<f64>,
     /// GPS outage windows [start, end], s.
     pub gps_outages_s: Vec<[f64; 2]>,
     pub start_lat_deg: f64,
@@ -299,6 +302,7 @@ impl Scenario {
             duration_s: 100.0,
             imu_rate_hz: 100.0,
             gps_rate_hz: 10.0,
+            mag_rate_hz: None,
             gps_outages_s: vec![[40.0, 50.0]],
             start_lat_deg: 41.76,
             start_lon_deg: 123.41,
@@ -448,6 +452,14 @@ impl Scenario {
         }
         if !(self.gps_rate_hz > 0.0 && self.gps_rate_hz <= self.imu_rate_hz) {
             return bad("gps_rate_hz", "expected 0 < GPS rate ≤ IMU rate");
+        }
+        if let Some(r) = self.mag_rate_hz
+            && !(r >= 1.0 && r <= self.imu_rate_hz)
+        {
+            return bad(
+                "mag_rate_hz",
+                "expected 1 Hz ≤ magnetometer rate ≤ IMU rate",
+            );
         }
         if !(self.duration_s > 0.0 && self.duration_s <= 36_000.0) {
             return bad("duration_s", "expected 0 to 36000 s");
@@ -954,6 +966,7 @@ pub struct SimStream {
     n: usize,
     k: usize,
     gps_every: usize,
+    mag_every: usize,
     gyro_sigma: f64,
     acc_sigma: f64,
     drift_phi: f64,
@@ -993,6 +1006,9 @@ impl SimStream {
         Ok(Self {
             n: (sc.duration_s * sc.imu_rate_hz).round() as usize + 1,
             gps_every: (sc.imu_rate_hz / sc.gps_rate_hz).round().max(1.0) as usize,
+            mag_every: sc
+                .mag_rate_hz
+                .map_or(1, |r| (sc.imu_rate_hz / r).round().max(1.0) as usize),
             gyro_sigma: e.gyro_noise_density_deg_s_sqrt_hz * d2r * sc.imu_rate_hz.sqrt(),
             acc_sigma: e.accel_noise_density_m_s2_sqrt_hz * sc.imu_rate_hz.sqrt(),
             drift_phi,
@@ -1202,7 +1218,8 @@ impl Iterator for SimStream {
                     stamp_ns: s_to_stamp(t),
                     gyr_body_rad_s: gyr.into(),
                     acc_body_m_s2: acc.into(),
-                    mag_body_ut: Some(mag.into()),
+                    // Drawn on every sample either way (the other channels stay the same).
+                    mag_body_ut: k.is_multiple_of(self.mag_every).then(|| mag.into()),
                 },
                 gps,
             },

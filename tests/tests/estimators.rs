@@ -445,6 +445,52 @@ fn whole_yaw_deg(r: &onboard::eval::EstimatorResult) -> f64 {
     r.windows.whole.expect("whole").yaw_rms_deg
 }
 
+/// How many updates of `kind` the run made.
+fn updates_of(r: &onboard::eval::EstimatorResult, kind: &str) -> u64 {
+    r.consistency
+        .as_ref()
+        .and_then(|c| c.updates.iter().find(|u| u.kind == kind))
+        .map_or(0, |u| u.updates)
+}
+
+/// A magnetometer slower than the IMU (10 Hz beside a 100 Hz gyro: PX4's HIGHRES_IMU and
+/// most IIO magnetometers give the field on some samples only) gives the heading as one on
+/// every sample does. Each field sample stands for the time since the previous one; before,
+/// a window's field counted only the samples' own IMU intervals, and a window with less than
+/// half its time covered had no field — so no heading update at all below half the IMU's
+/// rate (seeds 6–25, hand-held: yaw 0.46° → 1.14° RMS, with the magnet 0.48° → 5.1°). Known
+/// answer: the same runs with the field on every sample; the other channels are drawn alike.
+#[test]
+fn a_magnetometer_slower_than_the_imu_gives_the_heading() {
+    for name in ["low-dynamic", "mag-disturbance"] {
+        for seed in 1..=3 {
+            let every = Scenario::by_name(name).expect("scenario");
+            let slow = Scenario {
+                mag_rate_hz: Some(10.0),
+                ..every.clone()
+            };
+            let cfg = EstimatorConfig::default();
+            let full = aukf_rbf(&recording(&every, seed), &cfg);
+            let tenth = aukf_rbf(&recording(&slow, seed), &cfg);
+            let (yaw_full, yaw_tenth) = (whole_yaw_deg(&full), whole_yaw_deg(&tenth));
+            let (n_full, n_tenth) = (updates_of(&full, "mag-yaw"), updates_of(&tenth, "mag-yaw"));
+            eprintln!(
+                "{name} seed {seed}: yaw {yaw_full:.3}° with the field on every sample, \
+                 {yaw_tenth:.3}° at 10 Hz; heading updates {n_full} / {n_tenth}"
+            );
+            assert!(n_full > 50, "{name} seed {seed}: {n_full} heading updates");
+            assert!(
+                n_tenth as f64 > 0.9 * n_full as f64,
+                "{name} seed {seed}: {n_tenth} heading updates at 10 Hz against {n_full}"
+            );
+            assert!(
+                yaw_tenth < yaw_full + 0.15,
+                "{name} seed {seed}: yaw {yaw_tenth:.3}° at 10 Hz against {yaw_full:.3}°"
+            );
+        }
+    }
+}
+
 /// A 1 Hz receiver (u-blox's and most NMEA receivers' default) on the high-dynamic run: its
 /// fixes are further apart than the 0.5 s outage timeout and the 0.5 s velocity window, so the
 /// filter must learn the cadence (the timeout becomes 2.5 fix intervals, the window one

@@ -119,10 +119,12 @@ impl Estimator for GyroOnly {
     }
 }
 
-/// `accmag`: attitude from the accelerometer and magnetometer alone, (5), (8), (9).
+/// `accmag`: attitude from the accelerometer and magnetometer alone, (5), (8), (9); between
+/// the samples of a magnetometer slower than the IMU the last yaw is kept.
 pub struct AccMag {
     base: Base,
     q: Quat,
+    yaw_rad: f64,
 }
 
 impl AccMag {
@@ -134,6 +136,7 @@ impl AccMag {
         Self {
             base: Base::new(cfg, calibrator, declination),
             q: Quat::identity(),
+            yaw_rad: 0.0,
         }
     }
 }
@@ -149,7 +152,8 @@ impl Estimator for AccMag {
             s.mag_body_ut.as_ref(),
             self.base.declination.rad,
         );
-        self.q = quat_from_euler_zyx(roll, pitch, yaw.unwrap_or(0.0));
+        self.yaw_rad = yaw.unwrap_or(self.yaw_rad);
+        self.q = quat_from_euler_zyx(roll, pitch, self.yaw_rad);
         self.base.estimate.stamp_ns = s.stamp_ns;
         self.base.estimate.measurement = MeasurementKind::AccMag;
         self.base.estimate.set_attitude(self.q);
@@ -169,6 +173,8 @@ pub struct Complementary {
     base: Base,
     q: Quat,
     bias_rad_s: Vec3,
+    /// Time since the last field sample, s.
+    since_mag_s: f64,
     kp: f64,
     ki: f64,
 }
@@ -183,6 +189,7 @@ impl Complementary {
             base: Base::new(cfg, calibrator, declination),
             q: Quat::identity(),
             bias_rad_s: Vec3::zeros(),
+            since_mag_s: 0.0,
             kp: cfg.complementary.kp_per_s,
             ki: cfg.complementary.ki_per_s2,
         }
@@ -203,7 +210,11 @@ impl Estimator for Complementary {
             let up_meas = s.acc_body_m_s2.normalize();
             let up_pred = self.q.inverse() * Vec3::new(0.0, 0.0, -1.0);
             let mut err = up_meas.cross(&up_pred);
+            self.since_mag_s += s.dt_s;
             if let Some(m) = s.mag_body_ut {
+                // A magnetometer slower than the IMU corrects as much per second: each of its
+                // samples stands for the time since the previous one (at most 1 s).
+                let weight = std::mem::take(&mut self.since_mag_s).min(1.0) / s.dt_s.max(1e-9);
                 // Reference field: the measured one levelled and turned to magnetic north.
                 let m_ned = self.q * m;
                 let h = m_ned.x.hypot(m_ned.y);
@@ -211,7 +222,7 @@ impl Estimator for Complementary {
                 let b_ref = Vec3::new(h * d.cos(), h * d.sin(), m_ned.z);
                 let m_pred = self.q.inverse() * b_ref;
                 if m.norm() > 1e-6 && m_pred.norm() > 1e-6 {
-                    err += m.normalize().cross(&m_pred.normalize());
+                    err += m.normalize().cross(&m_pred.normalize()) * weight;
                 }
             }
             if !err.iter().all(|v| v.is_finite()) {
@@ -238,5 +249,49 @@ impl Estimator for Complementary {
         self.kp = cfg.complementary.kp_per_s;
         self.ki = cfg.complementary.ki_per_s2;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::build_estimator;
+    use crate::calibration::Calibrator;
+    use crate::config::EstimatorConfig;
+    use crate::math::{Vec3, quat_from_euler_zyx};
+    use crate::sample::{ImuSample, SensorSample};
+
+    /// At rest with a yaw of 40° and the field on every 10th sample only, `accmag` keeps the
+    /// field's yaw between the field's samples (it was 0 there) and `cf` holds it too.
+    #[test]
+    fn a_field_on_some_samples_keeps_the_yaw_between_them() {
+        let q = quat_from_euler_zyx(0.0, 0.0, 40f64.to_radians());
+        let f_body = q.inverse() * Vec3::new(0.0, 0.0, -9.81);
+        let m_body = q.inverse() * Vec3::new(22.0, 0.0, 42.0);
+        for name in ["accmag", "cf"] {
+            let mut est = build_estimator(
+                name,
+                &EstimatorConfig::default(),
+                Calibrator::default(),
+                None,
+            )
+            .expect("build");
+            for k in 0..500u64 {
+                let s = SensorSample {
+                    imu: ImuSample {
+                        stamp_ns: k * 10_000_000,
+                        gyr_body_rad_s: [0.0; 3],
+                        acc_body_m_s2: f_body.into(),
+                        mag_body_ut: k.is_multiple_of(10).then(|| m_body.into()),
+                    },
+                    gps: None,
+                };
+                let e = est.step(&s).expect("accepted");
+                let yaw_deg = e.euler_rad.z.to_degrees();
+                assert!(
+                    (yaw_deg - 40.0).abs() < 0.5,
+                    "{name}, sample {k}: yaw {yaw_deg:.2}°"
+                );
+            }
+        }
     }
 }

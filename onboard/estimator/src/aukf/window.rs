@@ -9,6 +9,10 @@ use crate::math::{Quat, Vec3};
 
 pub(super) const DV_CAPACITY: usize = 16_384;
 
+/// A field sample stands for the time since the previous one (a magnetometer slower than the
+/// gyro gives one every few samples), but for no more than this after a pause, s.
+const MAG_HOLD_MAX_S: f64 = 1.0;
+
 /// Integrated specific force for the high-dynamic measurement: prefix sums
 /// S(t) = Σ C(q_int,i) f_i dt in the frame of a gyro-only attitude q_int, so that the specific
 /// force over any window, in the current body axes, is C(q_int,now)ᵀ (S(t₁) − S(t₀)). The same
@@ -25,6 +29,8 @@ pub(super) struct DeltaVBuffer {
     pub(super) q_int: Quat,
     pub(super) sum: Prefix,
     pub(super) last_f: Option<Vec3>,
+    /// Time since the last field sample, s.
+    since_mag_s: f64,
     /// The magnetometer's delay behind the gyro, learned from the field in this frame.
     pub(super) mag_delay: MagDelay,
     /// A magnet on the body, learned from the raw field samples.
@@ -148,6 +154,7 @@ impl DeltaVBuffer {
             q_int: Quat::identity(),
             sum: Prefix::ZERO,
             last_f: None,
+            since_mag_s: 0.0,
             mag_delay: MagDelay::default(),
             hard_iron: HardIron::default(),
             mag_offset: MagOffset::default(),
@@ -157,6 +164,7 @@ impl DeltaVBuffer {
         self.len = 0;
         self.head = 0;
         self.last_f = None;
+        self.since_mag_s = 0.0;
         self.mag_delay.restart();
     }
     // One sample's five inputs (the rotation increment `phi_rad` also as its quaternion `dq`),
@@ -183,6 +191,7 @@ impl DeltaVBuffer {
         if let Some(last) = self.last_f.replace(*f_body_m_s2) {
             self.sum.df2_dt += (f_body_m_s2 - last).norm_squared() * dt_s;
         }
+        self.since_mag_s += dt_s;
         if let Some(m) = mag_body_ut {
             // Without a magnet on the body (when one is learned and the raw field is off), or
             // else without the calibration's residual offset (when a sphere explains it)…
@@ -229,8 +238,11 @@ impl DeltaVBuffer {
                 cfg.mag_delay_tau_s,
                 attitude_at,
             );
-            self.sum.mag_dt += self.q_int * (m * dt_s);
-            self.sum.mag_t += dt_s;
+            // The sample covers the time since the previous one: at the gyro's rate that is
+            // dt, at a tenth of it ten samples' time, so a window's mean field is the same.
+            let covered_s = std::mem::take(&mut self.since_mag_s).min(MAG_HOLD_MAX_S);
+            self.sum.mag_dt += self.q_int * (m * covered_s);
+            self.sum.mag_t += covered_s;
         }
         self.stamps_ns[self.head] = stamp_ns;
         self.sums[self.head] = self.sum;
@@ -277,5 +289,65 @@ impl DeltaVBuffer {
             noise_m_s2: ((p1.df2_dt - p0.df2_dt) / t_s / 6.0).max(0.0).sqrt(),
             mag_body_ut: (mag_t > 0.5 * t_s).then(|| to_body * ((p1.mag_dt - p0.mag_dt) / mag_t)),
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::math::quat_from_rotvec;
+
+    /// A body turning at 30 °/s about z through a field fixed in the world, at 100 Hz: the
+    /// window's mean field in the current body axes is the same whether the magnetometer
+    /// gives it on every sample or on every 10th (and absent below half the window).
+    #[test]
+    fn a_field_on_every_tenth_sample_gives_the_windows_mean() {
+        let cfg = LowDynamicConfig {
+            mag_offset_tau_s: 0.0,
+            mag_hard_iron_tau_s: 0.0,
+            mag_delay_max_s: 0.0,
+            ..LowDynamicConfig::default()
+        };
+        let dt_s = 0.01;
+        let w_rad_s = Vec3::new(0.0, 0.0, 30f64.to_radians());
+        let m_world_ut = Vec3::new(20.0, 5.0, 40.0);
+        let mean_with = |every: usize| {
+            let mut dv = DeltaVBuffer::new();
+            let mut q = Quat::identity();
+            for k in 0..300u64 {
+                let phi = w_rad_s * dt_s;
+                let dq = quat_from_rotvec(&phi);
+                q *= dq;
+                let m_body = q.inverse() * m_world_ut;
+                let mag = (k as usize).is_multiple_of(every).then_some(m_body);
+                dv.push(
+                    (k + 1) * 10_000_000,
+                    &phi,
+                    &dq,
+                    &Vec3::new(0.0, 0.0, -9.81),
+                    mag.as_ref(),
+                    dt_s,
+                    &cfg,
+                    None,
+                    false,
+                );
+            }
+            let means = dv
+                .means(2_000_000_000, 3_000_000_000)
+                .expect("in the buffer");
+            (means.mag_body_ut, q.inverse() * m_world_ut)
+        };
+        let (every, now_body) = mean_with(1);
+        let (tenth, _) = mean_with(10);
+        let (every, tenth) = (every.expect("field"), tenth.expect("field at 10 Hz"));
+        // The rotation-compensated mean is the field in the current axes.
+        assert!(
+            (every - now_body).norm() < 0.05,
+            "{every:?} vs {now_body:?}"
+        );
+        assert!((tenth - every).norm() < 0.05, "{tenth:?} vs {every:?}");
+        // One sample a second covers at most a second: a 1 s window still has it.
+        let (one_hz, _) = mean_with(100);
+        assert!(one_hz.is_some(), "a 1 Hz field in a 1 s window");
     }
 }
