@@ -371,6 +371,15 @@ pub fn format_table(report: &Report) -> String {
         } else {
             String::new()
         };
+        let gps_latency = if c
+            .updates
+            .iter()
+            .any(|k| k.kind == "specific-force" && k.updates > 0)
+        {
+            format!(" | GPS {:.0} ms late", r.stats.gps_latency_us as f64 * 1e-3)
+        } else {
+            String::new()
+        };
         let magnet = removed_field(
             "magnet on the body",
             r.stats.mag_hard_iron_nt,
@@ -393,7 +402,7 @@ pub fn format_table(report: &Report) -> String {
         );
         let _ = writeln!(
             out,
-            "{:<14} {} | σ cover {}{delay}{magnet}{offset}{new_fields}{course}",
+            "{:<14} {} | σ cover {}{gps_latency}{delay}{magnet}{offset}{new_fields}{course}",
             r.name,
             kinds.join(", "),
             cover

@@ -245,6 +245,8 @@ pub struct EstimatorStats {
     pub mag_new_fields: u64,
     /// The magnetometer's delay behind the gyro as learned and compensated, µs.
     pub mag_delay_us: u64,
+    /// The GPS latency used for the specific force (learned unless configured), µs.
+    pub gps_latency_us: u64,
     /// Time during which a magnet's field learned on the body was taken out of the field, ms.
     pub mag_hard_iron_ms: u64,
     /// The magnet's field last taken out (the centre of the sphere fitted to the field

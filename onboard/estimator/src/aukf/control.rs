@@ -355,18 +355,44 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
             self.gps.alt_m,
             self.gps.gravity(),
         );
-        let latency_ns = match hc.gps_latency_s {
-            Some(l) => (l * 1e9) as u64,
-            None => self
-                .latency
-                .observe(&self.dv, s.stamp_ns, prev.t_ns, t_s, z.norm()),
+        let (latency_ns, latency_sigma_ns) = match hc.gps_latency_s {
+            Some(l) => ((l * 1e9) as u64, 0),
+            None => (
+                self.latency.observe(
+                    &self.dv,
+                    s.stamp_ns,
+                    prev.t_ns,
+                    t_s,
+                    &z,
+                    &(self.core.state().q_ned_from_body * self.dv.q_int.inverse()),
+                ),
+                self.latency.sigma_ns(),
+            ),
         };
-        let means = self.dv.means(
-            prev.t_ns.saturating_sub(latency_ns),
-            s.stamp_ns.saturating_sub(latency_ns),
-        )?;
+        let means_at = |l_ns: u64| {
+            self.dv.means(
+                prev.t_ns.saturating_sub(l_ns),
+                s.stamp_ns.saturating_sub(l_ns),
+            )
+        };
+        let means = means_at(latency_ns)?;
+        // What the latency's own uncertainty does to the IMU's side: σ_l times the change of
+        // the window's mean with the latency (the specific force's rate of change), in NED.
+        let (lo_ns, hi_ns) = (
+            latency_ns.saturating_sub(latency_sigma_ns),
+            latency_ns + latency_sigma_ns,
+        );
+        let latency_ned_m_s2 = match (hi_ns > lo_ns, means_at(lo_ns), means_at(hi_ns)) {
+            (true, Some(lo), Some(hi)) => {
+                self.core.state().q_ned_from_body
+                    * ((hi.f_body_m_s2 - lo.f_body_m_s2)
+                        * (latency_sigma_ns as f64 / (hi_ns - lo_ns) as f64))
+            }
+            _ => Vec3::zeros(),
+        };
         let window = ForceWindow {
             z_ned_m_s2: z,
+            latency_ned_m_s2,
             f_body_mean_m_s2: means.f_body_m_s2,
             imu_noise_m_s2: means.noise_m_s2,
             t_s,

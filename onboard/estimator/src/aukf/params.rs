@@ -218,8 +218,8 @@ pub struct HighDynamicConfig {
     /// Specific-force noise σ that is not GPS noise (vibration, lever arm, timing), m/s².
     pub specific_force_sigma_m_s2: f64,
     /// GPS latency: the fix that arrives at t describes t − latency, s. `None`: estimated
-    /// online (0 to `max_gps_latency_s`) by matching the norm of the GPS-derived specific force,
-    /// which does not depend on attitude, against the IMU's over candidate delays.
+    /// online (0 to `max_gps_latency_s`) by matching the GPS-derived specific force against the
+    /// IMU's over candidate delays, both in NED (`latency.rs`).
     pub gps_latency_s: Option<f64>,
     /// Largest latency the online estimate considers, s.
     pub max_gps_latency_s: f64,

@@ -6,6 +6,7 @@ use super::mag_delay::MagDelay;
 use super::mag_offset::MagOffset;
 use super::params::LowDynamicConfig;
 use crate::math::{Quat, Vec3};
+use nalgebra::Matrix3;
 
 pub(super) const DV_CAPACITY: usize = 16_384;
 
@@ -49,6 +50,9 @@ pub(super) struct Prefix {
     pub(super) df2_dt: f64,
     pub(super) mag_dt: Vec3,
     pub(super) mag_t: f64,
+    /// Σ R(q_int) dt: what a constant body-frame vector (an accelerometer bias) adds to f_dt,
+    /// per unit of that vector.
+    pub(super) rot_dt: Matrix3<f64>,
 }
 
 impl Prefix {
@@ -58,6 +62,7 @@ impl Prefix {
         df2_dt: 0.0,
         mag_dt: Vec3::new(0.0, 0.0, 0.0),
         mag_t: 0.0,
+        rot_dt: Matrix3::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
     };
     pub(super) fn lerp(&self, other: &Self, a: f64) -> Self {
         Self {
@@ -66,6 +71,7 @@ impl Prefix {
             df2_dt: self.df2_dt + (other.df2_dt - self.df2_dt) * a,
             mag_dt: self.mag_dt + (other.mag_dt - self.mag_dt) * a,
             mag_t: self.mag_t + (other.mag_t - self.mag_t) * a,
+            rot_dt: self.rot_dt + (other.rot_dt - self.rot_dt) * a,
         }
     }
 }
@@ -187,6 +193,7 @@ impl DeltaVBuffer {
         self.q_int *= dq;
         let f_int = self.q_int * f_body_m_s2;
         self.sum.f_dt += f_int * dt_s;
+        self.sum.rot_dt += self.q_int.to_rotation_matrix().into_inner() * dt_s;
         self.sum.f2_dt += f_body_m_s2.norm_squared() * dt_s;
         if let Some(last) = self.last_f.replace(*f_body_m_s2) {
             self.sum.df2_dt += (f_body_m_s2 - last).norm_squared() * dt_s;
@@ -267,10 +274,6 @@ impl DeltaVBuffer {
     pub(super) fn prefix_at(&self, t_ns: u64) -> Option<Prefix> {
         let (lo, hi, a) = self.ring().bracket(t_ns)?;
         Some(self.sums[lo].lerp(&self.sums[hi], a))
-    }
-    /// S(t) of the specific force, linearly interpolated; `None` outside the buffer.
-    pub(super) fn sum_at(&self, t_ns: u64) -> Option<Vec3> {
-        self.prefix_at(t_ns).map(|p| p.f_dt)
     }
     /// Means over [t0, t1] in the current body axes; `None` outside the buffer.
     pub(super) fn means(&self, t0_ns: u64, t1_ns: u64) -> Option<WindowMeans> {

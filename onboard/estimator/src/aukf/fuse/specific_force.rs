@@ -30,6 +30,8 @@ pub(in crate::aukf) fn gps_specific_force_ned(
 pub(in crate::aukf) struct ForceWindow {
     /// The GPS side, Z (NED), m/s².
     pub z_ned_m_s2: Vec3,
+    /// The IMU side's error that the latency's σ stands for (NED), m/s².
+    pub latency_ned_m_s2: Vec3,
     /// The IMU's mean specific force over the window, in the current body axes, m/s².
     pub f_body_mean_m_s2: Vec3,
     /// The IMU's own white noise within the window (per axis), m/s².
@@ -42,7 +44,8 @@ pub(in crate::aukf) struct ForceWindow {
 }
 
 /// h(X) = C_b^n f^b. R of one window: the GPS velocity noise of its two ends, the rest of the
-/// specific force's error, and the IMU's own white noise (vibration) over √samples. One update
+/// specific force's error, the IMU's own white noise (vibration) over √samples and, along its
+/// direction, what the latency's uncertainty moves the IMU's window mean by. One update
 /// per epoch over the last `epochs` epochs: consecutive windows share all but one epoch, so
 /// each counts 1/`epochs` of its information (R × epochs in the gain); the NIS uses R itself,
 /// the innovation's real predicted covariance.
@@ -58,7 +61,8 @@ pub(in crate::aukf) fn specific_force(
         slot: Slot::High,
         kind: MeasurementKind::SpecificForce,
         z: w.z_ned_m_s2,
-        r: Matrix3::from_diagonal(&Vector3::new(var, var, var)),
+        r: Matrix3::from_diagonal(&Vector3::new(var, var, var))
+            + w.latency_ned_m_s2 * w.latency_ned_m_s2.transpose(),
         shared: w.epochs as f64,
         h: move |x: &AttState| x.q_ned_from_body * f_body,
         residual: plain,
