@@ -385,12 +385,12 @@ fn broads_imu_delay_is_one_figure_and_compensating_it_helps() {
 
 /// With the raw Table 1 errors (no calibration) the model is wrong and the adaptive factor acts:
 /// no variant diverges, and over seeds 1–5 the median whole-run tilt (inclination) error of
-/// `aukf-rbf` is below the plain UKF's (seeds 6–25: roll / pitch 0.85 / 0.76° against 0.86 /
-/// 0.89°; the heading, 3.6° for both, is the raw magnetometer's). The outage is reported, not asserted: until the GPS
+/// `aukf-rbf` is below the plain UKF's (seeds 6–25: roll / pitch 0.87 / 0.80° against 0.87 /
+/// 0.93°; the heading, 3.6° for both, is the raw magnetometer's). The outage is reported, not asserted: until the GPS
 /// latency was learned from the vector specific force `aukf-rbf`'s outage median here was
 /// below 0.8 of `ukf`'s (0.68° against 0.88°), a ratio of the tuning seeds only (seeds 6–25:
-/// outage roll 0.62° against 0.50° then, 0.53° against 0.47° now); with the latency learned
-/// (or given: 0.58°) it is 0.85° against 0.72°. (Before issue 11 the RBF did this work; with
+/// outage roll 0.62° against 0.50° then, 0.58° against 0.48° now); with the latency learned
+/// it is 0.85° against 0.74° (given: 0.58°). (Before issue 11 the RBF did this work; with
 /// μ gated on the unadapted NIS and the spin-axis scale estimated, its held-out test switches
 /// it off.)
 #[test]
@@ -457,9 +457,10 @@ fn whole_yaw_deg(r: &onboard::eval::EstimatorResult) -> f64 {
 /// specific force against the IMU's shifted by each candidate, in NED, within 20 ms of the
 /// truth (the 5 ms of the IMU's own half-sample aside). Once it is learned the run is the run
 /// told the latency: in the GPS outage (40–50 s) roll and pitch are within 0.05° RMS of it.
-/// The first seconds, before 20 informative epochs, are not (the updates made with latency 0
-/// and its σ the whole range tilt the filter; seed 1's pitch 0.115° over the run against
-/// 0.062° told), but the run is better than one told 0 (no compensation at all). Before, the
+/// The first seconds, before 20 informative epochs, are not quite (the updates are made with
+/// latency 0, the IMU side's error the whole range stands for counted three times in R), but
+/// the run is far better than one told 0, no compensation at all (seed 1: tilt 0.13° against
+/// 0.79° over the run). Before, the
 /// norms alone were compared, and a receiver 100 ms late was learned anywhere between 20 and
 /// 180 ms.
 #[test]
@@ -766,8 +767,8 @@ fn a_magnetometer_offset_left_by_its_calibration_is_learned_and_taken_out() {
 /// The GPS course as the spin axis' heading (`[course]`). On the spinning table the heading
 /// the magnetometer gives before the car moves is corrected once it drives: over seeds 1–5
 /// the mean yaw is better than without the course, and no seed is worse by more than 0.01°
-/// (seed 2, 0.177° against 0.172°, since the GPS latency is learned from the vector specific
-/// force, which gives yaw itself; seeds 1–25: better on 23, median 0.234° against 0.279°).
+/// (seed 2, 0.176° against 0.174°, since the GPS latency is learned from the vector specific
+/// force, which gives yaw itself; seeds 1–25: better on 24, median 0.239° against 0.285°).
 /// With the table turned across the road (90°) every course disagrees with the heading beyond
 /// the gate and none is used — the run is the one without it, to the last bit — and configured
 /// with that mounting the course is used again.

@@ -4,6 +4,7 @@
 
 use super::fuse::{self, ForceWindow, Fused};
 use super::gps::FixRecord;
+use super::latency::UNLEARNED_LATENCY_INFLATION;
 use super::window::WindowMeans;
 use super::{AttState, AttitudeFilter, Tangent, Variant, deg};
 use crate::aukf::field::{FieldVerdict, WindowField};
@@ -387,6 +388,11 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
                 self.core.state().q_ned_from_body
                     * ((hi.f_body_m_s2 - lo.f_body_m_s2)
                         * (latency_sigma_ns as f64 / (hi_ns - lo_ns) as f64))
+                    * if hc.gps_latency_s.is_none() && !self.latency.learned() {
+                        UNLEARNED_LATENCY_INFLATION
+                    } else {
+                        1.0
+                    }
             }
             _ => Vec3::zeros(),
         };

@@ -44,6 +44,13 @@ pub(super) const LATENCY_FORGETTING: f64 = 0.98;
 /// Informative epochs before the best candidate is used.
 const LATENCY_MIN_EPOCHS: u32 = 20;
 
+/// Until the latency is learned its error is the same on every update (a bias, which does not
+/// average out as noise does): the IMU side's error that the range stands for is counted this
+/// many times over in R, so that the updates all but ignore the direction it lies along. From
+/// 1 / 3 / 10 on seeds 1–5 (receivers 0 / 100 / 200 ms late, mean pitch 0.094 / 0.107 / 0.145°
+/// → 0.096 / 0.097 / 0.101° → 0.099 / 0.101 / 0.099°), the smaller change of the two alike.
+pub(super) const UNLEARNED_LATENCY_INFLATION: f64 = 3.0;
+
 impl LatencyEstimator {
     pub fn new(max_latency_s: f64) -> Self {
         Self {
@@ -66,6 +73,11 @@ impl LatencyEstimator {
     /// Half a candidate step after.
     pub(super) fn sigma_ns(&self) -> u64 {
         self.sigma_ns
+    }
+
+    /// Whether enough informative epochs have been seen for the best candidate to be used.
+    pub(super) fn learned(&self) -> bool {
+        self.informative_epochs >= LATENCY_MIN_EPOCHS
     }
 
     /// One epoch: the GPS specific force `z_ned` over [t0, t1] against the IMU's over the
@@ -112,7 +124,7 @@ impl LatencyEstimator {
             self.sum_e2[k] = lambda * self.sum_e2[k] + e.norm_squared();
         }
         self.informative_epochs += 1;
-        if self.informative_epochs >= LATENCY_MIN_EPOCHS {
+        if self.learned() {
             let mut costs = [0.0; LATENCY_CANDIDATES];
             for (k, c) in costs.iter_mut().enumerate() {
                 let mut h = self.normal[k];
