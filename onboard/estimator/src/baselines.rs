@@ -10,7 +10,7 @@ use crate::estimator::{
 };
 use crate::math::{Quat, Vec3, quat_from_euler_zyx, quat_from_rotvec};
 use crate::params::{ParamError, non_negative};
-use crate::sample::SensorSample;
+use crate::sample::{FieldHold, SensorSample};
 use serde::{Deserialize, Serialize};
 
 /// Complementary filter gains (the `cf` baseline).
@@ -173,8 +173,8 @@ pub struct Complementary {
     base: Base,
     q: Quat,
     bias_rad_s: Vec3,
-    /// Time since the last field sample, s.
-    since_mag_s: f64,
+    /// What each field sample stands for (a magnetometer slower than the IMU).
+    mag_hold: FieldHold,
     kp: f64,
     ki: f64,
 }
@@ -189,7 +189,7 @@ impl Complementary {
             base: Base::new(cfg, calibrator, declination),
             q: Quat::identity(),
             bias_rad_s: Vec3::zeros(),
-            since_mag_s: 0.0,
+            mag_hold: FieldHold::default(),
             kp: cfg.complementary.kp_per_s,
             ki: cfg.complementary.ki_per_s2,
         }
@@ -210,11 +210,10 @@ impl Estimator for Complementary {
             let up_meas = s.acc_body_m_s2.normalize();
             let up_pred = self.q.inverse() * Vec3::new(0.0, 0.0, -1.0);
             let mut err = up_meas.cross(&up_pred);
-            self.since_mag_s += s.dt_s;
+            self.mag_hold.tick(s.dt_s);
             if let Some(m) = s.mag_body_ut {
-                // A magnetometer slower than the IMU corrects as much per second: each of its
-                // samples stands for the time since the previous one (at most 1 s).
-                let weight = std::mem::take(&mut self.since_mag_s).min(1.0) / s.dt_s.max(1e-9);
+                // A magnetometer slower than the IMU corrects as much per second.
+                let weight = self.mag_hold.take() / s.dt_s.max(1e-9);
                 // Reference field: the measured one levelled and turned to magnetic north.
                 let m_ned = self.q * m;
                 let h = m_ned.x.hypot(m_ned.y);

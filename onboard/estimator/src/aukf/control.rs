@@ -4,7 +4,7 @@
 
 use super::fuse::{self, ForceWindow, Fused};
 use super::gps::FixRecord;
-use super::latency::UNLEARNED_LATENCY_INFLATION;
+use super::latency::LatencyInUse;
 use super::window::WindowMeans;
 use super::{AttState, AttitudeFilter, Tangent, Variant, deg};
 use crate::aukf::field::{FieldVerdict, WindowField};
@@ -332,6 +332,14 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
         ));
     }
 
+    /// The GPS latency the updates use: the configured one, else the one learned.
+    pub(super) fn gps_latency(&self) -> LatencyInUse {
+        match self.cfg.high_dynamic.gps_latency_s {
+            Some(l) => LatencyInUse::given(l),
+            None => self.latency.in_use(),
+        }
+    }
+
     /// (24)–(26): Z = F^n = V̇^n + (2ω_ie + ω_en) × V^n − g^n from the GPS velocity over a
     /// window; h(X) = C_b^n f^b with f^b the IMU specific force over the same window, carried to
     /// the current body axes by the gyro. Returns the correction applied (for RBF training).
@@ -356,43 +364,31 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
             self.gps.alt_m,
             self.gps.gravity(),
         );
-        let (latency_ns, latency_sigma_ns) = match hc.gps_latency_s {
-            Some(l) => ((l * 1e9) as u64, 0),
-            None => (
-                self.latency.observe(
-                    &self.dv,
-                    s.stamp_ns,
-                    prev.t_ns,
-                    t_s,
-                    &z,
-                    &(self.core.state().q_ned_from_body * self.dv.q_int.inverse()),
-                ),
-                self.latency.sigma_ns(),
-            ),
-        };
+        if hc.gps_latency_s.is_none() {
+            let to_ned = self.core.state().q_ned_from_body * self.dv.q_int.inverse();
+            self.latency
+                .observe(&self.dv, s.stamp_ns, prev.t_ns, t_s, &z, &to_ned);
+        }
+        let used = self.gps_latency();
         let means_at = |l_ns: u64| {
             self.dv.means(
                 prev.t_ns.saturating_sub(l_ns),
                 s.stamp_ns.saturating_sub(l_ns),
             )
         };
-        let means = means_at(latency_ns)?;
+        let means = means_at(used.latency_ns)?;
         // What the latency's own uncertainty does to the IMU's side: σ_l times the change of
         // the window's mean with the latency (the specific force's rate of change), in NED.
         let (lo_ns, hi_ns) = (
-            latency_ns.saturating_sub(latency_sigma_ns),
-            latency_ns + latency_sigma_ns,
+            used.latency_ns.saturating_sub(used.sigma_ns),
+            used.latency_ns + used.sigma_ns,
         );
         let latency_ned_m_s2 = match (hi_ns > lo_ns, means_at(lo_ns), means_at(hi_ns)) {
             (true, Some(lo), Some(hi)) => {
+                let per_sigma = used.sigma_ns as f64 / (hi_ns - lo_ns) as f64;
                 self.core.state().q_ned_from_body
-                    * ((hi.f_body_m_s2 - lo.f_body_m_s2)
-                        * (latency_sigma_ns as f64 / (hi_ns - lo_ns) as f64))
-                    * if hc.gps_latency_s.is_none() && !self.latency.learned() {
-                        UNLEARNED_LATENCY_INFLATION
-                    } else {
-                        1.0
-                    }
+                    * ((hi.f_body_m_s2 - lo.f_body_m_s2) * per_sigma)
+                    * used.r_scale
             }
             _ => Vec3::zeros(),
         };
@@ -441,9 +437,7 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
             vel_ned_m_s: Vec3::from(fix.vel_ned_m_s),
             prev_vel_ned_m_s: prev.vel_ned_m_s,
             dt_s: s.stamp_ns.saturating_sub(prev.t_ns) as f64 * 1e-9,
-            latency_s: hc
-                .gps_latency_s
-                .unwrap_or(self.latency.latency_ns as f64 * 1e-9),
+            latency_s: self.gps_latency().latency_ns as f64 * 1e-9,
             gps_velocity_sigma_m_s: hc.gps_velocity_sigma_m_s,
         };
         let gps_nis_dof = self.adaptive_high.mean_nis_dof();

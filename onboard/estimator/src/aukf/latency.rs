@@ -8,7 +8,7 @@ use nalgebra::{Matrix3, Matrix3x6, Matrix6, Vector6};
 /// The candidates' IMU sides must differ by this much for an epoch to count, m/s².
 const INFORMATIVE_M_S2: f64 = 0.05;
 
-pub(super) const LATENCY_CANDIDATES: usize = 21;
+const LATENCY_CANDIDATES: usize = 21;
 
 /// Online GPS latency: the GPS velocity's derivative is matched against the IMU's specific
 /// force over the same window shifted by each candidate delay, both in NED (the IMU's carried
@@ -26,20 +26,41 @@ pub(super) const LATENCY_CANDIDATES: usize = 21;
 /// once enough epochs with real dynamics have been seen.
 #[derive(Debug, Clone, Copy)]
 pub struct LatencyEstimator {
-    pub(super) step_ns: u64,
+    step_ns: u64,
     /// Of each candidate's residual e = z − C f̄(t − l) (NED) against its nuisance model
     /// A x = b_ned + C R̄ b_body (R̄ the window's mean gyro frame): Σ λ AᵀA, Σ λ Aᵀe, Σ λ ‖e‖².
-    pub(super) normal: [Matrix6<f64>; LATENCY_CANDIDATES],
-    pub(super) sum_ae: [Vector6<f64>; LATENCY_CANDIDATES],
-    pub(super) sum_e2: [f64; LATENCY_CANDIDATES],
-    pub(super) informative_epochs: u32,
+    normal: [Matrix6<f64>; LATENCY_CANDIDATES],
+    sum_ae: [Vector6<f64>; LATENCY_CANDIDATES],
+    sum_e2: [f64; LATENCY_CANDIDATES],
+    informative_epochs: u32,
+    /// The best candidate once learned; 0 until then.
+    latency_ns: u64,
+}
+
+/// The GPS latency the updates use, and what its uncertainty does to them.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct LatencyInUse {
     pub(super) latency_ns: u64,
-    /// See `sigma_ns()`.
+    /// σ of the latency, ns: the IMU side's error it stands for is σ times the specific
+    /// force's rate of change.
     pub(super) sigma_ns: u64,
+    /// What that error counts for in R: above 1 while the latency is not learned.
+    pub(super) r_scale: f64,
+}
+
+impl LatencyInUse {
+    /// A configured latency: known, no σ.
+    pub(super) fn given(latency_s: f64) -> Self {
+        Self {
+            latency_ns: (latency_s * 1e9) as u64,
+            sigma_ns: 0,
+            r_scale: 1.0,
+        }
+    }
 }
 
 /// Forgetting per informative epoch.
-pub(super) const LATENCY_FORGETTING: f64 = 0.98;
+const LATENCY_FORGETTING: f64 = 0.98;
 
 /// Informative epochs before the best candidate is used.
 const LATENCY_MIN_EPOCHS: u32 = 20;
@@ -49,7 +70,7 @@ const LATENCY_MIN_EPOCHS: u32 = 20;
 /// many times over in R, so that the updates all but ignore the direction it lies along. From
 /// 1 / 3 / 10 on seeds 1–5 (receivers 0 / 100 / 200 ms late, mean pitch 0.094 / 0.107 / 0.145°
 /// → 0.096 / 0.097 / 0.101° → 0.099 / 0.101 / 0.099°), the smaller change of the two alike.
-pub(super) const UNLEARNED_LATENCY_INFLATION: f64 = 3.0;
+const UNLEARNED_LATENCY_INFLATION: f64 = 3.0;
 
 impl LatencyEstimator {
     pub fn new(max_latency_s: f64) -> Self {
@@ -59,20 +80,31 @@ impl LatencyEstimator {
             sum_ae: [Vector6::zeros(); LATENCY_CANDIDATES],
             sum_e2: [0.0; LATENCY_CANDIDATES],
             informative_epochs: 0,
-            // Until it is learned: 0, ± the whole range (`sigma_ns`).
             latency_ns: 0,
-            sigma_ns: (max_latency_s.max(0.0) * 1e9) as u64,
         }
     }
 
-    /// The σ of the latency in use, ns. Until it is learned, the whole range: the latency may
-    /// be anywhere in it, and its error is the same for every update until then (it does not
+    /// The latency to use. Until it is learned, 0 with σ the whole range: the latency may be
+    /// anywhere in it, and its error is the same for every update until then (it does not
     /// average out as the GPS noise does; the range's uniform spread, a third of this, let the
     /// first seconds' updates tilt the filter: seeds 1–5, a receiver 0 ms late, the latency
-    /// starting at 100 ms: pitch 0.174° RMS against 0.123°, 0.088° with the latency given).
-    /// Half a candidate step after.
-    pub(super) fn sigma_ns(&self) -> u64 {
-        self.sigma_ns
+    /// starting at 100 ms: pitch 0.174° RMS against 0.123°, 0.088° with the latency given),
+    /// counted `UNLEARNED_LATENCY_INFLATION` times in R. The best candidate after, σ half a
+    /// candidate step.
+    pub(super) fn in_use(&self) -> LatencyInUse {
+        if self.learned() {
+            LatencyInUse {
+                latency_ns: self.latency_ns,
+                sigma_ns: self.step_ns / 2,
+                r_scale: 1.0,
+            }
+        } else {
+            LatencyInUse {
+                latency_ns: 0,
+                sigma_ns: self.step_ns * (LATENCY_CANDIDATES - 1) as u64,
+                r_scale: UNLEARNED_LATENCY_INFLATION,
+            }
+        }
     }
 
     /// Whether enough informative epochs have been seen for the best candidate to be used.
@@ -82,7 +114,7 @@ impl LatencyEstimator {
 
     /// One epoch: the GPS specific force `z_ned` over [t0, t1] against the IMU's over the
     /// same window shifted by each candidate, carried to NED by `to_ned` (the filter's
-    /// attitude times the gyro frame's inverse). Returns the latency to use.
+    /// attitude times the gyro frame's inverse).
     pub(super) fn observe(
         &mut self,
         dv: &DeltaVBuffer,
@@ -91,7 +123,7 @@ impl LatencyEstimator {
         t_s: f64,
         z_ned: &Vec3,
         to_ned: &Quat,
-    ) -> u64 {
+    ) {
         let mut f = [Vec3::zeros(); LATENCY_CANDIDATES];
         let mut m = [Matrix3::zeros(); LATENCY_CANDIDATES];
         let to_ned_m = to_ned.to_rotation_matrix().into_inner();
@@ -105,12 +137,12 @@ impl LatencyEstimator {
                     *fk = to_ned * ((p1.f_dt - p0.f_dt) / t_s);
                     *mk = to_ned_m * ((p1.rot_dt - p0.rot_dt) / t_s);
                 }
-                _ => return self.latency_ns,
+                _ => return,
             }
         }
         // Only epochs where the candidates differ (the vehicle accelerates) carry information.
         if (f[LATENCY_CANDIDATES - 1] - f[0]).norm() < INFORMATIVE_M_S2 {
-            return self.latency_ns;
+            return;
         }
         let lambda = LATENCY_FORGETTING;
         for (k, (fk, mk)) in f.iter().zip(m.iter()).enumerate() {
@@ -141,9 +173,7 @@ impl LatencyEstimator {
                 .min_by(|&a, &b| costs[a].total_cmp(&costs[b]))
                 .unwrap_or(0);
             self.latency_ns = self.step_ns * best as u64;
-            self.sigma_ns = self.step_ns / 2;
         }
-        self.latency_ns
     }
 }
 
@@ -175,16 +205,10 @@ mod tests {
     }
 
     /// A body at a fixed tilt and heading spinning about its x axis at `spin_deg_s`, IMU at
-    /// 100 Hz with an accelerometer bias `bias_body_m_s2`, a fix every 100 ms whose velocity
-    /// describes `latency_s` earlier, its specific force off by a constant (a gravity model's
-    /// error): the learned latency for a 0–200 ms range (10 ms candidates), and the estimator
-    /// after the run.
-    fn learn(
-        latency_s: f64,
-        moving: bool,
-        spin_deg_s: f64,
-        bias_body_m_s2: Vec3,
-    ) -> (u64, LatencyEstimator) {
+    /// 100 Hz, a fix every 100 ms whose velocity describes `latency_s` earlier, its specific
+    /// force off by a constant (a gravity model's error): the latency in use after 30 s, for a
+    /// 0–200 ms range (10 ms candidates), and the estimator.
+    fn learn(latency_s: f64, moving: bool, spin_deg_s: f64) -> (LatencyInUse, LatencyEstimator) {
         let cfg = LowDynamicConfig::default();
         let q0 = quat_from_rotvec(&Vec3::new(0.3, -0.2, 1.1));
         let offset_m_s2 = Vec3::new(0.1, -0.05, 0.2);
@@ -193,60 +217,68 @@ mod tests {
         let dt_s = 0.01;
         let phi_rad = Vec3::new(spin_deg_s.to_radians() * dt_s, 0.0, 0.0);
         let dq = quat_from_rotvec(&phi_rad);
-        let mut latency_ns = 0;
+        let f_at = |t_s: f64| {
+            if moving {
+                f_ned_m_s2(t_s)
+            } else {
+                Vec3::new(0.0, 0.0, -9.81)
+            }
+        };
         for k in 1..=3000u64 {
             let stamp_ns = k * 10_000_000;
             let t_s = stamp_ns as f64 * 1e-9;
-            // The sample stands for the 10 ms before its stamp: its value at their middle.
-            let f_ned = if moving {
-                f_ned_m_s2(t_s - 0.5 * dt_s)
-            } else {
-                Vec3::new(0.0, 0.0, -9.81)
-            };
-            // The gyro frame at the sample is the body's: q_ned_from_body = q0 · q_int.
-            let q_int = dv.q_int * dq;
-            let f_body = (q0 * q_int).inverse() * f_ned + bias_body_m_s2;
+            // The sample stands for the 10 ms before its stamp: its value at their middle, in
+            // the body's axes (the gyro frame's: q_ned_from_body = q0 · q_int).
+            let f_body = (q0 * dv.q_int * dq).inverse() * f_at(t_s - 0.5 * dt_s);
             dv.push(
                 stamp_ns, &phi_rad, &dq, &f_body, None, dt_s, &cfg, None, false,
             );
             if k % 10 == 0 && k > 300 {
-                let (t0_s, t1_s) = (t_s - 0.1, t_s);
+                let (t0_s, t1_s) = (t_s - 0.1 - latency_s, t_s - latency_s);
                 let z = if moving {
-                    mean_f_ned_m_s2(t0_s - latency_s, t1_s - latency_s)
+                    mean_f_ned_m_s2(t0_s, t1_s)
                 } else {
-                    Vec3::new(0.0, 0.0, -9.81)
+                    f_at(t1_s)
                 } + offset_m_s2;
-                let to_ned = q0;
-                latency_ns = est.observe(&dv, stamp_ns, stamp_ns - 100_000_000, 0.1, &z, &to_ned);
+                est.observe(&dv, stamp_ns, stamp_ns - 100_000_000, 0.1, &z, &q0);
             }
         }
-        (latency_ns, est)
+        (est.in_use(), est)
     }
 
     #[test]
     fn a_known_latency_is_found_among_the_candidates() {
-        for latency_ms in [0u64, 30, 80, 150, 200] {
-            let (learned_ns, est) = learn(latency_ms as f64 * 1e-3, true, 0.0, Vec3::zeros());
+        for (latency_ms, spin_deg_s) in [
+            (0u64, 0.0),
+            (30, 1080.0),
+            (80, 0.0),
+            (150, 1080.0),
+            (200, 0.0),
+        ] {
+            let (used, _) = learn(latency_ms as f64 * 1e-3, true, spin_deg_s);
+            let want = LatencyInUse {
+                latency_ns: latency_ms * 1_000_000,
+                sigma_ns: 5_000_000,
+                r_scale: 1.0,
+            };
             assert_eq!(
-                learned_ns,
-                latency_ms * 1_000_000,
-                "a receiver {latency_ms} ms late"
-            );
-            assert_eq!(
-                est.sigma_ns(),
-                5_000_000,
-                "half a candidate step once learned"
+                used, want,
+                "a receiver {latency_ms} ms late, {spin_deg_s} °/s"
             );
         }
     }
 
-    /// Without acceleration every candidate is alike: nothing is learned, and the latency's σ
-    /// stays the whole range.
+    /// Without acceleration every candidate is alike: nothing is learned, the latency's σ stays
+    /// the whole range and counts three times over in R.
     #[test]
     fn a_still_vehicle_teaches_nothing() {
-        let (learned_ns, est) = learn(0.1, false, 1080.0, Vec3::new(0.2, 0.0, 0.0));
-        assert_eq!(learned_ns, 0);
+        let (used, est) = learn(0.1, false, 1080.0);
         assert_eq!(est.informative_epochs, 0);
-        assert_eq!(est.sigma_ns(), 200_000_000);
+        let want = LatencyInUse {
+            latency_ns: 0,
+            sigma_ns: 200_000_000,
+            r_scale: UNLEARNED_LATENCY_INFLATION,
+        };
+        assert_eq!(used, want);
     }
 }

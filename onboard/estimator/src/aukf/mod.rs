@@ -620,10 +620,7 @@ impl<C: FilterCore<AttState, 7, 7> + Send> Estimator for AttitudeFilter<C> {
             mag_disturbed_windows: self.field.disturbed_windows,
             mag_new_fields: self.field.new_fields,
             mag_delay_us: (self.dv.mag_delay.delay_s * 1e6).round() as u64,
-            gps_latency_us: match self.cfg.high_dynamic.gps_latency_s {
-                Some(l) => (l * 1e6).round() as u64,
-                None => self.latency.latency_ns / 1_000,
-            },
+            gps_latency_us: self.gps_latency().latency_ns / 1_000,
             mag_hard_iron_ms: (self.dv.hard_iron.active_s * 1e3).round() as u64,
             mag_hard_iron_nt: self
                 .dv

@@ -6,13 +6,10 @@ use super::mag_delay::MagDelay;
 use super::mag_offset::MagOffset;
 use super::params::LowDynamicConfig;
 use crate::math::{Quat, Vec3};
+use crate::sample::FieldHold;
 use nalgebra::Matrix3;
 
 pub(super) const DV_CAPACITY: usize = 16_384;
-
-/// A field sample stands for the time since the previous one (a magnetometer slower than the
-/// gyro gives one every few samples), but for no more than this after a pause, s.
-const MAG_HOLD_MAX_S: f64 = 1.0;
 
 /// Integrated specific force for the high-dynamic measurement: prefix sums
 /// S(t) = Σ C(q_int,i) f_i dt in the frame of a gyro-only attitude q_int, so that the specific
@@ -30,8 +27,8 @@ pub(super) struct DeltaVBuffer {
     pub(super) q_int: Quat,
     pub(super) sum: Prefix,
     pub(super) last_f: Option<Vec3>,
-    /// Time since the last field sample, s.
-    since_mag_s: f64,
+    /// What each field sample stands for (a magnetometer slower than the gyro).
+    mag_hold: FieldHold,
     /// The magnetometer's delay behind the gyro, learned from the field in this frame.
     pub(super) mag_delay: MagDelay,
     /// A magnet on the body, learned from the raw field samples.
@@ -160,7 +157,7 @@ impl DeltaVBuffer {
             q_int: Quat::identity(),
             sum: Prefix::ZERO,
             last_f: None,
-            since_mag_s: 0.0,
+            mag_hold: FieldHold::default(),
             mag_delay: MagDelay::default(),
             hard_iron: HardIron::default(),
             mag_offset: MagOffset::default(),
@@ -170,7 +167,7 @@ impl DeltaVBuffer {
         self.len = 0;
         self.head = 0;
         self.last_f = None;
-        self.since_mag_s = 0.0;
+        self.mag_hold = FieldHold::default();
         self.mag_delay.restart();
     }
     // One sample's five inputs (the rotation increment `phi_rad` also as its quaternion `dq`),
@@ -198,7 +195,7 @@ impl DeltaVBuffer {
         if let Some(last) = self.last_f.replace(*f_body_m_s2) {
             self.sum.df2_dt += (f_body_m_s2 - last).norm_squared() * dt_s;
         }
-        self.since_mag_s += dt_s;
+        self.mag_hold.tick(dt_s);
         if let Some(m) = mag_body_ut {
             // Without a magnet on the body (when one is learned and the raw field is off), or
             // else without the calibration's residual offset (when a sphere explains it)…
@@ -247,7 +244,7 @@ impl DeltaVBuffer {
             );
             // The sample covers the time since the previous one: at the gyro's rate that is
             // dt, at a tenth of it ten samples' time, so a window's mean field is the same.
-            let covered_s = std::mem::take(&mut self.since_mag_s).min(MAG_HOLD_MAX_S);
+            let covered_s = self.mag_hold.take();
             self.sum.mag_dt += self.q_int * (m * covered_s);
             self.sum.mag_t += covered_s;
         }
