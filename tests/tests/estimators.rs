@@ -383,16 +383,15 @@ fn broads_imu_delay_is_one_figure_and_compensating_it_helps() {
     }
 }
 
-/// With the raw Table 1 errors (no calibration) the model is wrong and the adaptive factor acts:
-/// no variant diverges, and over seeds 1–5 the median whole-run tilt (inclination) error of
-/// `aukf-rbf` is below the plain UKF's (seeds 6–25: roll / pitch 0.87 / 0.80° against 0.87 /
-/// 0.93°; the heading, 3.6° for both, is the raw magnetometer's). The outage is reported, not asserted: until the GPS
-/// latency was learned from the vector specific force `aukf-rbf`'s outage median here was
-/// below 0.8 of `ukf`'s (0.68° against 0.88°), a ratio of the tuning seeds only (seeds 6–25:
-/// outage roll 0.62° against 0.50° then, 0.58° against 0.48° now); with the latency learned
-/// it is 0.85° against 0.74° (given: 0.58°). (Before issue 11 the RBF did this work; with
-/// μ gated on the unadapted NIS and the spin-axis scale estimated, its held-out test switches
-/// it off.)
+/// With the raw Table 1 errors (no calibration) the model is wrong and the adaptive factor acts: no
+/// variant diverges, and over seeds 1–5 the median whole-run tilt (inclination) error of `aukf-rbf`
+/// is below the plain UKF's (seeds 6–25: roll / pitch 0.87 / 0.80° against 0.87 / 0.93°; the
+/// heading, 3.6° for both, is the raw magnetometer's). The outage is reported, not asserted: until
+/// the GPS latency was learned from the vector specific force `aukf-rbf`'s outage median here was
+/// below 0.8 of `ukf`'s (0.68° against 0.88°), a ratio of the tuning seeds only (seeds 6–25: outage
+/// roll 0.62° against 0.50° then, 0.58° against 0.48° now); with the latency learned it is 0.85°
+/// against 0.74° (given: 0.58°). (Before issue 11 the RBF did this work; with μ gated on the
+/// unadapted NIS and the spin-axis scale estimated, its held-out test switches it off.)
 #[test]
 fn uncalibrated_sensor_adaptation_does_not_diverge_and_helps_the_whole_run() {
     let cfg = EstimatorConfig::default();
@@ -452,17 +451,15 @@ fn whole_yaw_deg(r: &onboard::eval::EstimatorResult) -> f64 {
     r.windows.whole.expect("whole").yaw_rms_deg
 }
 
-/// A receiver whose fixes describe the motion 150 ms before they arrive (the simulator's
-/// default is 50 ms; none of the tuning runs used 150): the latency is learned from the GPS
-/// specific force against the IMU's shifted by each candidate, in NED, within 20 ms of the
-/// truth (the 5 ms of the IMU's own half-sample aside). Once it is learned the run is the run
-/// told the latency: in the GPS outage (40–50 s) roll and pitch are within 0.05° RMS of it.
-/// The first seconds, before 20 informative epochs, are not quite (the updates are made with
-/// latency 0, the IMU side's error the whole range stands for counted three times in R), but
-/// the run is far better than one told 0, no compensation at all (seed 1: tilt 0.13° against
-/// 0.79° over the run). Before, the
-/// norms alone were compared, and a receiver 100 ms late was learned anywhere between 20 and
-/// 180 ms.
+/// A receiver whose fixes describe the motion 150 ms before they arrive (the simulator's default is
+/// 50 ms; none of the tuning runs used 150): the latency is learned from the GPS specific force
+/// against the IMU's shifted by each candidate, in NED, within 20 ms of the truth (the 5 ms of the
+/// IMU's own half-sample aside). Once it is learned the run is the run told the latency: in the GPS
+/// outage (40–50 s) roll and pitch are within 0.05° RMS of it. The first seconds, before 20
+/// informative epochs, are not quite (the updates are made with latency 0, the IMU side's error the
+/// whole range stands for counted three times in R), but the run is far better than one told 0, no
+/// compensation at all (seed 1: tilt 0.13° against 0.79° over the run). Before, the norms alone
+/// were compared, and a receiver 100 ms late was learned anywhere between 20 and 180 ms.
 #[test]
 fn a_late_receivers_latency_is_learned() {
     let mut sc = Scenario::high_dynamic();
