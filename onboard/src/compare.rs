@@ -1,6 +1,10 @@
 //! Estimators compared over many seeds of simulated scenarios: the median (and the worst) of
 //! each window's roll/pitch/yaw RMS error, with the consistency of each kind of update — the
-//! figures to choose an estimator by, on seeds that were not used to tune it.
+//! figures to choose an estimator by, on seeds that were not used to tune it — and each
+//! estimator paired seed by seed with the first one (the baseline): the median of the per-seed
+//! RMS ratio, on how many seeds it is better and worse, and whether that split is more than
+//! chance (a sign test). Medians of heavy-tailed per-seed errors taken apart can differ by a
+//! fifth where the two estimators are better on as many seeds each.
 
 use crate::config::EstimatorConfig;
 use crate::eval::{EstimatorResult, Scorer, WindowStats};
@@ -36,6 +40,113 @@ pub struct Row {
     pub outage: Option<WindowSummary>,
     /// Mean NIS/dof over the seeds, per kind of update.
     pub nis_dof: Vec<(String, f64)>,
+    /// Seed by seed against the baseline (absent for the baseline itself).
+    pub paired: Option<Paired>,
+}
+
+/// A seed counts as better or worse than the baseline's when its RMS differs by more than
+/// this share of the baseline's (a hundredth of a degree in a degree); else as a tie.
+pub const PAIRED_TIE_SHARE: f64 = 0.01;
+
+/// A split of better and worse seeds whose sign-test p is under this is marked as more than
+/// chance.
+pub const PAIRED_SIGNIFICANCE: f64 = 0.05;
+
+/// One axis of one window, estimator against baseline over the seeds both have it on.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct PairedAxis {
+    /// The median over seeds of RMS / baseline's RMS (NaN without seeds).
+    pub median_ratio: f64,
+    /// Seeds on which the RMS is lower than the baseline's by more than `PAIRED_TIE_SHARE`…
+    pub better: usize,
+    /// …higher by more than that…
+    pub worse: usize,
+    /// …or within it.
+    pub ties: usize,
+    /// The two-sided sign test's p of that split (ties left out; 1 when all tie).
+    pub sign_test_p: f64,
+}
+
+/// Roll/pitch/yaw of the whole run and of the outage, against `baseline`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Paired {
+    pub baseline: String,
+    pub whole: [PairedAxis; 3],
+    pub outage: Option<[PairedAxis; 3]>,
+}
+
+/// The exact two-sided sign test: the probability, with better and worse equally likely on
+/// each seed, of a split at least as uneven as `better`–`worse`.
+pub fn sign_test_p(better: usize, worse: usize) -> f64 {
+    let n = better + worse;
+    let k = better.min(worse);
+    // Σ_{i ≤ k} C(n, i) / 2ⁿ, the terms in logarithms (no underflow for long runs).
+    let ln_half_n = n as f64 * 0.5f64.ln();
+    let mut ln_c = 0.0;
+    let mut tail = 0.0;
+    for i in 0..=k {
+        if i > 0 {
+            ln_c += ((n - i + 1) as f64).ln() - (i as f64).ln();
+        }
+        tail += (ln_c + ln_half_n).exp();
+    }
+    (2.0 * tail).min(1.0)
+}
+
+/// One axis: `pairs` of (estimator's, baseline's) RMS, one per seed.
+fn paired_axis(pairs: &[(f64, f64)]) -> PairedAxis {
+    let (mut better, mut worse, mut ties) = (0, 0, 0);
+    let mut ratios = Vec::with_capacity(pairs.len());
+    for &(est, base) in pairs {
+        let margin = PAIRED_TIE_SHARE * base.abs();
+        if est < base - margin {
+            better += 1;
+        } else if est > base + margin {
+            worse += 1;
+        } else {
+            ties += 1;
+        }
+        if base > 0.0 {
+            ratios.push(est / base);
+        }
+    }
+    PairedAxis {
+        median_ratio: median(&mut ratios),
+        better,
+        worse,
+        ties,
+        sign_test_p: sign_test_p(better, worse),
+    }
+}
+
+fn pick_axis(a: usize, s: &WindowStats) -> f64 {
+    match a {
+        0 => s.roll_rms_deg,
+        1 => s.pitch_rms_deg,
+        _ => s.yaw_rms_deg,
+    }
+}
+
+/// Seed by seed, `est` against `base` (the seeds on which both have the window).
+fn paired_window(
+    est: &[Option<WindowStats>],
+    base: &[Option<WindowStats>],
+) -> Option<[PairedAxis; 3]> {
+    let both: Vec<(WindowStats, WindowStats)> = est
+        .iter()
+        .zip(base)
+        .filter_map(|(e, b)| Some(((*e)?, (*b)?)))
+        .collect();
+    if both.is_empty() {
+        return None;
+    }
+    Some(std::array::from_fn(|a| {
+        let pairs: Vec<(f64, f64)> = both
+            .iter()
+            .map(|(e, b)| (pick_axis(a, e), pick_axis(a, b)))
+            .collect();
+        paired_axis(&pairs)
+    }))
 }
 
 /// The median (of the middle two for an even count; NaN when empty); sorts `v`.
@@ -53,17 +164,12 @@ pub(crate) fn median(v: &mut [f64]) -> f64 {
 }
 
 fn summarise(stats: &[WindowStats]) -> WindowSummary {
-    let pick = |a: usize, s: &WindowStats| match a {
-        0 => s.roll_rms_deg,
-        1 => s.pitch_rms_deg,
-        _ => s.yaw_rms_deg,
-    };
     let mut out = WindowSummary {
         seeds: stats.len(),
         ..Default::default()
     };
     for a in 0..3 {
-        let mut v: Vec<f64> = stats.iter().map(|s| pick(a, s)).collect();
+        let mut v: Vec<f64> = stats.iter().map(|s| pick_axis(a, s)).collect();
         out.median_rms_deg[a] = median(&mut v);
         out.worst_rms_deg[a] = v.iter().copied().fold(f64::NAN, f64::max);
     }
@@ -137,7 +243,22 @@ pub fn compare(
                 .collect()
         });
         let results: Vec<Vec<EstimatorResult>> = results.into_iter().collect::<Result<_, _>>()?;
+        let per_seed = |k: usize, outage: bool| -> Vec<Option<WindowStats>> {
+            results
+                .iter()
+                .map(|r| {
+                    let w = &r[k].windows;
+                    if outage { w.gps_outage } else { w.whole }
+                })
+                .collect()
+        };
         for (k, name) in names.iter().enumerate() {
+            let paired = (k > 0).then(|| Paired {
+                baseline: names[0].clone(),
+                whole: paired_window(&per_seed(k, false), &per_seed(0, false))
+                    .unwrap_or([paired_axis(&[]); 3]),
+                outage: paired_window(&per_seed(k, true), &per_seed(0, true)),
+            });
             let whole: Vec<WindowStats> =
                 results.iter().filter_map(|r| r[k].windows.whole).collect();
             let outage: Vec<WindowStats> = results
@@ -165,6 +286,7 @@ pub fn compare(
                     .into_iter()
                     .map(|(n, sum, c)| (n, sum / c as f64))
                     .collect(),
+                paired,
             });
         }
     }
@@ -182,8 +304,14 @@ pub fn format_table(rows: &[Row], seeds: &str) -> String {
     );
     let _ = writeln!(
         out,
-        "{:<18} {:<14} {:<38} {:<38} mean NIS/dof",
-        "scenario", "estimator", "whole run", "GPS outage"
+        "{}",
+        table_line([
+            "scenario",
+            "estimator",
+            "whole run",
+            "GPS outage",
+            "mean NIS/dof"
+        ])
     );
     let fmt = |w: &WindowSummary| {
         format!(
@@ -202,15 +330,149 @@ pub fn format_table(rows: &[Row], seeds: &str) -> String {
             .iter()
             .map(|(k, v)| format!("{k} {v:.2}"))
             .collect();
+        let outage = r.outage.as_ref().map_or("-".into(), fmt);
+        let cells = [
+            &r.scenario,
+            &r.estimator,
+            &fmt(&r.whole),
+            &outage,
+            &nis.join(", "),
+        ];
+        let _ = writeln!(out, "{}", table_line(cells.map(String::as_str)));
+    }
+    let paired: Vec<(&Row, &Paired)> = rows
+        .iter()
+        .filter_map(|r| r.paired.as_ref().map(|p| (r, p)))
+        .collect();
+    if let Some((_, first)) = paired.first() {
         let _ = writeln!(
             out,
-            "{:<18} {:<14} {:<38} {:<38} {}",
-            r.scenario,
-            r.estimator,
-            fmt(&r.whole),
-            r.outage.as_ref().map_or("-".into(), fmt),
-            nis.join(", ")
+            "\nseed by seed against {}: median of the RMS ratio, roll/pitch/yaw, and the seeds \
+             better–worse (by more than {:.0} %); * where the sign test's p < {}",
+            first.baseline,
+            PAIRED_TIE_SHARE * 100.0,
+            PAIRED_SIGNIFICANCE
         );
+        let header = ["scenario", "estimator", "whole run", "GPS outage", ""];
+        let _ = writeln!(out, "{}", table_line(header));
+        for (r, p) in paired {
+            let outage = p.outage.as_ref().map_or("-".into(), format_paired);
+            let cells = [&r.scenario, &r.estimator, &format_paired(&p.whole), &outage];
+            let [a, b, c, d] = cells.map(String::as_str);
+            let _ = writeln!(out, "{}", table_line([a, b, c, d, ""]));
+        }
     }
     out
+}
+
+/// One line of the tables: scenario, estimator, whole run, outage and what follows, in
+/// columns.
+fn table_line(cells: [&str; 5]) -> String {
+    let [scenario, estimator, whole, outage, rest] = cells;
+    format!("{scenario:<18} {estimator:<14} {whole:<38} {outage:<38} {rest}")
+        .trim_end()
+        .to_string()
+}
+
+/// "0.98/1.02/1.00 (11–3*, 7–7, 2–1)".
+fn format_paired(axes: &[PairedAxis; 3]) -> String {
+    let ratios: Vec<String> = axes
+        .iter()
+        .map(|a| format!("{:.2}", a.median_ratio))
+        .collect();
+    let splits: Vec<String> = axes
+        .iter()
+        .map(|a| {
+            let mark = if a.sign_test_p < PAIRED_SIGNIFICANCE {
+                "*"
+            } else {
+                ""
+            };
+            format!("{}–{}{mark}", a.better, a.worse)
+        })
+        .collect();
+    format!("{} ({})", ratios.join("/"), splits.join(", "))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Known answers: Σ_{i ≤ k} C(n, i) / 2ⁿ, doubled.
+    #[test]
+    fn the_sign_test_gives_the_binomial_tail() {
+        assert_eq!(sign_test_p(0, 0), 1.0);
+        assert_eq!(sign_test_p(10, 10), 1.0);
+        assert!((sign_test_p(5, 0) - 2.0 / 32.0).abs() < 1e-15);
+        // 2 (1 + 20 + 190 + 1140 + 4845 + 15504) / 2²⁰.
+        let p = 2.0 * 21_700.0 / 1_048_576.0;
+        assert!((sign_test_p(15, 5) - p).abs() < 1e-12);
+        assert_eq!(sign_test_p(3, 12), sign_test_p(12, 3));
+        // 2 · 2⁻¹⁰⁰⁰: a long run's tail does not underflow to 0 before the sum.
+        assert!((sign_test_p(1000, 0) - 2f64.powi(-999)).abs() < 1e-310);
+        assert!(sign_test_p(14, 6) > PAIRED_SIGNIFICANCE);
+    }
+
+    /// Within 1 % of the baseline is a tie; the ratio's median is the per-seed one, not the
+    /// ratio of the medians.
+    #[test]
+    fn pairs_split_into_better_worse_and_ties() {
+        let pairs = [(0.5, 1.0), (2.0, 1.0), (1.005, 1.0), (0.9, 1.0), (3.0, 2.0)];
+        let a = paired_axis(&pairs);
+        assert_eq!((a.better, a.worse, a.ties), (2, 2, 1));
+        // Ratios 0.5, 2, 1.005, 0.9, 1.5: median 1.005.
+        assert!((a.median_ratio - 1.005).abs() < 1e-12);
+        assert_eq!(a.sign_test_p, 1.0);
+        let none = paired_axis(&[]);
+        assert!(none.median_ratio.is_nan());
+        assert_eq!((none.better, none.worse, none.ties), (0, 0, 0));
+    }
+
+    /// A seed missing a window in either estimator is left out of that window's pairs.
+    #[test]
+    fn only_seeds_both_have_are_paired() {
+        let w = |r: f64| {
+            Some(WindowStats {
+                roll_rms_deg: r,
+                pitch_rms_deg: r,
+                yaw_rms_deg: 2.0 * r,
+                ..Default::default()
+            })
+        };
+        let est = [w(0.5), None, w(0.5), w(0.5)];
+        let base = [w(1.0), w(1.0), None, w(1.0)];
+        let p = paired_window(&est, &base).expect("two seeds in common");
+        assert!(p.iter().all(|a| (a.better, a.worse, a.ties) == (2, 0, 0)));
+        assert!(p.iter().all(|a| (a.median_ratio - 0.5).abs() < 1e-12));
+        assert_eq!(paired_window(&[None, w(1.0)], &[w(1.0), None]), None);
+    }
+
+    /// An estimator paired with itself ties on every seed, and the baseline has no pairing.
+    #[test]
+    fn an_estimator_against_itself_ties_everywhere() {
+        let names = ["ukf".to_string(), "ukf".to_string()];
+        let rows = compare(
+            &["high-dynamic".to_string()],
+            1..=2,
+            None,
+            &names,
+            &EstimatorConfig::default(),
+            &|| {},
+        )
+        .expect("two seeds");
+        assert!(rows[0].paired.is_none());
+        let p = rows[1].paired.as_ref().expect("paired with the first");
+        assert_eq!(p.baseline, "ukf");
+        for axes in [Some(p.whole), p.outage] {
+            let axes = axes.expect("the high-dynamic run has an outage");
+            for a in axes {
+                assert_eq!((a.better, a.worse, a.ties), (0, 0, 2));
+                assert_eq!(a.median_ratio, 1.0);
+                assert_eq!(a.sign_test_p, 1.0);
+            }
+        }
+        let table = format_table(&rows, "1–2");
+        assert!(table.contains("seed by seed against ukf"), "{table}");
+        assert!(table.contains("1.00/1.00/1.00 (0–0, 0–0, 0–0)"), "{table}");
+    }
 }

@@ -268,7 +268,8 @@ struct CompareArgs {
     /// Seeds FROM-TO (inclusive). The defaults were tuned on seeds 1–5: report on others.
     #[arg(long, default_value = "6-25", value_parser = parse_seeds)]
     seeds: (u64, u64),
-    /// Estimators (repeatable); default: ukf, ukf-rbf, aukf, aukf-rbf.
+    /// Estimators (repeatable); default: ukf, ukf-rbf, aukf, aukf-rbf. The first is the
+    /// baseline the others are paired with, seed by seed.
     #[arg(long = "estimator", value_parser = clap::builder::PossibleValuesParser::new(ESTIMATOR_NAMES))]
     estimators: Vec<String>,
     /// Estimator configuration (TOML); defaults otherwise.
