@@ -6,7 +6,7 @@
 //! chance (a sign test). Medians of heavy-tailed per-seed errors taken apart can differ by a
 //! fifth where the two estimators are better on as many seeds each.
 
-use crate::config::EstimatorConfig;
+use crate::EstimatorSetup;
 use crate::eval::{EstimatorResult, Scorer, WindowStats};
 use crate::source::RowSource;
 use crate::source::sim::SimRows;
@@ -176,21 +176,21 @@ fn summarise(stats: &[WindowStats]) -> WindowSummary {
     out
 }
 
-/// Runs every estimator over one seed of a scenario (one pass, in memory).
+/// Runs every estimator over one seed of a scenario (one pass, in memory); each result is
+/// named by its setup's label.
 pub fn run_seed(
     scenario: &str,
     seed: u64,
     imu_rate_hz: Option<f64>,
-    names: &[String],
-    cfg: &EstimatorConfig,
+    setups: &[EstimatorSetup],
 ) -> Result<Vec<EstimatorResult>, CompareError> {
     let mut rows = SimRows::open(scenario, seed, imu_rate_hz)?;
     let info = rows.info().clone();
     let mut estimators = Vec::new();
-    for name in names {
-        estimators.push(crate::build_estimator(name, cfg, Default::default())?);
+    for e in setups {
+        estimators.push(crate::build_estimator(&e.name, &e.cfg, Default::default())?);
     }
-    let mut scorers: Vec<Scorer> = names.iter().map(|_| Scorer::new(&info)).collect();
+    let mut scorers: Vec<Scorer> = setups.iter().map(|_| Scorer::new(&info)).collect();
     while let Some(row) = rows.next_row()? {
         for (est, scorer) in estimators.iter_mut().zip(scorers.iter_mut()) {
             let result = est.step(&row.sample).copied();
@@ -200,18 +200,21 @@ pub fn run_seed(
     Ok(estimators
         .iter()
         .zip(&scorers)
-        .map(|(e, s)| s.finish(e.as_ref()))
+        .zip(setups)
+        .map(|((e, s), setup)| EstimatorResult {
+            name: setup.label.clone(),
+            ..s.finish(e.as_ref())
+        })
         .collect())
 }
 
 /// Every estimator on every scenario over `seeds`, two seeds at a time; `progress` sees each
-/// finished (scenario, seed).
+/// finished (scenario, seed). The first setup is the baseline the others are paired with.
 pub fn compare(
     scenarios: &[String],
     seeds: std::ops::RangeInclusive<u64>,
     imu_rate_hz: Option<f64>,
-    names: &[String],
-    cfg: &EstimatorConfig,
+    setups: &[EstimatorSetup],
     progress: &(dyn Fn() + Sync),
 ) -> Result<Vec<Row>, CompareError> {
     let seeds: Vec<u64> = seeds.collect();
@@ -229,7 +232,7 @@ pub fn compare(
                         chunk
                             .iter()
                             .map(|&seed| {
-                                let r = run_seed(scenario, seed, imu_rate_hz, names, cfg);
+                                let r = run_seed(scenario, seed, imu_rate_hz, setups);
                                 progress();
                                 r
                             })
@@ -252,9 +255,9 @@ pub fn compare(
                 })
                 .collect()
         };
-        for (k, name) in names.iter().enumerate() {
+        for (k, setup) in setups.iter().enumerate() {
             let paired = (k > 0).then(|| Paired {
-                baseline: names[0].clone(),
+                baseline: setups[0].label.clone(),
                 whole: paired_window(&per_seed(k, false), &per_seed(0, false))
                     .unwrap_or([paired_axis(&[]); 3]),
                 outage: paired_window(&per_seed(k, true), &per_seed(0, true)),
@@ -279,7 +282,7 @@ pub fn compare(
             }
             out.push(Row {
                 scenario: scenario.clone(),
-                estimator: name.clone(),
+                estimator: setup.label.clone(),
                 whole: summarise(&whole),
                 outage: (!outage.is_empty()).then(|| summarise(&outage)),
                 nis_dof: kinds
@@ -298,6 +301,12 @@ pub fn compare(
 pub fn format_table(rows: &[Row], seeds: &str) -> String {
     use std::fmt::Write as _;
     let mut out = String::new();
+    let ew = rows
+        .iter()
+        .map(|r| r.estimator.chars().count())
+        .max()
+        .unwrap_or(0)
+        .max(14);
     let _ = writeln!(
         out,
         "median over seeds {seeds} of the RMS error, roll/pitch/yaw (°); worst seed in brackets"
@@ -305,13 +314,16 @@ pub fn format_table(rows: &[Row], seeds: &str) -> String {
     let _ = writeln!(
         out,
         "{}",
-        table_line([
-            "scenario",
-            "estimator",
-            "whole run",
-            "GPS outage",
-            "mean NIS/dof"
-        ])
+        table_line(
+            [
+                "scenario",
+                "estimator",
+                "whole run",
+                "GPS outage",
+                "mean NIS/dof"
+            ],
+            ew
+        )
     );
     let fmt = |w: &WindowSummary| {
         format!(
@@ -338,7 +350,7 @@ pub fn format_table(rows: &[Row], seeds: &str) -> String {
             &outage,
             &nis.join(", "),
         ];
-        let _ = writeln!(out, "{}", table_line(cells.map(String::as_str)));
+        let _ = writeln!(out, "{}", table_line(cells.map(String::as_str), ew));
     }
     let paired: Vec<(&Row, &Paired)> = rows
         .iter()
@@ -354,22 +366,23 @@ pub fn format_table(rows: &[Row], seeds: &str) -> String {
             PAIRED_SIGNIFICANCE
         );
         let header = ["scenario", "estimator", "whole run", "GPS outage", ""];
-        let _ = writeln!(out, "{}", table_line(header));
+        let _ = writeln!(out, "{}", table_line(header, ew));
         for (r, p) in paired {
             let outage = p.outage.as_ref().map_or("-".into(), format_paired);
             let cells = [&r.scenario, &r.estimator, &format_paired(&p.whole), &outage];
             let [a, b, c, d] = cells.map(String::as_str);
-            let _ = writeln!(out, "{}", table_line([a, b, c, d, ""]));
+            let _ = writeln!(out, "{}", table_line([a, b, c, d, ""], ew));
         }
     }
     out
 }
 
 /// One line of the tables: scenario, estimator, whole run, outage and what follows, in
-/// columns.
-fn table_line(cells: [&str; 5]) -> String {
+/// columns (the estimator's `estimator_width` wide).
+fn table_line(cells: [&str; 5], estimator_width: usize) -> String {
     let [scenario, estimator, whole, outage, rest] = cells;
-    format!("{scenario:<18} {estimator:<14} {whole:<38} {outage:<38} {rest}")
+    let ew = estimator_width;
+    format!("{scenario:<18} {estimator:<ew$} {whole:<38} {outage:<38} {rest}")
         .trim_end()
         .to_string()
 }
@@ -397,6 +410,7 @@ fn format_paired(axes: &[PairedAxis; 3]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::config::EstimatorConfig;
 
     /// Known answers: Σ_{i ≤ k} C(n, i) / 2ⁿ, doubled.
     #[test]
@@ -447,20 +461,25 @@ mod tests {
         assert_eq!(paired_window(&[None, w(1.0)], &[w(1.0), None]), None);
     }
 
+    fn setup(label: &str, name: &str, cfg: EstimatorConfig) -> EstimatorSetup {
+        EstimatorSetup {
+            label: label.into(),
+            name: name.into(),
+            cfg,
+        }
+    }
+
     /// An estimator paired with itself ties on every seed, and the baseline has no pairing.
     #[test]
     fn an_estimator_against_itself_ties_everywhere() {
-        let names = ["ukf".to_string(), "ukf".to_string()];
-        let rows = compare(
-            &["high-dynamic".to_string()],
-            1..=2,
-            None,
-            &names,
-            &EstimatorConfig::default(),
-            &|| {},
-        )
-        .expect("two seeds");
+        let setups = [
+            setup("ukf", "ukf", EstimatorConfig::default()),
+            setup("ukf#2", "ukf", EstimatorConfig::default()),
+        ];
+        let rows = compare(&["high-dynamic".to_string()], 1..=2, None, &setups, &|| {})
+            .expect("two seeds");
         assert!(rows[0].paired.is_none());
+        assert_eq!(rows[1].estimator, "ukf#2");
         let p = rows[1].paired.as_ref().expect("paired with the first");
         assert_eq!(p.baseline, "ukf");
         for axes in [Some(p.whole), p.outage] {
@@ -474,5 +493,22 @@ mod tests {
         let table = format_table(&rows, "1–2");
         assert!(table.contains("seed by seed against ukf"), "{table}");
         assert!(table.contains("1.00/1.00/1.00 (0–0, 0–0, 0–0)"), "{table}");
+    }
+
+    /// Two settings of one estimator: the GPS course off against the default on the spinning
+    /// run, whose yaw the course corrects — each setup runs with its own configuration.
+    #[test]
+    fn settings_of_one_estimator_run_with_their_own_configurations() {
+        let mut off = EstimatorConfig::default();
+        off.course.enabled = false;
+        let setups = [
+            setup("ukf", "ukf", EstimatorConfig::default()),
+            setup("ukf:no-course", "ukf", off),
+        ];
+        let rows = compare(&["high-dynamic".to_string()], 1..=2, None, &setups, &|| {})
+            .expect("two seeds");
+        let p = rows[1].paired.as_ref().expect("paired");
+        assert!(p.whole[2].ties < 2, "the course changed no yaw: {p:?}");
+        assert_eq!(rows[1].estimator, "ukf:no-course");
     }
 }

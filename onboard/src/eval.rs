@@ -273,9 +273,17 @@ pub fn format_table(report: &Report) -> String {
     use std::fmt::Write as _;
     let mut out = String::new();
     let _ = writeln!(out, "{}  ({} samples)", report.input, report.samples);
+    // The estimator column fits the longest label (`NAME:CONFIG` for a setting of one).
+    let ew = report
+        .estimators
+        .iter()
+        .map(|r| r.name.chars().count())
+        .max()
+        .unwrap_or(0)
+        .max(14);
     let _ = writeln!(
         out,
-        "{:<14} {:<11} {:>7} {:>7} {:>7} | {:>7} {:>7} {:>7} | {:>7} {:>7} {:>7} | {:>7} {:>6}",
+        "{:<ew$} {:<11} {:>7} {:>7} {:>7} | {:>7} {:>7} {:>7} | {:>7} {:>7} {:>7} | {:>7} {:>6}",
         "estimator",
         "window",
         "roll",
@@ -292,8 +300,12 @@ pub fn format_table(report: &Report) -> String {
     );
     let _ = writeln!(
         out,
-        "{:<26} {:^23} | {:^23} | {:^23} |",
-        "", "RMS error (°)", "max error (°)", "BROAD RMS (°)"
+        "{:<w$} {:^23} | {:^23} | {:^23} |",
+        "",
+        "RMS error (°)",
+        "max error (°)",
+        "BROAD RMS (°)",
+        w = ew + 12
     );
     for r in &report.estimators {
         let windows = [
@@ -306,7 +318,7 @@ pub fn format_table(report: &Report) -> String {
             if let Some(w) = w {
                 let _ = writeln!(
                     out,
-                    "{:<14} {:<11} {:>7.3} {:>7.3} {:>7.3} | {:>7.2} {:>7.2} {:>7.2} | {:>7.3} {:>7.3} {:>7.3} | {:>7} {:>6}",
+                    "{:<ew$} {:<11} {:>7.3} {:>7.3} {:>7.3} | {:>7.2} {:>7.2} {:>7.2} | {:>7.3} {:>7.3} {:>7.3} | {:>7} {:>6}",
                     r.name,
                     name,
                     w.roll_rms_deg,
@@ -402,7 +414,7 @@ pub fn format_table(report: &Report) -> String {
         );
         let _ = writeln!(
             out,
-            "{:<14} {} | σ cover {}{gps_latency}{delay}{magnet}{offset}{new_fields}{course}",
+            "{:<ew$} {} | σ cover {}{gps_latency}{delay}{magnet}{offset}{new_fields}{course}",
             r.name,
             kinds.join(", "),
             cover

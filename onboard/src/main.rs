@@ -9,10 +9,10 @@ use onboard::calibration::{Calibration, Calibrator};
 use onboard::config::ConfigFile;
 use onboard::config::EstimatorConfig;
 use onboard::csvio::{Recording, write_csv};
-use onboard::eval::{Report, Scorer, format_table};
+use onboard::eval::{EstimatorResult, Report, Scorer, format_table};
 use onboard::sim::{Scenario, SensorErrors, simulate};
 use onboard::source::SourceSpec;
-use onboard::{ESTIMATOR_NAMES, build_estimator};
+use onboard::{ESTIMATOR_NAMES, EstimatorSetup, build_estimator};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -238,9 +238,10 @@ struct EvalArgs {
     /// CSV file, `sim:high-dynamic[:SEED]` / `sim:low-dynamic[:SEED]` to simulate in memory, or
     /// `mcap:REC.mcap[@VEHICLE]` for the raw samples of a recording.
     input: String,
-    /// Estimators to run (repeatable); all of them by default.
-    #[arg(long = "estimator", value_parser = clap::builder::PossibleValuesParser::new(ESTIMATOR_NAMES))]
-    estimators: Vec<String>,
+    /// Estimators to run (repeatable): NAME, or NAME:CONFIG.toml for one run with its own
+    /// configuration instead of --config's (settings side by side); all of them by default.
+    #[arg(long = "estimator", value_parser = onboard::parse_estimator_arg)]
+    estimators: Vec<(String, Option<PathBuf>)>,
     /// Estimator configuration (TOML); defaults otherwise.
     #[arg(long)]
     config: Option<PathBuf>,
@@ -268,10 +269,11 @@ struct CompareArgs {
     /// Seeds FROM-TO (inclusive). The defaults were tuned on seeds 1–5: report on others.
     #[arg(long, default_value = "6-25", value_parser = parse_seeds)]
     seeds: (u64, u64),
-    /// Estimators (repeatable); default: ukf, ukf-rbf, aukf, aukf-rbf. The first is the
-    /// baseline the others are paired with, seed by seed.
-    #[arg(long = "estimator", value_parser = clap::builder::PossibleValuesParser::new(ESTIMATOR_NAMES))]
-    estimators: Vec<String>,
+    /// Estimators (repeatable): NAME, or NAME:CONFIG.toml for one run with its own
+    /// configuration instead of --config's (settings compared); default: ukf, ukf-rbf, aukf,
+    /// aukf-rbf. The first is the baseline the others are paired with, seed by seed.
+    #[arg(long = "estimator", value_parser = onboard::parse_estimator_arg)]
+    estimators: Vec<(String, Option<PathBuf>)>,
     /// Estimator configuration (TOML); defaults otherwise.
     #[arg(long)]
     config: Option<PathBuf>,
@@ -316,20 +318,16 @@ fn compare_cmd(a: &CompareArgs) -> Result<()> {
     for s in &scenarios {
         Scenario::by_name(s)?;
     }
-    let names: Vec<String> = if a.estimators.is_empty() {
-        ["ukf", "ukf-rbf", "aukf", "aukf-rbf"]
-            .iter()
-            .map(|s| s.to_string())
-            .collect()
-    } else {
-        a.estimators.clone()
-    };
+    let setups = estimator_setups(
+        &a.estimators,
+        &["ukf", "ukf-rbf", "aukf", "aukf-rbf"],
+        &cfg,
+        |_| Ok(()),
+    )?;
     let (from, to) = a.seeds;
     let pb = progress((to - from + 1) * scenarios.len() as u64, "simulating");
     let rows =
-        onboard::compare::compare(&scenarios, from..=to, a.imu_rate_hz, &names, &cfg, &|| {
-            pb.inc(1)
-        })?;
+        onboard::compare::compare(&scenarios, from..=to, a.imu_rate_hz, &setups, &|| pb.inc(1))?;
     pb.finish_and_clear();
     if a.json {
         println!("{}", serde_json::to_string(&rows)?);
@@ -340,6 +338,37 @@ fn compare_cmd(a: &CompareArgs) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// The estimators named by `--estimator` (or `defaults`), each with its configuration: its
+/// own file's where one is given, else `base`; `adjust` is applied to each (the declination and
+/// the calibration's sections, which hold for every estimator of the run).
+fn estimator_setups(
+    args: &[(String, Option<PathBuf>)],
+    defaults: &[&str],
+    base: &EstimatorConfig,
+    mut adjust: impl FnMut(&mut EstimatorConfig) -> Result<()>,
+) -> Result<Vec<EstimatorSetup>> {
+    let named: Vec<(String, Option<PathBuf>)> = if args.is_empty() {
+        defaults.iter().map(|n| (n.to_string(), None)).collect()
+    } else {
+        args.to_vec()
+    };
+    let mut out: Vec<EstimatorSetup> = Vec::new();
+    for (name, file) in named {
+        let mut cfg = match &file {
+            Some(p) => EstimatorConfig::from_file(p)?,
+            None => base.clone(),
+        };
+        adjust(&mut cfg)?;
+        let taken: Vec<String> = out.iter().map(|e| e.label.clone()).collect();
+        out.push(EstimatorSetup {
+            label: onboard::estimator_label(&name, file.as_deref(), &taken),
+            name,
+            cfg,
+        });
+    }
+    Ok(out)
 }
 
 fn progress(len: u64, msg: &str) -> ProgressBar {
@@ -454,6 +483,21 @@ fn eval_cmd(a: &EvalArgs) -> Result<()> {
         cfg.input.declination_deg = Some(d);
     }
     let calibrator = calibrator_for(a.calibration.as_deref(), &mut cfg)?;
+    // An estimator with its own configuration file gets the same declination and calibration
+    // sections (already announced above).
+    let calibration = match a.calibration.as_deref() {
+        Some(p) => Calibration::from_file(p)?,
+        None => Calibration::default(),
+    };
+    let setups = estimator_setups(&a.estimators, &ESTIMATOR_NAMES, &cfg, |c| {
+        if let Some(d) = a.declination_deg {
+            c.input.declination_deg = Some(d);
+        }
+        calibration
+            .apply_to_config(c)
+            .context("the configuration with the calibration's [noise] and [timing] applied")?;
+        Ok(())
+    })?;
     let mut rows = onboard::source::open_rows(&input_spec(&a.input, a.skip.skip_bad_rows)?, None)?;
     let info = rows.info().clone();
     if info.ref_frame.is_none() {
@@ -464,25 +508,20 @@ fn eval_cmd(a: &EvalArgs) -> Result<()> {
     }
     // The first rows, for the note on the IMU's delay (only where there is a reference to
     // measure it against and no delay is configured).
-    let mut kept =
-        (info.ref_frame.is_some() && cfg.process.imu_delay_s == 0.0).then(|| Recording {
-            path: info.path.clone(),
-            rows: Vec::new(),
-            ref_frame: info.ref_frame,
-            has_gps_valid: info.has_gps_valid,
-            has_movement: info.has_movement,
-        });
-    let names: Vec<String> = if a.estimators.is_empty() {
-        ESTIMATOR_NAMES.iter().map(|s| s.to_string()).collect()
-    } else {
-        a.estimators.clone()
-    };
+    let no_delay = setups.iter().all(|e| e.cfg.process.imu_delay_s == 0.0);
+    let mut kept = (info.ref_frame.is_some() && no_delay).then(|| Recording {
+        path: info.path.clone(),
+        rows: Vec::new(),
+        ref_frame: info.ref_frame,
+        has_gps_valid: info.has_gps_valid,
+        has_movement: info.has_movement,
+    });
     // Every estimator steps through the same rows in one pass over the source.
     let mut estimators = Vec::new();
-    for name in &names {
-        estimators.push(build_estimator(name, &cfg, calibrator)?);
+    for e in &setups {
+        estimators.push(build_estimator(&e.name, &e.cfg, calibrator)?);
     }
-    let mut scorers: Vec<Scorer> = names.iter().map(|_| Scorer::new(&info)).collect();
+    let mut scorers: Vec<Scorer> = setups.iter().map(|_| Scorer::new(&info)).collect();
     use std::io::Write as _;
     let mut trace = match &a.trace {
         Some(path) => {
@@ -522,7 +561,7 @@ fn eval_cmd(a: &EvalArgs) -> Result<()> {
             ));
             pb.tick();
         }
-        for (est, scorer) in estimators.iter_mut().zip(scorers.iter_mut()) {
+        for ((est, scorer), setup) in estimators.iter_mut().zip(scorers.iter_mut()).zip(&setups) {
             let t0 = std::time::Instant::now();
             let result = est.step(&row.sample).copied();
             let dt = t0.elapsed().as_nanos();
@@ -549,7 +588,7 @@ fn eval_cmd(a: &EvalArgs) -> Result<()> {
                 writeln!(
                     t,
                     "{},{:.4},{:.4},{:.4},{:.4},{:?},{:.4},{:.4},{:?},{:?},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.4},{:.4},{:.4},{:.4},{},{},{},{},{:.3},{},{:.1}",
-                    est.name(),
+                    setup.label,
                     e.stamp_ns as f64 * 1e-9,
                     d.x,
                     d.y,
@@ -590,7 +629,11 @@ fn eval_cmd(a: &EvalArgs) -> Result<()> {
     let results = estimators
         .iter()
         .zip(&scorers)
-        .map(|(e, s)| s.finish(e.as_ref()))
+        .zip(&setups)
+        .map(|((e, s), setup)| EstimatorResult {
+            name: setup.label.clone(),
+            ..s.finish(e.as_ref())
+        })
         .collect();
     let report = Report {
         input: a.input.clone(),

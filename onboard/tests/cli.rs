@@ -256,3 +256,78 @@ fn calibrate_delay_writes_the_timing_section_and_eval_applies_it() {
     assert!(stderr.contains("no reference attitude"), "{stderr}");
     assert!(stderr.contains("noref.csv"), "{stderr}");
 }
+
+/// `--estimator NAME:CONFIG.toml` runs that estimator with its own configuration, reported as
+/// `NAME:STEM`, and the calibration file's sections hold for it as for the others; `compare`
+/// pairs such settings with the first estimator.
+#[test]
+fn an_estimator_with_its_own_configuration_is_labelled_and_calibrated_alike() {
+    let same = tmp("same.toml");
+    std::fs::write(&same, "# every default\n").expect("write");
+    let no_course = tmp("no-course.toml");
+    std::fs::write(&no_course, "[course]\nenabled = false\n").expect("write");
+    let cal = tmp("delay.toml");
+    std::fs::write(&cal, "[timing]\nimu_delay_s = 0.01\n").expect("write");
+    let eval = |calibrated: bool, estimators: &[&std::path::Path]| {
+        let mut c = onboard();
+        c.args(["eval", "sim:high-dynamic:3", "--json", "--estimator", "ukf"]);
+        for e in estimators {
+            c.arg("--estimator").arg(format!("ukf:{}", e.display()));
+        }
+        if calibrated {
+            c.arg("--calibration").arg(&cal);
+        }
+        let out = c.output().expect("run eval");
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
+        v["estimators"].as_array().expect("array").clone()
+    };
+    let ests = eval(true, &[&same, &no_course]);
+    let names: Vec<&str> = ests.iter().map(|e| e["name"].as_str().unwrap()).collect();
+    assert_eq!(names, ["ukf", "ukf:same", "ukf:no-course"]);
+    // The defaults from a file are the defaults, the IMU delay applied to both.
+    assert_eq!(ests[0]["windows"], ests[1]["windows"]);
+    let yaw = |e: &serde_json::Value| e["windows"]["whole"]["yaw_rms_deg"].as_f64().unwrap();
+    assert_ne!(
+        yaw(&ests[0]),
+        yaw(&ests[2]),
+        "the course setting changed nothing"
+    );
+    // Without the calibration the same file's estimator gives other figures: the delay was
+    // applied to it above.
+    let plain = eval(false, &[&same]);
+    assert_eq!(plain[0]["windows"], plain[1]["windows"]);
+    assert_ne!(plain[1]["windows"], ests[1]["windows"]);
+
+    let out = onboard()
+        .args(["compare", "--scenario", "high-dynamic", "--seeds", "1-2"])
+        .args(["--estimator", "ukf", "--estimator"])
+        .arg(format!("ukf:{}", no_course.display()))
+        .arg("--json")
+        .output()
+        .expect("run compare");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let rows: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON array");
+    assert_eq!(rows[1]["estimator"], "ukf:no-course");
+    assert_eq!(rows[1]["paired"]["baseline"], "ukf");
+    assert!(rows[0]["paired"].is_null());
+
+    let out = onboard()
+        .args(["eval", "sim:high-dynamic:3", "--estimator", "ukf:"])
+        .output()
+        .expect("run eval");
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("expected a configuration file after the ':'"),
+        "{err}"
+    );
+}
