@@ -262,8 +262,8 @@ struct EvalArgs {
 #[derive(Debug, Args)]
 struct CompareArgs {
     /// Scenarios (repeatable): high-dynamic, low-dynamic, a model-mismatch one (uncalibrated,
-    /// g-sensitive, bias-ramp, vibration-bursts, gps-noise-bursts, mag-disturbance, field-shift) or a TOML
-    /// file; default: high-dynamic and every mismatch scenario.
+    /// g-sensitive, bias-ramp, vibration-bursts, gps-noise-bursts, mag-disturbance, field-shift,
+    /// fast-translation) or a TOML file; default: high-dynamic and every mismatch scenario.
     #[arg(long = "scenario")]
     scenarios: Vec<String>,
     /// Seeds FROM-TO (inclusive). The defaults were tuned on seeds 1–5: report on others.

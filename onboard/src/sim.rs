@@ -42,6 +42,9 @@ pub enum MotionKind {
     TableOnCar,
     /// A hand-held sensor (Section 4.1).
     HandHeld,
+    /// A hand-held sensor swept by tens of centimetres at 0.35–0.95 Hz (linear accelerations
+    /// of 2–4 m/s², as in BROAD's fast-translation trials), turning as `hand-held` does.
+    Translation,
     /// A rate table: each body axis in turn vertical, constant rates `table_rates_deg_s` in both
     /// directions (the paper's initial calibration), reoriented smoothly between axes.
     Turntable,
@@ -234,7 +237,7 @@ impl SensorErrors {
 
 /// The model-mismatch scenarios (`onboard/scenarios/*.toml`, built in by name): what the
 /// estimator does not model, where μ or the RBF should earn their place.
-pub const MISMATCH_SCENARIOS: [(&str, &str); 7] = [
+pub const MISMATCH_SCENARIOS: [(&str, &str); 8] = [
     (
         "uncalibrated",
         include_str!("../scenarios/uncalibrated.toml"),
@@ -254,6 +257,10 @@ pub const MISMATCH_SCENARIOS: [(&str, &str); 7] = [
         include_str!("../scenarios/mag-disturbance.toml"),
     ),
     ("field-shift", include_str!("../scenarios/field-shift.toml")),
+    (
+        "fast-translation",
+        include_str!("../scenarios/fast-translation.toml"),
+    ),
 ];
 
 /// A scenario: trajectory, rates, GPS outages and sensor errors.
@@ -807,6 +814,10 @@ impl Truth {
                 let h = 1e-4;
                 (Self::hand_position(t + h) - Self::hand_position(t - h)) / (2.0 * h)
             }
+            MotionKind::Translation => {
+                let h = 1e-4;
+                (Self::sweep_position(t + h) - Self::sweep_position(t - h)) / (2.0 * h)
+            }
             MotionKind::Turntable
             | MotionKind::SixPosition
             | MotionKind::MultiPosition
@@ -833,6 +844,16 @@ impl Truth {
         ) * Self::hand_envelope(t)
     }
 
+    /// Sweeps: tens of centimetres at 0.35–0.95 Hz (NED offsets from the start point, m).
+    fn sweep_position(t: f64) -> Vec3 {
+        let w = |f: f64| 2.0 * PI * f;
+        Vec3::new(
+            0.30 * (w(0.45) * t).sin() + 0.12 * (w(0.80) * t + 0.7).sin(),
+            0.25 * (w(0.35) * t + 1.2).sin() + 0.10 * (w(0.95) * t + 2.1).sin(),
+            0.12 * (w(0.55) * t + 0.4).sin(),
+        ) * Self::hand_envelope(t)
+    }
+
     /// q_ned_from_body.
     fn attitude(&self, t: f64) -> Quat {
         match self.kind {
@@ -851,7 +872,7 @@ impl Truth {
                 let spin = Quat::from_axis_angle(&Vec3::x_axis(), self.spin_rate.integral(t));
                 car * mount * spin
             }
-            MotionKind::HandHeld => {
+            MotionKind::HandHeld | MotionKind::Translation => {
                 let env = Self::hand_envelope(t);
                 let roll = env
                     * (30f64.to_radians() * (2.0 * PI * 0.07 * t).sin()

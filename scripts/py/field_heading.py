@@ -14,16 +14,7 @@ import argparse
 
 import numpy as np
 
-
-def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """v_nav = q ⊗ v ⊗ q*, q scalar first, row-wise."""
-    w, x, y, z = q.T
-    r = np.empty_like(v)
-    # Rotation matrix rows applied to each vector.
-    r[:, 0] = (1 - 2 * (y * y + z * z)) * v[:, 0] + 2 * (x * y - w * z) * v[:, 1] + 2 * (x * z + w * y) * v[:, 2]
-    r[:, 1] = 2 * (x * y + w * z) * v[:, 0] + (1 - 2 * (x * x + z * z)) * v[:, 1] + 2 * (y * z - w * x) * v[:, 2]
-    r[:, 2] = 2 * (x * z - w * y) * v[:, 0] + 2 * (y * z + w * x) * v[:, 1] + (1 - 2 * (x * x + y * y)) * v[:, 2]
-    return r
+from sensor_csv import columns, reference_frame, rotation_matrices
 
 
 def main() -> None:
@@ -31,10 +22,8 @@ def main() -> None:
     ap.add_argument("sensor_csv")
     ap.add_argument("--bin-s", type=float, default=5.0)
     args = ap.parse_args()
-    with open(args.sensor_csv) as f:
-        header = f.readline().strip().split(",")
-    col = {n: i for i, n in enumerate(header)}
-    frame = "enu" if "ref_q_enu_w" in col else "ned" if "ref_q_ned_w" in col else None
+    col = columns(args.sensor_csv)
+    frame = reference_frame(col)
     if frame is None or "mag_x_uT" not in col:
         raise SystemExit(f"{args.sensor_csv}: needs mag_x_uT.. and ref_q_enu_* or ref_q_ned_* columns")
     names = ["t_s", "mag_x_uT", "mag_y_uT", "mag_z_uT"] + [f"ref_q_{frame}_{c}" for c in "wxyz"]
@@ -42,7 +31,7 @@ def main() -> None:
     t, m, q = d[:, 0], d[:, 1:4], d[:, 4:8]
     ok = np.isfinite(q).all(axis=1) & np.isfinite(m).all(axis=1)
     t, m, q = t[ok], m[ok], q[ok] / np.linalg.norm(q[ok], axis=1)[:, None]
-    mn = rotate(q, m)
+    mn = np.einsum("nij,nj->ni", rotation_matrices(q), m)
     if frame == "enu":
         north, east, down = mn[:, 1], mn[:, 0], -mn[:, 2]
     else:

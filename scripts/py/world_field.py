@@ -15,16 +15,7 @@ import math
 
 import numpy as np
 
-
-def body_from_nav(q: np.ndarray) -> np.ndarray:
-    """The transpose of the rotation q (scalar first) applies to nav-frame vectors."""
-    w, x, y, z = q
-    r = np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
-    return r.T
+from sensor_csv import reference_frame, rotation_matrices
 
 
 def share(t: float, start: float, end: float, ramp: float) -> float:
@@ -51,7 +42,7 @@ def main() -> None:
         lines = f.read().splitlines()
     header = lines[0].split(",")
     col = {n: i for i, n in enumerate(header)}
-    frame = "enu" if "ref_q_enu_w" in col else "ned" if "ref_q_ned_w" in col else None
+    frame = reference_frame(col)
     mag = ["mag_x_uT", "mag_y_uT", "mag_z_uT"]
     if frame is None or any(m not in col for m in mag):
         raise SystemExit(f"{args.sensor_csv}: needs {', '.join(mag)} and ref_q_enu_* or ref_q_ned_* columns")
@@ -70,7 +61,7 @@ def main() -> None:
             last = q / np.linalg.norm(q)
         k = share(t, args.from_s, args.to_s, args.ramp_s)
         if k > 0.0 and last is not None and cells[col["mag_x_uT"]] != "":
-            add = body_from_nav(last) @ (k * shift_nav)
+            add = rotation_matrices(last).T @ (k * shift_nav)
             for j, m in enumerate(mag):
                 cells[col[m]] = f"{float(cells[col[m]]) + add[j]:.4f}"
         out.append(",".join(cells))

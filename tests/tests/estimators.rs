@@ -674,6 +674,43 @@ fn a_magnet_near_the_sensor_does_not_pull_the_heading() {
     }
 }
 
+/// A sensor swept through tens of centimetres without GPS (`fast-translation`): its
+/// accelerometer reads 2–4 m/s² of linear acceleration on top of gravity, which tips the tilt
+/// of a filter that takes it at its word (`cf`) by degrees; the low-passed tilt with its
+/// motion-dependent σ keeps roll and pitch under 0.4° and a fifth of `cf`'s. The motion is
+/// what it says: the specific force's norm departs from g by over 1 m/s² RMS.
+#[test]
+fn a_swept_sensor_keeps_its_tilt_without_gps() {
+    let cfg = EstimatorConfig::default();
+    let sc = Scenario::by_name("fast-translation").expect("built in");
+    for seed in 1..=2 {
+        let rec = recording(&sc, seed);
+        let g = 9.80;
+        let dev2: f64 = rec
+            .rows
+            .iter()
+            .map(|r| (nalgebra::Vector3::from(r.sample.imu.acc_body_m_s2).norm() - g).powi(2))
+            .sum::<f64>()
+            / rec.rows.len() as f64;
+        assert!(
+            dev2.sqrt() > 1.0,
+            "seed {seed}: |f| − g RMS {:.2} m/s²",
+            dev2.sqrt()
+        );
+        let tilt = |name: &str| {
+            let w = run(&rec, name, &cfg).windows.whole.expect("whole run");
+            w.roll_rms_deg.max(w.pitch_rms_deg)
+        };
+        let (ours, cf) = (tilt("aukf-rbf"), tilt("cf"));
+        eprintln!("seed {seed}: worse of roll/pitch RMS aukf-rbf {ours:.2}°, cf {cf:.2}°");
+        assert!(ours < 0.4, "seed {seed}: aukf-rbf tilt {ours:.2}°");
+        assert!(
+            cf > 5.0 * ours,
+            "seed {seed}: cf {cf:.2}° against {ours:.2}°"
+        );
+    }
+}
+
 /// The `mag-disturbance` scenario's extra field is fixed in body axes (a magnet on the body):
 /// the filter learns it from the field samples (a sphere around it on the learned field norm)
 /// and takes it out. Known answer: the sphere's centre in the magnetometer's output is the
