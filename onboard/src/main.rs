@@ -30,7 +30,8 @@ enum Command {
     Simulate(SimulateArgs),
     /// Run estimators over a CSV file (or `sim:SCENARIO[:SEED]`) and print the error table.
     Eval(EvalArgs),
-    /// Compare estimators over many seeds of simulated scenarios (median and worst seed).
+    /// Compare estimators over many seeds of simulated scenarios (median and worst seed, and each
+    /// paired seed by seed with the first).
     Compare(CompareArgs),
     /// Run the estimator live and publish its state over zenoh.
     Run(RunArgs),
