@@ -201,10 +201,7 @@ pub fn run_seed(
         .iter()
         .zip(&scorers)
         .zip(setups)
-        .map(|((e, s), setup)| EstimatorResult {
-            name: setup.label.clone(),
-            ..s.finish(e.as_ref())
-        })
+        .map(|((e, s), setup)| s.finish(e.as_ref(), &setup.label))
         .collect())
 }
 
@@ -246,28 +243,24 @@ pub fn compare(
                 .collect()
         });
         let results: Vec<Vec<EstimatorResult>> = results.into_iter().collect::<Result<_, _>>()?;
-        let per_seed = |k: usize, outage: bool| -> Vec<Option<WindowStats>> {
-            results
-                .iter()
-                .map(|r| {
-                    let w = &r[k].windows;
-                    if outage { w.gps_outage } else { w.whole }
-                })
-                .collect()
+        // Each estimator's windows, seed by seed (None where a seed has no such window).
+        let per_seed = |k: usize| -> [Vec<Option<WindowStats>>; 2] {
+            let windows = results.iter().map(|r| &r[k].windows);
+            [
+                windows.clone().map(|w| w.whole).collect(),
+                windows.map(|w| w.gps_outage).collect(),
+            ]
         };
+        let [base_whole, base_outage] = per_seed(0);
         for (k, setup) in setups.iter().enumerate() {
+            let [whole, outage] = per_seed(k);
             let paired = (k > 0).then(|| Paired {
                 baseline: setups[0].label.clone(),
-                whole: paired_window(&per_seed(k, false), &per_seed(0, false))
-                    .unwrap_or([paired_axis(&[]); 3]),
-                outage: paired_window(&per_seed(k, true), &per_seed(0, true)),
+                whole: paired_window(&whole, &base_whole).unwrap_or([paired_axis(&[]); 3]),
+                outage: paired_window(&outage, &base_outage),
             });
-            let whole: Vec<WindowStats> =
-                results.iter().filter_map(|r| r[k].windows.whole).collect();
-            let outage: Vec<WindowStats> = results
-                .iter()
-                .filter_map(|r| r[k].windows.gps_outage)
-                .collect();
+            let whole: Vec<WindowStats> = whole.into_iter().flatten().collect();
+            let outage: Vec<WindowStats> = outage.into_iter().flatten().collect();
             let mut kinds: Vec<(String, f64, usize)> = Vec::new();
             for r in &results {
                 for u in r[k].consistency.iter().flat_map(|c| c.updates.iter()) {

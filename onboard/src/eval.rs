@@ -214,10 +214,12 @@ impl Scorer {
         }
     }
 
-    pub fn finish(&self, estimator: &dyn Estimator) -> EstimatorResult {
+    /// The result of `estimator`, reported as `name` (its own, or a label for one setting of
+    /// it).
+    pub fn finish(&self, estimator: &dyn Estimator, name: &str) -> EstimatorResult {
         let stats = estimator.stats();
         EstimatorResult {
-            name: estimator.name().to_string(),
+            name: name.to_string(),
             us_per_step: self.step_ns as f64 / 1e3 / self.rows.max(1) as f64,
             rejected_samples: stats.rejected(),
             windows: Windows {
@@ -248,7 +250,7 @@ pub fn evaluate(
         }
         scorer.add(row, result.as_ref().ok(), dt);
     }
-    scorer.finish(estimator)
+    scorer.finish(estimator, estimator.name())
 }
 
 /// The report as one JSON object.

@@ -34,6 +34,7 @@ pub fn build_estimator(
 ) -> Result<Box<dyn Estimator>, BuildError> {
     spinatt_estimator::build_estimator(name, cfg, calibrator, Some(wmm::model_field))
 }
+
 /// One estimator as run by `eval` and `compare`: its `name`, the configuration it runs with and
 /// the `label` it is reported under (the name, or `NAME:STEM` for one given its own
 /// configuration file, so that settings of one estimator can be compared).

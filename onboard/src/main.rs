@@ -9,7 +9,7 @@ use onboard::calibration::{Calibration, Calibrator};
 use onboard::config::ConfigFile;
 use onboard::config::EstimatorConfig;
 use onboard::csvio::{Recording, write_csv};
-use onboard::eval::{EstimatorResult, Report, Scorer, format_table};
+use onboard::eval::{Report, Scorer, format_table};
 use onboard::sim::{Scenario, SensorErrors, simulate};
 use onboard::source::SourceSpec;
 use onboard::{ESTIMATOR_NAMES, EstimatorSetup, build_estimator};
@@ -436,23 +436,39 @@ fn load_input(input: &str, skip_bad_rows: bool) -> Result<Recording> {
 /// The calibration file's models (identity without one); its `[noise]` and `[timing]`
 /// sections, if any, set the filter's process noise and IMU delay in `cfg`.
 fn calibrator_for(path: Option<&std::path::Path>, cfg: &mut EstimatorConfig) -> Result<Calibrator> {
-    let calibration = match path {
+    let calibration = load_calibration(path)?;
+    apply_calibration(&calibration, cfg, true)?;
+    Ok(Calibrator::new(&calibration)?)
+}
+
+/// The calibration file (identity without one).
+fn load_calibration(path: Option<&std::path::Path>) -> Result<Calibration> {
+    Ok(match path {
         Some(p) => Calibration::from_file(p)?,
         None => Calibration::default(),
-    };
+    })
+}
+
+/// Sets `cfg`'s process noise and IMU delay from the calibration's `[noise]` and `[timing]`
+/// sections, if any, saying so when `announce`.
+fn apply_calibration(
+    calibration: &Calibration,
+    cfg: &mut EstimatorConfig,
+    announce: bool,
+) -> Result<()> {
     let applied = calibration
         .apply_to_config(cfg)
         .context("the configuration with the calibration's [noise] and [timing] applied")?;
-    if applied.noise {
+    if announce && applied.noise {
         eprintln!("note: process noise and tilt σ from the calibration's [noise] section");
     }
-    if applied.timing {
+    if announce && applied.timing {
         eprintln!(
             "note: IMU delay {:.2} ms from the calibration's [timing] section",
             cfg.process.imu_delay_s * 1e3
         );
     }
-    Ok(Calibrator::new(&calibration)?)
+    Ok(())
 }
 
 /// The rows `eval` keeps for its note on the IMU's delay (a few minutes at 1 kHz).
@@ -476,28 +492,20 @@ fn note_imu_delay(rec: &Recording, input: &str) {
 }
 
 fn eval_cmd(a: &EvalArgs) -> Result<()> {
-    let mut cfg = match &a.config {
+    let cfg = match &a.config {
         Some(p) => EstimatorConfig::from_file(p)?,
         None => EstimatorConfig::default(),
     };
-    if let Some(d) = a.declination_deg {
-        cfg.input.declination_deg = Some(d);
-    }
-    let calibrator = calibrator_for(a.calibration.as_deref(), &mut cfg)?;
-    // An estimator with its own configuration file gets the same declination and calibration
-    // sections (already announced above).
-    let calibration = match a.calibration.as_deref() {
-        Some(p) => Calibration::from_file(p)?,
-        None => Calibration::default(),
-    };
+    // Every estimator, whether from --config or its own file, gets the declination and the
+    // calibration's sections (said once).
+    let calibration = load_calibration(a.calibration.as_deref())?;
+    let calibrator = Calibrator::new(&calibration)?;
+    let mut announce = true;
     let setups = estimator_setups(&a.estimators, &ESTIMATOR_NAMES, &cfg, |c| {
         if let Some(d) = a.declination_deg {
             c.input.declination_deg = Some(d);
         }
-        calibration
-            .apply_to_config(c)
-            .context("the configuration with the calibration's [noise] and [timing] applied")?;
-        Ok(())
+        apply_calibration(&calibration, c, std::mem::take(&mut announce))
     })?;
     let mut rows = onboard::source::open_rows(&input_spec(&a.input, a.skip.skip_bad_rows)?, None)?;
     let info = rows.info().clone();
@@ -631,10 +639,7 @@ fn eval_cmd(a: &EvalArgs) -> Result<()> {
         .iter()
         .zip(&scorers)
         .zip(&setups)
-        .map(|((e, s), setup)| EstimatorResult {
-            name: setup.label.clone(),
-            ..s.finish(e.as_ref())
-        })
+        .map(|((e, s), setup)| s.finish(e.as_ref(), &setup.label))
         .collect();
     let report = Report {
         input: a.input.clone(),

@@ -810,13 +810,9 @@ impl Truth {
                     -v * gam.sin(),
                 )
             }
-            MotionKind::HandHeld => {
+            MotionKind::HandHeld | MotionKind::Translation => {
                 let h = 1e-4;
-                (Self::hand_position(t + h) - Self::hand_position(t - h)) / (2.0 * h)
-            }
-            MotionKind::Translation => {
-                let h = 1e-4;
-                (Self::sweep_position(t + h) - Self::sweep_position(t - h)) / (2.0 * h)
+                (self.hand_position(t + h) - self.hand_position(t - h)) / (2.0 * h)
             }
             MotionKind::Turntable
             | MotionKind::SixPosition
@@ -833,25 +829,25 @@ impl Truth {
         smooth((t - 2.0) / 3.0)
     }
 
-    /// Hand motion: a few centimetres at about 1 Hz (NED offsets from the start point, m).
-    fn hand_position(t: f64) -> Vec3 {
-        let w1 = 2.0 * PI * 0.9;
-        let w2 = 2.0 * PI * 1.3;
-        Vec3::new(
-            0.05 * (w1 * t).sin(),
-            0.04 * (w2 * t + 1.0).sin(),
-            0.03 * (w1 * t + 2.0).sin(),
-        ) * Self::hand_envelope(t)
-    }
-
-    /// Sweeps: tens of centimetres at 0.35–0.95 Hz (NED offsets from the start point, m).
-    fn sweep_position(t: f64) -> Vec3 {
+    /// Where the hand holds the sensor (NED offsets from the start point, m): a few centimetres
+    /// at about 1 Hz (`hand-held`), or sweeps of tens of centimetres at 0.35–0.95 Hz
+    /// (`translation`).
+    fn hand_position(&self, t: f64) -> Vec3 {
         let w = |f: f64| 2.0 * PI * f;
-        Vec3::new(
-            0.30 * (w(0.45) * t).sin() + 0.12 * (w(0.80) * t + 0.7).sin(),
-            0.25 * (w(0.35) * t + 1.2).sin() + 0.10 * (w(0.95) * t + 2.1).sin(),
-            0.12 * (w(0.55) * t + 0.4).sin(),
-        ) * Self::hand_envelope(t)
+        let p = if self.kind == MotionKind::Translation {
+            Vec3::new(
+                0.30 * (w(0.45) * t).sin() + 0.12 * (w(0.80) * t + 0.7).sin(),
+                0.25 * (w(0.35) * t + 1.2).sin() + 0.10 * (w(0.95) * t + 2.1).sin(),
+                0.12 * (w(0.55) * t + 0.4).sin(),
+            )
+        } else {
+            Vec3::new(
+                0.05 * (w(0.9) * t).sin(),
+                0.04 * (w(1.3) * t + 1.0).sin(),
+                0.03 * (w(0.9) * t + 2.0).sin(),
+            )
+        };
+        p * Self::hand_envelope(t)
     }
 
     /// q_ned_from_body.

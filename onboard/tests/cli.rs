@@ -7,6 +7,17 @@ fn onboard() -> Command {
     Command::new(env!("CARGO_BIN_EXE_onboard"))
 }
 
+/// Runs `c` (`what` names it in a failure) and returns its output, which must be a success.
+fn succeeded(c: &mut Command, what: &str) -> std::process::Output {
+    let out = c.output().expect(what);
+    assert!(
+        out.status.success(),
+        "{what}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
 fn tmp(name: &str) -> std::path::PathBuf {
     let dir = std::env::temp_dir().join(format!("onboard-cli-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("tmp dir");
@@ -16,33 +27,28 @@ fn tmp(name: &str) -> std::path::PathBuf {
 #[test]
 fn simulate_then_eval_json_prints_one_object_with_the_paper_windows() {
     let csv = tmp("hd.csv");
-    let out = onboard()
-        .args([
-            "simulate",
-            "--scenario",
-            "high-dynamic",
-            "--seed",
-            "2",
-            "--out",
-        ])
-        .arg(&csv)
-        .output()
-        .expect("run simulate");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    succeeded(
+        onboard()
+            .args([
+                "simulate",
+                "--scenario",
+                "high-dynamic",
+                "--seed",
+                "2",
+                "--out",
+            ])
+            .arg(&csv),
+        "run simulate",
     );
-    let out = onboard()
-        .arg("eval")
-        .arg(&csv)
-        .args(["--estimator", "aukf-rbf", "--estimator", "ukf", "--json"])
-        .output()
-        .expect("run eval");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let out = succeeded(
+        onboard().arg("eval").arg(&csv).args([
+            "--estimator",
+            "aukf-rbf",
+            "--estimator",
+            "ukf",
+            "--json",
+        ]),
+        "run eval",
     );
     let stdout = String::from_utf8(out.stdout).expect("utf8");
     let v: serde_json::Value =
@@ -135,23 +141,19 @@ fn bad_sources_are_clear_errors_that_list_the_forms() {
 fn capture_of_a_simulated_run_reads_back_as_the_same_samples() {
     let csv = tmp("capture.csv");
     let _ = std::fs::remove_file(&csv);
-    let out = onboard()
-        .args([
-            "capture",
-            "--source",
-            "sim:high-dynamic:4",
-            "--seconds",
-            "3",
-            "--json",
-            "--out",
-        ])
-        .arg(&csv)
-        .output()
-        .expect("capture");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let out = succeeded(
+        onboard()
+            .args([
+                "capture",
+                "--source",
+                "sim:high-dynamic:4",
+                "--seconds",
+                "3",
+                "--json",
+                "--out",
+            ])
+            .arg(&csv),
+        "capture",
     );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("summary");
     assert_eq!(v["progress"]["imu_samples"], 301, "{v}");
@@ -277,12 +279,7 @@ fn an_estimator_with_its_own_configuration_is_labelled_and_calibrated_alike() {
         if calibrated {
             c.arg("--calibration").arg(&cal);
         }
-        let out = c.output().expect("run eval");
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        let out = succeeded(&mut c, "run eval");
         let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
         v["estimators"].as_array().expect("array").clone()
     };
@@ -303,17 +300,13 @@ fn an_estimator_with_its_own_configuration_is_labelled_and_calibrated_alike() {
     assert_eq!(plain[0]["windows"], plain[1]["windows"]);
     assert_ne!(plain[1]["windows"], ests[1]["windows"]);
 
-    let out = onboard()
-        .args(["compare", "--scenario", "high-dynamic", "--seeds", "1-2"])
-        .args(["--estimator", "ukf", "--estimator"])
-        .arg(format!("ukf:{}", no_course.display()))
-        .arg("--json")
-        .output()
-        .expect("run compare");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let out = succeeded(
+        onboard()
+            .args(["compare", "--scenario", "high-dynamic", "--seeds", "1-2"])
+            .args(["--estimator", "ukf", "--estimator"])
+            .arg(format!("ukf:{}", no_course.display()))
+            .arg("--json"),
+        "run compare",
     );
     let rows: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON array");
     assert_eq!(rows[1]["estimator"], "ukf:no-course");

@@ -51,6 +51,29 @@ impl SensorSample {
     }
 }
 
+/// A magnetometer slower than the IMU (PX4's HIGHRES_IMU, most IIO or I²C magnetometers, blank
+/// field cells) gives the field on some samples only: each field sample stands for the time
+/// since the previous one, so that a window's mean field, or a filter's correction per second,
+/// is the same at any magnetometer rate — but for no more than `MAX_S` after a pause.
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct FieldHold {
+    since_s: f64,
+}
+
+impl FieldHold {
+    pub(crate) const MAX_S: f64 = 1.0;
+
+    /// One IMU sample of `dt_s` has passed.
+    pub(crate) fn tick(&mut self, dt_s: f64) {
+        self.since_s += dt_s;
+    }
+
+    /// A field sample: the time it stands for (since the previous one, at most `MAX_S`).
+    pub(crate) fn take(&mut self) -> f64 {
+        std::mem::take(&mut self.since_s).min(Self::MAX_S)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -75,28 +98,5 @@ mod tests {
         let back: SensorSample = serde_json::from_str(&text).expect("parse");
         assert_eq!(back, sample);
         assert_eq!(back.gps_fix().map(|f| f.lat_deg), Some(41.8));
-    }
-}
-
-/// A magnetometer slower than the IMU (PX4's HIGHRES_IMU, most IIO or I²C magnetometers, blank
-/// field cells) gives the field on some samples only: each field sample stands for the time
-/// since the previous one, so that a window's mean field, or a filter's correction per second,
-/// is the same at any magnetometer rate — but for no more than `MAX_S` after a pause.
-#[derive(Debug, Clone, Copy, Default)]
-pub(crate) struct FieldHold {
-    since_s: f64,
-}
-
-impl FieldHold {
-    pub(crate) const MAX_S: f64 = 1.0;
-
-    /// One IMU sample of `dt_s` has passed.
-    pub(crate) fn tick(&mut self, dt_s: f64) {
-        self.since_s += dt_s;
-    }
-
-    /// A field sample: the time it stands for (since the previous one, at most `MAX_S`).
-    pub(crate) fn take(&mut self) -> f64 {
-        std::mem::take(&mut self.since_s).min(Self::MAX_S)
     }
 }
