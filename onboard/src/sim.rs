@@ -43,7 +43,8 @@ pub enum MotionKind {
     /// A hand-held sensor (Section 4.1).
     HandHeld,
     /// A hand-held sensor swept by tens of centimetres at 0.35–0.95 Hz (linear accelerations
-    /// of 2–4 m/s², as in BROAD's fast-translation trials), turning as `hand-held` does.
+    /// of 4 m/s² RMS, up to 7, as in BROAD's fast-translation trials), turning as `hand-held`
+    /// does.
     Translation,
     /// A rate table: each body axis in turn vertical, constant rates `table_rates_deg_s` in both
     /// directions (the paper's initial calibration), reoriented smoothly between axes.

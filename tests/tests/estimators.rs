@@ -675,7 +675,7 @@ fn a_magnet_near_the_sensor_does_not_pull_the_heading() {
 }
 
 /// A sensor swept through tens of centimetres without GPS (`fast-translation`): its
-/// accelerometer reads 2–4 m/s² of linear acceleration on top of gravity, which tips the tilt
+/// accelerometer reads 4 m/s² RMS of linear acceleration on top of gravity, which tips the tilt
 /// of a filter that takes it at its word (`cf`) by degrees; the low-passed tilt with its
 /// motion-dependent σ keeps roll and pitch under 0.4° and a fifth of `cf`'s. The motion is
 /// what it says: the specific force's norm departs from g by over 1 m/s² RMS.
