@@ -234,6 +234,32 @@ impl SensorErrors {
             ..Self::default()
         }
     }
+
+    /// No sensor error at all: what is left of an estimator's error is its own (its models,
+    /// its integration rules, the initial alignment).
+    pub fn ideal() -> Self {
+        Self {
+            gyro_bias_sigma_deg_s: 0.0,
+            gyro_scale_sigma: 0.0,
+            gyro_misalignment_sigma_deg: 0.0,
+            gyro_noise_density_deg_s_sqrt_hz: 0.0,
+            gyro_drift_sigma_deg_s: 0.0,
+            accel_bias_sigma_m_s2: 0.0,
+            accel_scale_sigma: 0.0,
+            accel_nonorthogonality_sigma_deg: 0.0,
+            accel_noise_density_m_s2_sqrt_hz: 0.0,
+            mag_hard_iron_sigma_ut: 0.0,
+            mag_soft_iron_sigma: 0.0,
+            mag_noise_ut: 0.0,
+            gps_position_sigma_m: 0.0,
+            gps_velocity_sigma_m_s: 0.0,
+            gps_latency_s: 0.0,
+            vibration_accel_m_s2: 0.0,
+            vibration_rate_deg_s: 0.0,
+            vibration_sine_m_s2: 0.0,
+            ..Self::default()
+        }
+    }
 }
 
 /// The model-mismatch scenarios (`onboard/scenarios/*.toml`, built in by name): what the

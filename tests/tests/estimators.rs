@@ -453,8 +453,9 @@ fn whole_yaw_deg(r: &onboard::eval::EstimatorResult) -> f64 {
 
 /// A receiver whose fixes describe the motion 150 ms before they arrive (the simulator's default is
 /// 50 ms; none of the tuning runs used 150): the latency is learned from the GPS specific force
-/// against the IMU's shifted by each candidate, in NED, within 20 ms of the truth (the 5 ms of the
-/// IMU's own half-sample aside). Once it is learned the run is the run told the latency: in the GPS
+/// against the IMU's shifted by each candidate, in NED, within 20 ms of the truth (150 / 160 / 160
+/// ms on seeds 1–3; 5 ms more before the IMU's window was integrated as trapezoids, each sample
+/// standing half a period late). Once it is learned the run is the run told the latency: in the GPS
 /// outage (40–50 s) roll and pitch are within 0.05° RMS of it. The first seconds, before 20
 /// informative epochs, are not quite (the updates are made with latency 0, the IMU side's error the
 /// whole range stands for counted three times in R), but the run is far better than one told 0, no
@@ -486,7 +487,7 @@ fn a_late_receivers_latency_is_learned() {
             z.inclination_rms_deg
         );
         assert!(
-            (latency_ms - 155.0).abs() <= 20.0,
+            (latency_ms - 150.0).abs() <= 20.0,
             "seed {seed}: learned {latency_ms:.0} ms for a receiver 150 ms late"
         );
         assert!(
@@ -672,6 +673,39 @@ fn a_magnet_near_the_sensor_does_not_pull_the_heading() {
             "seed {seed}: the disturbance is not a real one (cf {cf:.2}°)"
         );
     }
+}
+
+/// An ideal sensor (no error of any kind) in hand-held motion with GPS: what is left is the
+/// estimator's own error, under 0.03° RMS on every axis over the run (0.011 / 0.009 / 0.004°).
+/// With each accelerometer sample taken for the period before it — half a sample late against
+/// the GPS velocity difference over the same window, 0.04 m/s² of the motion's jerk — the
+/// heading carried a steady 0.1–0.25° for the first minute (0.100° RMS over the run, the z bias
+/// pulled to −0.02 °/s); `accel_samples = "interval-average"` on these instantaneous samples
+/// does that again, which shows the test can fail.
+#[test]
+fn an_ideal_sensor_leaves_the_estimator_no_error_of_its_own() {
+    let mut sc = Scenario::low_dynamic();
+    sc.sensor = onboard::sim::SensorErrors::ideal();
+    let rec = recording(&sc, 1);
+    let rms = |cfg: &EstimatorConfig| {
+        let w = run(&rec, "aukf-rbf", cfg).windows.whole.expect("whole");
+        [w.roll_rms_deg, w.pitch_rms_deg, w.yaw_rms_deg]
+    };
+    let trapezoids = rms(&EstimatorConfig::default());
+    let mut as_means = EstimatorConfig::default();
+    as_means.process.accel_samples = onboard::coning::GyroSamples::IntervalAverage;
+    let rectangles = rms(&as_means);
+    eprintln!(
+        "roll / pitch / yaw RMS: {trapezoids:.3?}° (samples read as means: {rectangles:.3?}°)"
+    );
+    for (axis, v) in ["roll", "pitch", "yaw"].iter().zip(trapezoids) {
+        assert!(v < 0.03, "{axis} {v:.3}° RMS with an ideal sensor");
+    }
+    assert!(
+        rectangles[2] > 0.05,
+        "half a sample late is not seen: yaw {:.3}°",
+        rectangles[2]
+    );
 }
 
 /// A sensor swept through tens of centimetres without GPS (`fast-translation`): its

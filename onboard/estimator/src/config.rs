@@ -101,8 +101,9 @@ pub fn restart_needed(old: &EstimatorConfig, new: &EstimatorConfig) -> Option<&'
     } else if a.coning != b.coning
         || a.subsampling != b.subsampling
         || a.gyro_samples != b.gyro_samples
+        || a.accel_samples != b.accel_samples
     {
-        Some("process.coning/subsampling/gyro_samples (the integrator)")
+        Some("process.coning/subsampling/gyro_samples/accel_samples (the integrators)")
     } else if a.initial_tilt_sigma_deg != b.initial_tilt_sigma_deg
         || a.initial_yaw_sigma_deg != b.initial_yaw_sigma_deg
         || a.initial_bias_sigma_deg_s != b.initial_bias_sigma_deg_s

@@ -223,7 +223,7 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
             deferred_fix: None,
             initialised: false,
             integrator: ConingIntegrator::new(p.coning, p.subsampling, p.gyro_samples),
-            dv: DeltaVBuffer::new(),
+            dv: DeltaVBuffer::new(p.accel_samples),
             tilt_lp: TiltLowpass::new(),
             gps: GpsTracker::new(),
             declination: Declination::new(cfg, declination),

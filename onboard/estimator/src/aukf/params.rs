@@ -40,6 +40,11 @@ pub struct ProcessConfig {
     pub subsampling: Subsampling,
     /// What a gyro sample is: the rate at its instant, or the mean over its period.
     pub gyro_samples: GyroSamples,
+    /// What an accelerometer sample is, the same two ways: the specific force at its instant
+    /// (a window's mean is then integrated as trapezoids) or the mean over its period (a
+    /// delta-velocity output; each sample is then its own rectangle). The GPS specific force
+    /// is a velocity difference over the window, which holds the IMU's side to it.
+    pub accel_samples: GyroSamples,
     /// How the covariance is carried between updates: `linearised` (analytic Jacobian, the
     /// default) or `unscented` (sigma points through the model).
     pub propagation: Propagation,
@@ -66,6 +71,7 @@ impl Default for ProcessConfig {
             coning: ConingCoefficients::Paper,
             subsampling: Subsampling::PolynomialFit,
             gyro_samples: GyroSamples::Instantaneous,
+            accel_samples: GyroSamples::Instantaneous,
             propagation: Propagation::Linearised,
             imu_delay_s: 0.0,
         }

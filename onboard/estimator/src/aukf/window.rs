@@ -5,6 +5,7 @@ use super::hard_iron::HardIron;
 use super::mag_delay::MagDelay;
 use super::mag_offset::MagOffset;
 use super::params::LowDynamicConfig;
+use crate::coning::GyroSamples;
 use crate::math::{Quat, Vec3};
 use crate::sample::FieldHold;
 use nalgebra::Matrix3;
@@ -27,6 +28,11 @@ pub(super) struct DeltaVBuffer {
     pub(super) q_int: Quat,
     pub(super) sum: Prefix,
     pub(super) last_f: Option<Vec3>,
+    /// What an accelerometer sample is: the specific force at its instant (the window's
+    /// integral is then the trapezoid's) or the mean over its period (its own rectangle).
+    samples: GyroSamples,
+    /// The previous sample's specific force and gyro frame (the trapezoid's other end).
+    last_int: Option<(Vec3, Matrix3<f64>)>,
     /// What each field sample stands for (a magnetometer slower than the gyro).
     mag_hold: FieldHold,
     /// The magnetometer's delay behind the gyro, learned from the field in this frame.
@@ -147,7 +153,7 @@ pub(super) struct WindowMeans {
 }
 
 impl DeltaVBuffer {
-    pub(super) fn new() -> Self {
+    pub(super) fn new(samples: GyroSamples) -> Self {
         Self {
             stamps_ns: vec![0; DV_CAPACITY],
             sums: vec![Prefix::ZERO; DV_CAPACITY],
@@ -157,6 +163,8 @@ impl DeltaVBuffer {
             q_int: Quat::identity(),
             sum: Prefix::ZERO,
             last_f: None,
+            samples,
+            last_int: None,
             mag_hold: FieldHold::default(),
             mag_delay: MagDelay::default(),
             hard_iron: HardIron::default(),
@@ -167,6 +175,7 @@ impl DeltaVBuffer {
         self.len = 0;
         self.head = 0;
         self.last_f = None;
+        self.last_int = None;
         self.mag_hold = FieldHold::default();
         self.mag_delay.restart();
     }
@@ -189,8 +198,19 @@ impl DeltaVBuffer {
         // that instant (at 1080 °/s and 100 Hz half a period is already 5.4°).
         self.q_int *= dq;
         let f_int = self.q_int * f_body_m_s2;
-        self.sum.f_dt += f_int * dt_s;
-        self.sum.rot_dt += self.q_int.to_rotation_matrix().into_inner() * dt_s;
+        let rot = self.q_int.to_rotation_matrix().into_inner();
+        // Over the period since the previous sample: the mean of its two ends for instants (a
+        // sample's own value alone would stand half a period late, which a GPS velocity
+        // difference over the same window does not: 0.04 m/s² of hand-held motion's jerk at
+        // 100 Hz, a tenth of a degree of heading on an ideal sensor); the sample for means.
+        let (f_period, rot_period) = match (self.samples, self.last_int.replace((f_int, rot))) {
+            (GyroSamples::Instantaneous, Some((f_prev, rot_prev))) => {
+                ((f_prev + f_int) * 0.5, (rot_prev + rot) * 0.5)
+            }
+            _ => (f_int, rot),
+        };
+        self.sum.f_dt += f_period * dt_s;
+        self.sum.rot_dt += rot_period * dt_s;
         self.sum.f2_dt += f_body_m_s2.norm_squared() * dt_s;
         if let Some(last) = self.last_f.replace(*f_body_m_s2) {
             self.sum.df2_dt += (f_body_m_s2 - last).norm_squared() * dt_s;
@@ -297,22 +317,64 @@ mod tests {
     use super::*;
     use crate::math::quat_from_rotvec;
 
+    /// The window's sums alone: no offset, magnet or delay learned from the field.
+    fn without_field_learning() -> LowDynamicConfig {
+        LowDynamicConfig {
+            mag_offset_tau_s: 0.0,
+            mag_hard_iron_tau_s: 0.0,
+            mag_delay_max_s: 0.0,
+            ..LowDynamicConfig::default()
+        }
+    }
+
+    /// A specific force that ramps at hand-held motion's jerk (8 m/s³ on x) with the body
+    /// still, at 100 Hz: the window's mean is the ramp's mean over the window whether the
+    /// samples are the force at their instants (integrated as trapezoids) or its means over
+    /// their periods (each its own rectangle). A rectangle per instant would stand half a
+    /// period late: 0.04 m/s² off here.
+    #[test]
+    fn a_ramp_gives_its_mean_over_the_window_for_either_kind_of_sample() {
+        let cfg = without_field_learning();
+        let dt_s = 0.01;
+        let f_at = |t_s: f64| Vec3::new(0.2, 0.1, -9.81) + Vec3::new(8.0, -3.0, 1.0) * t_s;
+        for (samples, stands_for_s) in [
+            (GyroSamples::Instantaneous, 0.0),
+            (GyroSamples::IntervalAverage, 0.5 * dt_s),
+        ] {
+            let mut dv = DeltaVBuffer::new(samples);
+            for k in 1..=300u64 {
+                let t_s = k as f64 * dt_s;
+                dv.push(
+                    k * 10_000_000,
+                    &Vec3::zeros(),
+                    &Quat::identity(),
+                    &f_at(t_s - stands_for_s),
+                    None,
+                    dt_s,
+                    &cfg,
+                    None,
+                    false,
+                );
+            }
+            let means = dv
+                .means(1_000_000_000, 1_100_000_000)
+                .expect("in the buffer");
+            let off = (means.f_body_m_s2 - f_at(1.05)).norm();
+            assert!(off < 1e-9, "{samples:?}: {off:e} m/s² off the ramp's mean");
+        }
+    }
+
     /// A body turning at 30 °/s about z through a field fixed in the world, at 100 Hz: the
     /// window's mean field in the current body axes is the same whether the magnetometer
     /// gives it on every sample or on every 10th (and absent below half the window).
     #[test]
     fn a_field_on_every_tenth_sample_gives_the_windows_mean() {
-        let cfg = LowDynamicConfig {
-            mag_offset_tau_s: 0.0,
-            mag_hard_iron_tau_s: 0.0,
-            mag_delay_max_s: 0.0,
-            ..LowDynamicConfig::default()
-        };
+        let cfg = without_field_learning();
         let dt_s = 0.01;
         let w_rad_s = Vec3::new(0.0, 0.0, 30f64.to_radians());
         let m_world_ut = Vec3::new(20.0, 5.0, 40.0);
         let mean_with = |every: usize| {
-            let mut dv = DeltaVBuffer::new();
+            let mut dv = DeltaVBuffer::new(GyroSamples::Instantaneous);
             let mut q = Quat::identity();
             for k in 0..300u64 {
                 let phi = w_rad_s * dt_s;
