@@ -33,8 +33,14 @@ pub struct AdaptiveScale {
 
 pub(super) const RESIDUAL_HISTORY: usize = 16;
 
-/// Residuals one window apart must be at least this correlated for μ to act.
-pub(super) const MIN_RESIDUAL_CORRELATION: f64 = 0.3;
+/// Residuals one window apart must be at least this correlated for μ to act. Independent
+/// residuals (a burst of measurement noise) give a correlation of 0 ± 0.19 over the ~27 pairs
+/// a 3-D update's average holds at the default forgetting (0.8): 0.3 was passed by chance on
+/// about one update in twenty of a GPS-noise burst, each of which, at μ's bound, followed the
+/// noise (seeds 6–25: whole-run roll worse than `ukf` on 7 seeds, by up to 14 %, better on
+/// none); 0.45 (2.3 σ) leaves one seed 1 % worse. Tuned on seeds 1–5 (0.3 / 0.45 / 0.6: the
+/// bursts' roll worse on 1 / 0 / 0 seeds, the uncalibrated sensor's pitch better on 5 / 3 / 1).
+pub(super) const MIN_RESIDUAL_CORRELATION: f64 = 0.45;
 
 /// The upper `z`-quantile of χ²(k)/k.
 pub(super) fn chi2_upper_per_dof(k: f64, z: f64) -> f64 {
@@ -175,5 +181,27 @@ mod tests {
             })
             .collect();
         assert_eq!(feed(&mut a, &noisy), 1.0);
+    }
+
+    /// Residuals three times too large that turn by θ from one window to the next, so that
+    /// their lag-one correlation is cos θ: a burst whose residuals are correlated by chance at
+    /// 0.4 (2 σ of 27 independent pairs) leaves μ at 1; a wrong prediction that turns slowly
+    /// (0.9) is adapted to.
+    #[test]
+    fn a_chance_correlation_does_not_adapt() {
+        let turning = |cos_theta: f64| -> Vec<[f64; 3]> {
+            let theta = cos_theta.acos();
+            (0..40)
+                .map(|k| {
+                    let a = theta * k as f64;
+                    [3.0 * a.cos(), 3.0 * a.sin(), 0.0]
+                })
+                .collect()
+        };
+        let mut a = AdaptiveScale::new(0.8, 0.5);
+        assert_eq!(feed(&mut a, &turning(0.4)), 1.0);
+        let mut a = AdaptiveScale::new(0.8, 0.5);
+        let mu = feed(&mut a, &turning(0.9));
+        assert!((0.5..0.9).contains(&mu), "{mu}");
     }
 }
