@@ -222,8 +222,12 @@ struct SimulateArgs {
     #[arg(long, value_parser = shared::cli::rate_hz)]
     imu_rate_hz: Option<f64>,
     /// Apply the raw errors of Table 1 instead of post-calibration residuals.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "ideal")]
     uncalibrated: bool,
+    /// A sensor without any error (no noise, bias, scale, misalignment, iron, vibration, GPS
+    /// noise or latency): what is left of an estimator's error is its own.
+    #[arg(long)]
+    ideal: bool,
     /// Output CSV file.
     #[arg(long)]
     out: PathBuf,
@@ -386,16 +390,17 @@ fn run_simulation(
     scenario: &str,
     seed: u64,
     imu_rate_hz: Option<f64>,
-    uncalibrated: bool,
+    // A preset in place of the scenario's sensor (its gyro output kept).
+    preset: Option<SensorErrors>,
 ) -> Result<onboard::sim::SimRun> {
     let mut sc = Scenario::by_name(scenario)?;
     if let Some(rate) = imu_rate_hz {
         sc.imu_rate_hz = rate;
     }
-    if uncalibrated {
+    if let Some(errors) = preset {
         sc.sensor = SensorErrors {
             gyro_output: sc.sensor.gyro_output,
-            ..SensorErrors::uncalibrated()
+            ..errors
         };
     }
     let pb = progress(1000, "simulating");
@@ -405,7 +410,12 @@ fn run_simulation(
 }
 
 fn simulate_cmd(a: &SimulateArgs) -> Result<()> {
-    let run = run_simulation(&a.scenario, a.seed, a.imu_rate_hz, a.uncalibrated)?;
+    let preset = match (a.uncalibrated, a.ideal) {
+        (true, _) => Some(SensorErrors::uncalibrated()),
+        (_, true) => Some(SensorErrors::ideal()),
+        _ => None,
+    };
+    let run = run_simulation(&a.scenario, a.seed, a.imu_rate_hz, preset)?;
     let text = write_csv(&run.rows, true);
     std::fs::write(&a.out, text).with_context(|| format!("writing {}", a.out.display()))?;
     if let Some(path) = &a.truth_calibration {

@@ -68,6 +68,48 @@ fn simulate_then_eval_json_prints_one_object_with_the_paper_windows() {
     assert!(ests[0]["windows"].get("movement").is_none());
 }
 
+/// `simulate --ideal`: the scenario's motion with a sensor without error, so that `eval` shows
+/// the estimator's own error (hand-held with GPS, yaw 0.004° against 0.48° with the default
+/// sensor, seed 1); with `--uncalibrated` it is refused.
+#[test]
+fn an_ideal_sensor_is_simulated_on_request() {
+    let yaw_of = |extra: &[&str], name: &str| {
+        let csv = tmp(name);
+        succeeded(
+            onboard()
+                .args(["simulate", "--scenario", "low-dynamic", "--seed", "1"])
+                .args(extra)
+                .arg("--out")
+                .arg(&csv),
+            "run simulate",
+        );
+        let out = succeeded(
+            onboard()
+                .arg("eval")
+                .arg(&csv)
+                .args(["--estimator", "aukf-rbf", "--json"]),
+            "run eval",
+        );
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
+        v["estimators"][0]["windows"]["whole"]["yaw_rms_deg"]
+            .as_f64()
+            .expect("number")
+    };
+    let (ideal, default) = (
+        yaw_of(&["--ideal"], "ideal.csv"),
+        yaw_of(&[], "default.csv"),
+    );
+    assert!(ideal < 0.03, "ideal sensor: yaw {ideal:.3}°");
+    assert!(default > 0.1, "default sensor: yaw {default:.3}°");
+    let out = onboard()
+        .args(["simulate", "--ideal", "--uncalibrated", "--out"])
+        .arg(tmp("both.csv"))
+        .output()
+        .expect("run simulate");
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("cannot be used with"));
+}
+
 #[test]
 fn a_bad_row_is_a_clear_error_naming_file_line_and_column() {
     let csv = tmp("bad.csv");
