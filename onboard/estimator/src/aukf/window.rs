@@ -13,7 +13,8 @@ use nalgebra::Matrix3;
 pub(super) const DV_CAPACITY: usize = 16_384;
 
 /// Integrated specific force for the high-dynamic measurement: prefix sums
-/// S(t) = Σ C(q_int,i) f_i dt in the frame of a gyro-only attitude q_int, so that the specific
+/// S(t) = Σ C(q_int,i) f_i dt in the frame of a gyro-only attitude q_int (each period the
+/// trapezoid of its two samples for instantaneous ones, `accel_samples`), so that the specific
 /// force over any window, in the current body axes, is C(q_int,now)ᵀ (S(t₁) − S(t₀)). The same
 /// for the magnetic field (with the time it was present) and Σ ‖f‖² dt, whose window mean less
 /// ‖f̄‖² is the spread of the specific force (motion) within the window.
