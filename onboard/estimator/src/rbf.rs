@@ -11,7 +11,7 @@
 //! Training runs off the step's critical path: [`RbfNetwork::start_training`] snapshots the
 //! window and [`RbfNetwork::advance`] does a bounded amount of the work (a budget of
 //! arithmetic operations, weighed per phase) per call, one call per filter step, so that no step pays for a whole
-//! training (2.9 ms at 1000 samples). The network in use is replaced only when a training has
+//! training (3–4 ms at 1000 samples). The network in use is replaced only when a training has
 //! finished, at a step boundary; the work done per call depends only on the data, so a replay
 //! is bit for bit the same.
 
@@ -278,7 +278,7 @@ impl RbfConfig {
     }
 }
 
-/// Work per [`RbfNetwork::advance`] call, in arithmetic operations (about 5 µs here): each
+/// Work per [`RbfNetwork::advance`] call, in arithmetic operations (about 1 µs here): each
 /// phase counts what one sample costs it (a distance is 3 per input, an activation's
 /// exponential `EXP_COST`), so that no slice is much longer than another.
 pub const TRAINING_BUDGET_PER_STEP: usize = 6000;
