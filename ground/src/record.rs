@@ -109,7 +109,11 @@ struct Recovery {
     lost: u64,
 }
 
-/// A recovering window closes on a live message this long after the link came back.
+/// A recovering window closes on a live message this long after the link came back, on the
+/// recorder's clock and on the run's stamps both: a recorder working through the recovered
+/// backlog takes in the first live messages seconds after the link's return, and a
+/// liveliness that drops and returns again as the reconnection settles, seen meanwhile,
+/// belongs to the same window.
 const RECOVERY_SETTLE_NS: u64 = 3_000_000_000;
 
 impl Track {
@@ -797,12 +801,13 @@ impl Recorder {
         let mut close = false;
         let mut recovered = false;
         if let Some(track) = self.tracks.get_mut(&run)
+            && let settle_stamp_ns = (RECOVERY_SETTLE_NS as f64 * track.stamp_rate()) as u64
             && let Some(r) = track.recovering.as_mut()
         {
             if stamp > r.start_ns && stamp <= r.end_ns {
                 r.recovered += 1;
                 recovered = true;
-            } else if stamp > r.end_ns
+            } else if stamp > r.end_ns.saturating_add(settle_stamp_ns)
                 && track.link_lost_at_ns.is_none()
                 && receive_unix_ns >= r.back_wall_ns.saturating_add(RECOVERY_SETTLE_NS)
                 && !self
@@ -1293,14 +1298,18 @@ mod tests {
     /// zenoh's can while a reconnection settles) is the same link-loss window, its down time
     /// added: one window, not a second "link down 0.0 s" one. A loss after it settled is a
     /// window of its own.
-    #[test]
-    fn a_loss_before_the_recovery_settled_continues_its_window() {
-        let dir = std::env::temp_dir().join(format!("spinatt-record-unit-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+    /// A recorder of car1's run 7 into `dir/NAME.mcap` that has taken in five events (stamped
+    /// 0–400 ms) and seen the link lost for 0.3 s and back, and a sender of the run's next
+    /// events (stamp in ms, receive time in ns), numbered on.
+    fn flap_recorder(
+        dir: &std::path::Path,
+        name: &str,
+    ) -> (Recorder, impl FnMut(&mut Recorder, u64, u64) + use<>) {
+        std::fs::create_dir_all(dir).unwrap();
         let opts = RecordOptions {
             prefix: "spinatt".into(),
             vehicle: Some("car1".into()),
-            mcap: dir.join("flap.mcap"),
+            mcap: dir.join(format!("{name}.mcap")),
             rrd: None,
             viewer: ViewerTarget::None,
             status: false,
@@ -1309,21 +1318,61 @@ mod tests {
             web: None,
             foxglove: None,
         };
-        let mut r = Recorder::new(&opts).unwrap();
-        let key = "spinatt/car1/event";
-        let ms = 1_000_000;
         let mut seq = 0;
-        let mut send = |r: &mut Recorder, stamp_ms: u64, receive_ns: u64| {
-            r.message(key, &event(seq, stamp_ms * ms), receive_ns)
-                .unwrap();
+        let send = move |r: &mut Recorder, stamp_ms: u64, receive_ns: u64| {
+            r.message(
+                "spinatt/car1/event",
+                &event(seq, stamp_ms * 1_000_000),
+                receive_ns,
+            )
+            .unwrap();
             seq += 1;
         };
+        let (mut r, mut send) = (Recorder::new(&opts).unwrap(), send);
         for k in 0..5 {
             send(&mut r, 100 * k, unix_ns());
         }
         r.liveliness("car1", 7, false).unwrap();
         std::thread::sleep(Duration::from_millis(300));
         r.liveliness("car1", 7, true).unwrap();
+        (r, send)
+    }
+
+    fn link_loss_labels(summary: &RecordSummary) -> Vec<String> {
+        summary
+            .annotations
+            .iter()
+            .filter(|a| a.kind == AnnotationKind::LinkLoss)
+            .map(|a| a.label.clone())
+            .collect()
+    }
+
+    /// The recovered backlog delays the first live messages on the recorder's clock (they are
+    /// taken in seconds after the link's return): the window stays open until the run's own
+    /// stamps are past the settle time too, so that a liveliness dropping and returning
+    /// again meanwhile is the same window (a test over loopback saw "link down 0.0 s: 2
+    /// messages recovered" as a second one).
+    #[test]
+    fn a_flap_behind_the_recovered_backlog_continues_its_window() {
+        let dir = std::env::temp_dir().join(format!("spinatt-backlog-unit-{}", std::process::id()));
+        let (mut r, mut send) = flap_recorder(&dir, "backlog");
+        // The first live message after the window, taken in behind the backlog.
+        send(&mut r, 800, unix_ns() + RECOVERY_SETTLE_NS + 1);
+        // The liveliness drops and returns as the reconnection settles.
+        r.liveliness("car1", 7, false).unwrap();
+        r.liveliness("car1", 7, true).unwrap();
+        send(&mut r, 900, unix_ns() + RECOVERY_SETTLE_NS + 2);
+        // Settled on both clocks: closed.
+        send(&mut r, 5_000, unix_ns() + 2 * RECOVERY_SETTLE_NS);
+        let windows = link_loss_labels(&r.finish().unwrap());
+        assert_eq!(windows.len(), 1, "{windows:?}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_loss_before_the_recovery_settled_continues_its_window() {
+        let dir = std::env::temp_dir().join(format!("spinatt-record-unit-{}", std::process::id()));
+        let (mut r, mut send) = flap_recorder(&dir, "flap");
         // The flap.
         r.liveliness("car1", 7, false).unwrap();
         r.liveliness("car1", 7, true).unwrap();
@@ -1333,13 +1382,7 @@ mod tests {
         r.liveliness("car1", 7, false).unwrap();
         r.liveliness("car1", 7, true).unwrap();
         send(&mut r, 9_000, unix_ns() + 2 * RECOVERY_SETTLE_NS + 1);
-        let summary = r.finish().unwrap();
-        let windows: Vec<&str> = summary
-            .annotations
-            .iter()
-            .filter(|a| a.kind == AnnotationKind::LinkLoss)
-            .map(|a| a.label.as_str())
-            .collect();
+        let windows = link_loss_labels(&r.finish().unwrap());
         assert_eq!(windows.len(), 2, "{windows:?}");
         // "link down D s: …": the 0.3 s outage (more if the sleep overran), then the later
         // instant one.
@@ -1350,8 +1393,8 @@ mod tests {
                 .and_then(|d| d.parse().ok())
                 .expect(label)
         };
-        assert!((0.3..1.0).contains(&down_s(windows[0])), "{windows:?}");
-        assert!(down_s(windows[1]) < 0.3, "{windows:?}");
+        assert!((0.3..1.0).contains(&down_s(&windows[0])), "{windows:?}");
+        assert!(down_s(&windows[1]) < 0.3, "{windows:?}");
         let _ = std::fs::remove_dir_all(&dir);
     }
 }
