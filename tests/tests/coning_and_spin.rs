@@ -3,7 +3,7 @@
 
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use onboard::coning::{
-    ConingCoefficients, ConingIntegrator, GyroSamples, Subsampling, rotation_vector_3,
+    ConingCoefficients, ConingIntegrator, SampleKind, Subsampling, rotation_vector_3,
 };
 
 type Q = UnitQuaternion<f64>;
@@ -95,12 +95,9 @@ fn constant_1080_deg_s_spin_at_100_hz_drifts_less_than_0_01_deg_s() {
     let duration = 60.0;
     let n = (duration / dt) as usize;
     let schemes = [
-        (Subsampling::PolynomialFit, GyroSamples::Instantaneous),
-        (Subsampling::PolynomialFit, GyroSamples::IntervalAverage),
-        (
-            Subsampling::ConsecutiveSamples,
-            GyroSamples::IntervalAverage,
-        ),
+        (Subsampling::PolynomialFit, SampleKind::Instantaneous),
+        (Subsampling::PolynomialFit, SampleKind::IntervalAverage),
+        (Subsampling::ConsecutiveSamples, SampleKind::IntervalAverage),
     ];
     for (subsampling, samples) in schemes {
         let mut integ = ConingIntegrator::new(ConingCoefficients::Paper, subsampling, samples);

@@ -693,7 +693,7 @@ fn an_ideal_sensor_leaves_the_estimator_no_error_of_its_own() {
     };
     let trapezoids = rms(&EstimatorConfig::default());
     let mut as_means = EstimatorConfig::default();
-    as_means.process.accel_samples = onboard::coning::GyroSamples::IntervalAverage;
+    as_means.process.accel_samples = onboard::coning::SampleKind::IntervalAverage;
     let rectangles = rms(&as_means);
     eprintln!(
         "roll / pitch / yaw RMS: {trapezoids:.3?}° (samples read as means: {rectangles:.3?}°)"

@@ -10,7 +10,7 @@
 //! - `polynomial-fit` (default): the paper's (18)–(21). The angular rate over the last IMU period
 //!   is fitted with the quadratic ω(τ) = a + 2bτ + 3cτ² through the last three rate samples, and
 //!   Δθ₁..₃ are its integrals over the three thirds of the period. One attitude update per IMU
-//!   sample. The fit honours what a sample is ([`GyroSamples`]): the rate at the sample instant
+//!   sample. The fit honours what a sample is ([`SampleKind`]): the rate at the sample instant
 //!   (most MEMS gyros, filtered), or the mean rate over the sample period (integrating gyros,
 //!   exact increments) — then the quadratic is the one whose integrals over the last three
 //!   periods match the samples.
@@ -52,14 +52,16 @@ pub enum Subsampling {
     ConsecutiveSamples,
 }
 
-/// What one gyro sample is.
+/// What one inertial sample is (`process.gyro_samples` for the gyro, `accel_samples` for the
+/// accelerometer): the quantity at its instant, or its mean over the period ending at it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
-pub enum GyroSamples {
-    /// The angular rate at the sample instant.
+pub enum SampleKind {
+    /// The rate (specific force) at the sample instant.
     #[default]
     Instantaneous,
-    /// The mean angular rate over the period that ends at the sample (increment / dt).
+    /// The mean rate (specific force) over the period that ends at the sample (an angle or
+    /// velocity increment / dt).
     IntervalAverage,
 }
 
@@ -126,7 +128,7 @@ pub struct ConingIntegrator {
     subsampling: Subsampling,
     /// Last two rate samples (older first) and the count seen, for the polynomial fit.
     history: [Vec3; 2],
-    samples: GyroSamples,
+    samples: SampleKind,
     seen: u64,
     /// Increments collected for the consecutive-samples scheme.
     pending: [Vec3; 3],
@@ -135,7 +137,7 @@ pub struct ConingIntegrator {
 }
 
 impl ConingIntegrator {
-    pub fn new(coeffs: ConingCoefficients, subsampling: Subsampling, samples: GyroSamples) -> Self {
+    pub fn new(coeffs: ConingCoefficients, subsampling: Subsampling, samples: SampleKind) -> Self {
         Self {
             coeffs,
             subsampling,
@@ -165,13 +167,13 @@ impl ConingIntegrator {
             Subsampling::PolynomialFit => {
                 let phi = if self.seen >= 2 {
                     let fit = match self.samples {
-                        GyroSamples::Instantaneous => fit_rate_polynomial,
-                        GyroSamples::IntervalAverage => fit_rate_polynomial_to_means,
+                        SampleKind::Instantaneous => fit_rate_polynomial,
+                        SampleKind::IntervalAverage => fit_rate_polynomial_to_means,
                     };
                     let (a, b, c) = fit(&self.history[0], &self.history[1], w_rad_s, dt_s);
                     let [d1, d2, d3] = increments_from_polynomial(&a, &b, &c, dt_s);
                     rotation_vector_3(&d1, &d2, &d3, self.coeffs)
-                } else if self.seen == 1 && self.samples == GyroSamples::Instantaneous {
+                } else if self.seen == 1 && self.samples == SampleKind::Instantaneous {
                     // Trapezoid over the first interval (linear fit, no coning term yet).
                     (self.history[1] + w_rad_s) * (0.5 * dt_s)
                 } else {

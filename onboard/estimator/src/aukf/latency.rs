@@ -181,7 +181,7 @@ impl LatencyEstimator {
 mod tests {
     use super::*;
     use crate::aukf::params::LowDynamicConfig;
-    use crate::coning::GyroSamples;
+    use crate::coning::SampleKind;
     use crate::math::quat_from_rotvec;
     use std::f64::consts::TAU;
 
@@ -213,7 +213,7 @@ mod tests {
         let cfg = LowDynamicConfig::default();
         let q0 = quat_from_rotvec(&Vec3::new(0.3, -0.2, 1.1));
         let offset_m_s2 = Vec3::new(0.1, -0.05, 0.2);
-        let mut dv = DeltaVBuffer::new(GyroSamples::Instantaneous);
+        let mut dv = DeltaVBuffer::new(SampleKind::Instantaneous);
         let mut est = LatencyEstimator::new(0.2);
         let dt_s = 0.01;
         let phi_rad = Vec3::new(spin_deg_s.to_radians() * dt_s, 0.0, 0.0);

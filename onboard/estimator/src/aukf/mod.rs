@@ -19,7 +19,7 @@
 
 use crate::calibration::Calibrator;
 use crate::config::EstimatorConfig;
-use crate::coning::{ConingIntegrator, GyroSamples};
+use crate::coning::{ConingIntegrator, SampleKind};
 use crate::estimator::{
     Accepted, Declination, DeclinationModel, DynamicMode, Estimate, Estimator, EstimatorStats,
     Frontend, MeasurementKind, NisTally, RejectReason, initial_attitude,
@@ -479,10 +479,10 @@ impl<C: FilterCore<AttState, 7, 7> + Send> AttitudeFilter<C> {
         // (12)–(13) low-dynamic: one rotation per sample, no coning term, the rate taken at the
         // middle of the period (trapezoid).
         let single = match self.cfg.process.gyro_samples {
-            GyroSamples::Instantaneous => {
+            SampleKind::Instantaneous => {
                 (w + self.corrected_rate(&self.prev_gyr_rad_s, &x)) * (0.5 * dt)
             }
-            GyroSamples::IntervalAverage => w * dt,
+            SampleKind::IntervalAverage => w * dt,
         };
         let mut pending = None;
         // The rotation over this sample's period, for the specific-force buffer: the best the

@@ -1,6 +1,6 @@
 //! The AUKF's parameters, one struct per section of the configuration, each validating itself.
 
-use crate::coning::{ConingCoefficients, GyroSamples, Subsampling};
+use crate::coning::{ConingCoefficients, SampleKind, Subsampling};
 use crate::filter_core::Propagation;
 use crate::params::{ParamError, invalid, non_negative, positive};
 use serde::{Deserialize, Serialize};
@@ -39,12 +39,12 @@ pub struct ProcessConfig {
     /// How the three subsamples of (22) are formed.
     pub subsampling: Subsampling,
     /// What a gyro sample is: the rate at its instant, or the mean over its period.
-    pub gyro_samples: GyroSamples,
+    pub gyro_samples: SampleKind,
     /// What an accelerometer sample is, the same two ways: the specific force at its instant
     /// (a window's mean is then integrated as trapezoids) or the mean over its period (a
     /// delta-velocity output; each sample is then its own rectangle). The GPS specific force
     /// is a velocity difference over the window, which holds the IMU's side to it.
-    pub accel_samples: GyroSamples,
+    pub accel_samples: SampleKind,
     /// How the covariance is carried between updates: `linearised` (analytic Jacobian, the
     /// default) or `unscented` (sigma points through the model).
     pub propagation: Propagation,
@@ -70,8 +70,8 @@ impl Default for ProcessConfig {
             earth_and_transport_rate: true,
             coning: ConingCoefficients::Paper,
             subsampling: Subsampling::PolynomialFit,
-            gyro_samples: GyroSamples::Instantaneous,
-            accel_samples: GyroSamples::Instantaneous,
+            gyro_samples: SampleKind::Instantaneous,
+            accel_samples: SampleKind::Instantaneous,
             propagation: Propagation::Linearised,
             imu_delay_s: 0.0,
         }

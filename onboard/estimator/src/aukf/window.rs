@@ -5,7 +5,7 @@ use super::hard_iron::HardIron;
 use super::mag_delay::MagDelay;
 use super::mag_offset::MagOffset;
 use super::params::LowDynamicConfig;
-use crate::coning::GyroSamples;
+use crate::coning::SampleKind;
 use crate::math::{Quat, Vec3};
 use crate::sample::FieldHold;
 use nalgebra::Matrix3;
@@ -31,7 +31,7 @@ pub(super) struct DeltaVBuffer {
     pub(super) last_f: Option<Vec3>,
     /// What an accelerometer sample is: the specific force at its instant (the window's
     /// integral is then the trapezoid's) or the mean over its period (its own rectangle).
-    samples: GyroSamples,
+    samples: SampleKind,
     /// The previous sample's specific force and gyro frame (the trapezoid's other end).
     last_int: Option<(Vec3, Matrix3<f64>)>,
     /// What each field sample stands for (a magnetometer slower than the gyro).
@@ -154,7 +154,7 @@ pub(super) struct WindowMeans {
 }
 
 impl DeltaVBuffer {
-    pub(super) fn new(samples: GyroSamples) -> Self {
+    pub(super) fn new(samples: SampleKind) -> Self {
         Self {
             stamps_ns: vec![0; DV_CAPACITY],
             sums: vec![Prefix::ZERO; DV_CAPACITY],
@@ -205,7 +205,7 @@ impl DeltaVBuffer {
         // difference over the same window does not: 0.04 m/s² of hand-held motion's jerk at
         // 100 Hz, a tenth of a degree of heading on an ideal sensor); the sample for means.
         let (f_period, rot_period) = match (self.samples, self.last_int.replace((f_int, rot))) {
-            (GyroSamples::Instantaneous, Some((f_prev, rot_prev))) => {
+            (SampleKind::Instantaneous, Some((f_prev, rot_prev))) => {
                 ((f_prev + f_int) * 0.5, (rot_prev + rot) * 0.5)
             }
             _ => (f_int, rot),
@@ -339,8 +339,8 @@ mod tests {
         let dt_s = 0.01;
         let f_at = |t_s: f64| Vec3::new(0.2, 0.1, -9.81) + Vec3::new(8.0, -3.0, 1.0) * t_s;
         for (samples, stands_for_s) in [
-            (GyroSamples::Instantaneous, 0.0),
-            (GyroSamples::IntervalAverage, 0.5 * dt_s),
+            (SampleKind::Instantaneous, 0.0),
+            (SampleKind::IntervalAverage, 0.5 * dt_s),
         ] {
             let mut dv = DeltaVBuffer::new(samples);
             for k in 1..=300u64 {
@@ -375,7 +375,7 @@ mod tests {
         let w_rad_s = Vec3::new(0.0, 0.0, 30f64.to_radians());
         let m_world_ut = Vec3::new(20.0, 5.0, 40.0);
         let mean_with = |every: usize| {
-            let mut dv = DeltaVBuffer::new(GyroSamples::Instantaneous);
+            let mut dv = DeltaVBuffer::new(SampleKind::Instantaneous);
             let mut q = Quat::identity();
             for k in 0..300u64 {
                 let phi = w_rad_s * dt_s;
