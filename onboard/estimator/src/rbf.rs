@@ -10,8 +10,9 @@
 //!
 //! Training runs off the step's critical path: [`RbfNetwork::start_training`] snapshots the
 //! window and [`RbfNetwork::advance`] does a bounded amount of the work (a budget of
-//! arithmetic operations, weighed per phase) per call, one call per filter step, so that no step pays for a whole
-//! training (3–4 ms at 1000 samples). The network in use is replaced only when a training has
+//! arithmetic operations, weighed per phase) per call; [`RbfNetwork::advance_step`] makes one
+//! such call every [`STEPS_PER_SLICE`] filter steps, with their budgets together, so that no step
+//! pays for a whole training (3–4 ms at 1000 samples) and most steps pay nothing. The network in use is replaced only when a training has
 //! finished, at a step boundary; the work done per call depends only on the data, so a replay
 //! is bit for bit the same.
 
@@ -154,6 +155,8 @@ struct Job {
     sse_val: [f64; RBF_OUT],
     sse_train: f64,
     best: Option<Candidate>,
+    /// Steps since the last slice ([`RbfNetwork::advance_step`]).
+    banked_steps: usize,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -200,6 +203,7 @@ impl Job {
             sse_val: [0.0; RBF_OUT],
             sse_train: 0.0,
             best: None,
+            banked_steps: 0,
         }
     }
 }
@@ -282,6 +286,11 @@ impl RbfConfig {
 /// phase counts what one sample costs it (a distance is 3 per input, an activation's
 /// exponential `EXP_COST`), so that no slice is much longer than another.
 pub const TRAINING_BUDGET_PER_STEP: usize = 6000;
+
+/// Steps whose budgets [`RbfNetwork::advance_step`] spends together, on the last of them: a
+/// training takes as many steps as with a slice on every step, but three steps in four do no
+/// training work (the median step is the filter's own; a slice is about 4 µs).
+pub const STEPS_PER_SLICE: usize = 4;
 
 /// An exponential, in operations of [`TRAINING_BUDGET_PER_STEP`].
 const EXP_COST: usize = 20;
@@ -418,6 +427,21 @@ impl RbfNetwork {
             spent += self.work(budget - spent);
         }
         self.job.phase != Phase::Idle
+    }
+
+    /// A filter step's share of the running training: every [`STEPS_PER_SLICE`]-th call does
+    /// the work of that many steps' budgets, the others none. Returns whether it is still
+    /// running. Allocates nothing.
+    pub fn advance_step(&mut self) -> bool {
+        if self.job.phase == Phase::Idle {
+            return false;
+        }
+        self.job.banked_steps += 1;
+        if self.job.banked_steps < STEPS_PER_SLICE {
+            return true;
+        }
+        self.job.banked_steps = 0;
+        self.advance(STEPS_PER_SLICE * TRAINING_BUDGET_PER_STEP)
     }
 
     /// One slice of the current phase; the operations it cost.
@@ -811,6 +835,41 @@ mod tests {
         assert!(calls > 100, "{calls} slices: not spread");
         let x = [3.0, 0.0, 0.0, 0.0, 0.5, 0.0, 0.0, 0.2, 0.0];
         assert_eq!(once.predict(&x), sliced.predict(&x));
+
+        // A slice every fourth step: the same network, over about as many steps.
+        let mut batched = RbfNetwork::new(&cfg());
+        fill(&mut batched);
+        assert!(batched.start_training(7));
+        let mut steps = 0usize;
+        let mut steps_with_work = 0usize;
+        loop {
+            let before = batched.job.clone();
+            let running = batched.advance_step();
+            steps += 1;
+            let after = &batched.job;
+            if (after.phase, after.i, after.ci, after.iteration)
+                != (before.phase, before.i, before.ci, before.iteration)
+            {
+                steps_with_work += 1;
+            }
+            if !running {
+                break;
+            }
+        }
+        assert_eq!(a, batched.status());
+        assert_eq!(once.predict(&x), batched.predict(&x));
+        let slices = calls + 1;
+        // Within 5 %: a slice overruns its budget by up to one sample's work, four budgets
+        // together overrun once where four apart overrun four times.
+        assert!(
+            steps >= slices && steps * 20 <= slices * 21,
+            "{steps} steps for {slices} slices"
+        );
+        assert_eq!(
+            steps_with_work,
+            steps / STEPS_PER_SLICE,
+            "{steps_with_work} of {steps} steps worked"
+        );
     }
 
     #[test]

@@ -48,7 +48,7 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
             && self.rbf.window.len() >= self.cfg.rbf.min_samples
             && self.rbf.start_training(s.stamp_ns)
         {
-            // Carried on a bounded slice per step (`advance_rbf_training`).
+            // Carried on bounded slices between steps (`advance_rbf_training`).
             self.last_rbf_training_ns = s.stamp_ns;
         } else {
             // (62) between trainings.
@@ -56,10 +56,11 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
         }
     }
 
-    /// A bounded slice of a running RBF training (no step pays for a whole one).
+    /// This step's share of a running RBF training (a bounded slice every few steps: no step
+    /// pays for a whole one).
     pub(in crate::aukf) fn advance_rbf_training(&mut self) {
         let before = self.rbf.status().trainings;
-        self.rbf.advance(crate::rbf::TRAINING_BUDGET_PER_STEP);
+        self.rbf.advance_step();
         if self.rbf.status().trainings > before {
             self.stats.rbf_trainings += 1;
         }
