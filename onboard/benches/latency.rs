@@ -1,6 +1,7 @@
 //! `cargo bench -p onboard --bench latency`: per-step latency distribution (median, p99, max)
 //! of every estimator on the paper's high-dynamic scenario at 100 Hz and 1 kHz, with `gyro`
-//! (plain integration) as the baseline measured in the same run, and the RBF training time.
+//! (plain integration) as the baseline measured in the same run, and the RBF training time (in
+//! one go, and a share per step as the filter runs it).
 //!
 //! Each estimator runs the record `REPEATS` times; besides the raw figures the table gives the
 //! maximum over samples of each sample's fastest repeat ("max of min"): a step the scheduler
@@ -11,7 +12,7 @@
 use onboard::calibration::Calibrator;
 use onboard::config::{EstimatorConfig, RbfConfig};
 use onboard::csvio::{parse_csv, write_csv};
-use onboard::rbf::{RBF_IN, RBF_OUT, RbfNetwork};
+use onboard::rbf::{RBF_IN, RBF_OUT, RbfNetwork, STEPS_PER_SLICE};
 use onboard::sim::{Scenario, simulate};
 use onboard::{ESTIMATOR_NAMES, build_estimator};
 use std::hint::black_box;
@@ -99,5 +100,37 @@ fn main() {
         "RBF training, 1000-sample window, 7 centre candidates: median {:.2} ms, max {:.2} ms",
         percentile(&times, 0.5),
         times[times.len() - 1]
+    );
+    // The same training as the filter runs it, a share per step: the slices (every
+    // STEPS_PER_SLICE-th call) and the calls between them, timed one by one.
+    let (mut slices, mut between) = (Vec::new(), Vec::new());
+    for _ in 0..REPEATS {
+        let mut n = net.clone();
+        assert!(n.start_training(1));
+        let mut call = 0usize;
+        loop {
+            call += 1;
+            let t0 = Instant::now();
+            let running = black_box(n.advance_step());
+            let us = t0.elapsed().as_secs_f64() * 1e6;
+            if call.is_multiple_of(STEPS_PER_SLICE) {
+                slices.push(us);
+            } else {
+                between.push(us);
+            }
+            if !running {
+                break;
+            }
+        }
+    }
+    slices.sort_by(f64::total_cmp);
+    between.sort_by(f64::total_cmp);
+    println!(
+        "RBF training spread over steps: {} steps, a slice every {STEPS_PER_SLICE}: slice median {:.2} µs, p99 {:.2} µs, max {:.1} µs; the steps between median {:.3} µs",
+        (slices.len() + between.len()) / REPEATS,
+        percentile(&slices, 0.5),
+        percentile(&slices, 0.99),
+        slices[slices.len() - 1],
+        percentile(&between, 0.5),
     );
 }
