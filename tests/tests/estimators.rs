@@ -940,6 +940,52 @@ fn adapting_to_the_course_follows_a_g_sensitive_gyros_drift() {
     }
 }
 
+/// The paper's state (attitude and gyro bias, the spin-axis scale held at its calibrated value:
+/// `docs/paper-state.toml`) on the uncalibrated sensor: the model is then wrong as the paper's
+/// was, for the spin-axis scale error turns the roll at a rate no bias follows, and μ takes most
+/// of it out — on each of seeds 1–3 `aukf`'s roll is under half of `ukf`'s over the run and in
+/// the outage (seeds 6–25, medians: 2.39 against 8.83° and 5.50 against 18.44°). The RBF's
+/// correction is no worse than none (`ukf-rbf` within 1 % of `ukf` in the outage; it takes out
+/// 1 %), and the scale state does better than either (the default filter, `ukf`: under a
+/// tenth of the paper state's outage roll).
+#[test]
+fn with_the_papers_state_mu_follows_an_unmodelled_spin_axis_scale_error() {
+    use onboard::config::ConfigFile;
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/paper-state.toml");
+    let paper = EstimatorConfig::from_file(&path).expect("docs/paper-state.toml");
+    let ours = EstimatorConfig::default();
+    let mut sc = Scenario::high_dynamic();
+    sc.sensor = onboard::sim::SensorErrors::uncalibrated();
+    let roll = |r: &onboard::eval::EstimatorResult| {
+        let w = &r.windows;
+        let (whole, outage) = (w.whole.expect("whole"), w.gps_outage.expect("outage"));
+        (whole.roll_rms_deg, outage.roll_rms_deg)
+    };
+    for seed in 1..=3 {
+        let rec = recording(&sc, seed);
+        let ukf = roll(&run(&rec, "ukf", &paper));
+        let aukf = roll(&run(&rec, "aukf", &paper));
+        let ukf_rbf = roll(&run(&rec, "ukf-rbf", &paper));
+        let scale_state = roll(&run(&rec, "ukf", &ours));
+        eprintln!(
+            "seed {seed}, roll RMS whole / outage: paper state ukf {ukf:.2?}, aukf {aukf:.2?}, \
+             ukf-rbf {ukf_rbf:.2?}; with the scale state ukf {scale_state:.2?}"
+        );
+        assert!(
+            aukf.0 < 0.5 * ukf.0 && aukf.1 < 0.5 * ukf.1,
+            "seed {seed}: aukf {aukf:?} vs ukf {ukf:?}"
+        );
+        assert!(
+            ukf_rbf.1 <= 1.01 * ukf.1,
+            "seed {seed}: ukf-rbf {ukf_rbf:?} vs ukf {ukf:?}"
+        );
+        assert!(
+            scale_state.1 < 0.1 * ukf.1,
+            "seed {seed}: {scale_state:?} vs {ukf:?}"
+        );
+    }
+}
+
 /// Where nothing is wrong with the models (the calibrated high-dynamic scenario) the adaptive
 /// factor stays out: `aukf` and `aukf-rbf` within 10 % of `ukf` on every axis and window.
 #[test]
