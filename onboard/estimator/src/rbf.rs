@@ -11,10 +11,10 @@
 //! Training runs off the step's critical path: [`RbfNetwork::start_training`] snapshots the
 //! window and [`RbfNetwork::advance`] does a bounded amount of the work (a budget of
 //! arithmetic operations, weighed per phase) per call; [`RbfNetwork::advance_step`] makes one
-//! such call every [`STEPS_PER_SLICE`] filter steps, with their budgets together, so that no step
-//! pays for a whole training (3–4 ms at 1000 samples) and most steps pay nothing. The network in use is replaced only when a training has
-//! finished, at a step boundary; the work done per call depends only on the data, so a replay
-//! is bit for bit the same.
+//! such call every [`STEPS_PER_SLICE`] filter steps, with their budgets together, so that no
+//! step pays for a whole training (3–4 ms at 1000 samples) and most steps pay nothing. The
+//! network in use is replaced only when a training has finished, at a step boundary; the work
+//! done per call depends only on the data, so a replay is bit for bit the same.
 
 use crate::params::{ParamError, invalid, positive};
 use nalgebra::{Cholesky, SMatrix};
@@ -289,7 +289,8 @@ pub const TRAINING_BUDGET_PER_STEP: usize = 6000;
 
 /// Steps whose budgets [`RbfNetwork::advance_step`] spends together, on the last of them: a
 /// training takes as many steps as with a slice on every step, but three steps in four do no
-/// training work (the median step is the filter's own; a slice is about 4 µs).
+/// training work (the median step is the filter's own; a slice's median is 3.6 µs here, the
+/// latency bench's last line).
 pub const STEPS_PER_SLICE: usize = 4;
 
 /// An exponential, in operations of [`TRAINING_BUDGET_PER_STEP`].
