@@ -954,8 +954,8 @@ fn with_the_papers_state_mu_follows_an_unmodelled_spin_axis_scale_error() {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/paper-state.toml");
     let paper = EstimatorConfig::from_file(&path).expect("docs/paper-state.toml");
     let ours = EstimatorConfig::default();
-    let mut sc = Scenario::high_dynamic();
-    sc.sensor = onboard::sim::SensorErrors::uncalibrated();
+    // The scenario `compare --scenario uncalibrated` runs.
+    let sc = Scenario::by_name("uncalibrated").expect("built in");
     let roll = |r: &onboard::eval::EstimatorResult| {
         let w = &r.windows;
         let (whole, outage) = (w.whole.expect("whole"), w.gps_outage.expect("outage"));
