@@ -1294,10 +1294,6 @@ mod tests {
         .into_bytes()
     }
 
-    /// A liveliness that drops and returns at once while the last recovery is still open (as
-    /// zenoh's can while a reconnection settles) is the same link-loss window, its down time
-    /// added: one window, not a second "link down 0.0 s" one. A loss after it settled is a
-    /// window of its own.
     /// A recorder of car1's run 7 into `dir/NAME.mcap` that has taken in five events (stamped
     /// 0–400 ms) and seen the link lost for 0.3 s and back, and a sender of the run's next
     /// events (stamp in ms, receive time in ns), numbered on.
@@ -1318,8 +1314,9 @@ mod tests {
             web: None,
             foxglove: None,
         };
+        let mut r = Recorder::new(&opts).unwrap();
         let mut seq = 0;
-        let send = move |r: &mut Recorder, stamp_ms: u64, receive_ns: u64| {
+        let mut send = move |r: &mut Recorder, stamp_ms: u64, receive_ns: u64| {
             r.message(
                 "spinatt/car1/event",
                 &event(seq, stamp_ms * 1_000_000),
@@ -1328,7 +1325,6 @@ mod tests {
             .unwrap();
             seq += 1;
         };
-        let (mut r, mut send) = (Recorder::new(&opts).unwrap(), send);
         for k in 0..5 {
             send(&mut r, 100 * k, unix_ns());
         }
@@ -1369,6 +1365,10 @@ mod tests {
         let _ = std::fs::remove_dir_all(&dir);
     }
 
+    /// A liveliness that drops and returns at once while the last recovery is still open (as
+    /// zenoh's can while a reconnection settles) is the same link-loss window, its down time
+    /// added: one window, not a second "link down 0.0 s" one. A loss after it settled is a
+    /// window of its own.
     #[test]
     fn a_loss_before_the_recovery_settled_continues_its_window() {
         let dir = std::env::temp_dir().join(format!("spinatt-record-unit-{}", std::process::id()));
