@@ -745,6 +745,59 @@ fn a_swept_sensor_keeps_its_tilt_without_gps() {
     }
 }
 
+/// The tilt low-pass's time constant follows the motion (`tilt_lowpass_tau_max_s`): a sensor
+/// swept without turning much gets a longer memory, which leaves less of its linear
+/// acceleration. Against the base time constant held fixed: on the simulator's
+/// `fast-translation` (seeds 1–3) the worse of roll and pitch is lower on every seed; on the
+/// real fast-translation trial the inclination is lower by over 5 % (0.92 → 0.84° without the
+/// IMU delay); on the fast-rotation trial, where the gyro's error over the angle turned would
+/// grow with the memory, the base is kept and the inclination is within 2 %.
+#[test]
+fn the_tilt_memory_follows_the_motion() {
+    let rule = EstimatorConfig::default();
+    let mut fixed = EstimatorConfig::default();
+    fixed.low_dynamic.tilt_lowpass_tau_max_s = fixed.low_dynamic.tilt_lowpass_tau_s;
+    assert!(rule.low_dynamic.tilt_lowpass_tau_max_s > rule.low_dynamic.tilt_lowpass_tau_s);
+    let sc = Scenario::by_name("fast-translation").expect("built in");
+    for seed in 1..=3 {
+        let rec = recording(&sc, seed);
+        let tilt = |cfg: &EstimatorConfig| {
+            let w = aukf_rbf(&rec, cfg).windows.whole.expect("whole run");
+            w.roll_rms_deg.max(w.pitch_rms_deg)
+        };
+        let (with_rule, with_fixed) = (tilt(&rule), tilt(&fixed));
+        eprintln!("seed {seed}: worse of roll/pitch {with_rule:.3}° (fixed τ {with_fixed:.3}°)");
+        assert!(
+            with_rule < with_fixed,
+            "seed {seed}: {with_rule:.3}° against {with_fixed:.3}° with τ fixed"
+        );
+    }
+    let trials = broad_trials();
+    let trial = |name: &str| {
+        trials
+            .iter()
+            .find(|r| r.path.contains(name))
+            .unwrap_or_else(|| panic!("the {name} trial"))
+    };
+    let incl = |rec: &Recording, cfg: &EstimatorConfig| movement(rec, cfg).inclination_rms_deg;
+    let translation = trial("fast_translation");
+    let (t_rule, t_fixed) = (incl(translation, &rule), incl(translation, &fixed));
+    let rotation = trial("fast_rotation");
+    let (r_rule, r_fixed) = (incl(rotation, &rule), incl(rotation, &fixed));
+    eprintln!(
+        "BROAD inclination: fast translation {t_rule:.3}° (fixed τ {t_fixed:.3}°), \
+         fast rotation {r_rule:.3}° (fixed τ {r_fixed:.3}°)"
+    );
+    assert!(
+        t_rule < 0.95 * t_fixed,
+        "fast translation {t_rule:.3}° against {t_fixed:.3}°"
+    );
+    assert!(
+        r_rule < 1.02 * r_fixed,
+        "fast rotation {r_rule:.3}° against {r_fixed:.3}°"
+    );
+}
+
 /// The `mag-disturbance` scenario's extra field is fixed in body axes (a magnet on the body):
 /// the filter learns it from the field samples (a sphere around it on the learned field norm)
 /// and takes it out. Known answer: the sphere's centre in the magnetometer's output is the

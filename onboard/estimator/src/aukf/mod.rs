@@ -54,7 +54,7 @@ pub use latency::LatencyEstimator;
 use process::ProcessStep;
 pub use state::{AttState, AttitudeEkf, AttitudeUkf};
 pub(crate) use state::{Tangent, TangentCov};
-use tilt_lowpass::TiltLowpass;
+use tilt_lowpass::{TauRule, TiltLowpass};
 use window::DeltaVBuffer;
 
 /// Over a gap the rate is assumed to hold to within this fraction of the turn it makes.
@@ -499,13 +499,14 @@ impl<C: FilterCore<AttState, 7, 7> + Send> AttitudeFilter<C> {
             }
         }
         let dq = quat_from_rotvec(&phi_sample);
-        self.tilt_lp.push(
-            &dq,
-            &s.acc_body_m_s2,
-            dt,
-            self.cfg.low_dynamic.tilt_lowpass_tau_s,
-            &removed.bias_rad_s,
-        );
+        let lc = &self.cfg.low_dynamic;
+        let rule = TauRule {
+            base_s: lc.tilt_lowpass_tau_s,
+            max_s: lc.tilt_lowpass_tau_max_s,
+            gyro_error: lc.tilt_lowpass_gyro_error,
+        };
+        self.tilt_lp
+            .push(&dq, &s.acc_body_m_s2, dt, &rule, &removed.bias_rad_s);
         self.dv.push(
             s.stamp_ns,
             &phi_sample,

@@ -100,8 +100,17 @@ pub struct LowDynamicConfig {
     /// (`aukf/tilt_lowpass.rs`).
     pub tilt_lowpass_tau_s: f64,
     /// The low-passed tilt's added σ per unit of motion (as `tilt_sigma_per_motion`, which
-    /// the window's mean uses).
+    /// the window's mean uses), at `tilt_lowpass_tau_s`; a longer time constant leaves
+    /// (τ₀/τ)² of it.
     pub tilt_lowpass_sigma_per_motion: f64,
+    /// The longest time constant of that low-pass, s. It follows the motion from
+    /// `tilt_lowpass_tau_s` up to this: the leak of a linear acceleration A falls as 1/τ²
+    /// and the gyro's error over the angle turned grows as ε ω τ, so τ³ = 2 A / (g (2π f)² ε ω)
+    /// at f = 1 Hz (`aukf/tilt_lowpass.rs`); at or below `tilt_lowpass_tau_s`: fixed.
+    pub tilt_lowpass_tau_max_s: f64,
+    /// ε of that rule: the gyro's relative error of an angle turned (scale and misalignment
+    /// after calibration).
+    pub tilt_lowpass_gyro_error: f64,
     /// The magnetometer's delay behind the gyro is learned online (the field's fast part in
     /// the gyro's frame regressed on ω × m) and compensated, up to this, s; 0: neither.
     pub mag_delay_max_s: f64,
@@ -186,6 +195,8 @@ impl Default for LowDynamicConfig {
             tilt_sigma_per_motion: 0.2,
             tilt_lowpass_tau_s: 1.0,
             tilt_lowpass_sigma_per_motion: 0.05,
+            tilt_lowpass_tau_max_s: 3.0,
+            tilt_lowpass_gyro_error: 0.01,
             mag_delay_max_s: 0.05,
             mag_delay_tau_s: 60.0,
             mag_hard_iron_tau_s: 20.0,
@@ -447,6 +458,8 @@ impl LowDynamicConfig {
             "tilt_lowpass_sigma_per_motion",
             self.tilt_lowpass_sigma_per_motion,
         )?;
+        non_negative("tilt_lowpass_tau_max_s", self.tilt_lowpass_tau_max_s)?;
+        non_negative("tilt_lowpass_gyro_error", self.tilt_lowpass_gyro_error)?;
         non_negative("tilt_sigma_per_accel_deg", self.tilt_sigma_per_accel_deg)?;
         if !(self.mag_delay_max_s >= 0.0 && self.mag_delay_max_s <= 0.1) {
             return Err(invalid(

@@ -17,8 +17,56 @@
 //!   minus S (b − b̂), so a tilt update sees the bias through the low-pass as well, and does not
 //!   read the low-pass's lag behind a bias error as a tilt error.
 
-use crate::math::{Quat, Vec3, skew};
+//!
+//! The time constant follows the motion. A longer memory leaves less of a linear
+//! acceleration (A at f passes two stages as A / (1 + (2π f τ)²)) but carries more of the
+//! gyro's own error (a relative error ε of the angle turned, ω τ, tips the stored gravity by
+//! ε ω τ). Their sum is least at τ³ = 2 A / (g (2π f)² ε ω): the low-pass judges A (the
+//! specific force's spread about its output, less the white noise that sample-to-sample
+//! differences show) and ω over the base time constant and takes that τ, between the base and
+//! the longest allowed. A body that translates without turning gets the longest memory; one
+//! at rest, or turning fast, the base.
+use crate::earth::STANDARD_GRAVITY_M_S2;
+use crate::math::{Quat, Vec3, rotvec_from_quat, skew};
 use nalgebra::{Matrix3, SMatrix};
+
+/// The pace of the linear acceleration the time constant is chosen against, Hz (hand-held
+/// sweeps and BROAD's fast translations: 0.35–1.3 Hz).
+const MOTION_HZ: f64 = 1.0;
+
+/// How the time constant is chosen (see the module's doc).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct TauRule {
+    /// The base (and least) time constant, s; also the time the motion is judged over.
+    pub(super) base_s: f64,
+    /// The longest, s; at or below `base_s` the time constant is the base.
+    pub(super) max_s: f64,
+    /// ε: the gyro's relative error of an angle turned (scale and misalignment).
+    pub(super) gyro_error: f64,
+}
+
+impl TauRule {
+    /// A fixed time constant.
+    #[cfg(test)]
+    pub(super) const fn fixed(tau_s: f64) -> Self {
+        Self {
+            base_s: tau_s,
+            max_s: tau_s,
+            gyro_error: 0.0,
+        }
+    }
+
+    /// τ for a per-axis low-frequency acceleration `accel_m_s2` and a rate `rate_rad_s`.
+    fn tau_s(&self, accel_m_s2: f64, rate_rad_s: f64) -> f64 {
+        if self.max_s <= self.base_s || self.gyro_error <= 0.0 {
+            return self.base_s;
+        }
+        let w = std::f64::consts::TAU * MOTION_HZ;
+        let cube = 2.0 * accel_m_s2
+            / (STANDARD_GRAVITY_M_S2 * w * w * self.gyro_error * rate_rad_s.max(1e-6));
+        cube.cbrt().clamp(self.base_s, self.max_s)
+    }
+}
 
 /// Two first-order stages in body axes with their bias sensitivities.
 #[derive(Debug, Clone, Copy)]
@@ -35,6 +83,14 @@ struct Stages {
     s2: Matrix3<f64>,
     /// The bias estimate the stored values are consistent with, rad/s.
     bias_rad_s: Vec3,
+    /// The last sample, in the current body axes, m/s².
+    last_f_m_s2: Vec3,
+    /// Means over the base time constant: ‖f − output‖², ‖Δf‖² (m/s²)², and the rate, rad/s.
+    spread2: f64,
+    step2: f64,
+    rate_rad_s: f64,
+    /// The time constant in use, s.
+    tau_s: f64,
 }
 
 /// The low-pass's output in the current body axes, for a bias estimate.
@@ -66,13 +122,13 @@ impl TiltLowpass {
     }
 
     /// One sample: the rotation increment `dq` over `dt_s` (from rates less `bias_rad_s`),
-    /// then the specific force `f_body_m_s2` at its end; time constant `tau_s`.
+    /// then the specific force `f_body_m_s2` at its end; the time constant from `rule`.
     pub(super) fn push(
         &mut self,
         dq: &Quat,
         f_body_m_s2: &Vec3,
         dt_s: f64,
-        tau_s: f64,
+        rule: &TauRule,
         bias_rad_s: &Vec3,
     ) {
         let Some(st) = self.stages.as_mut() else {
@@ -82,24 +138,41 @@ impl TiltLowpass {
                 s1: Matrix3::zeros(),
                 s2: Matrix3::zeros(),
                 bias_rad_s: *bias_rad_s,
+                last_f_m_s2: *f_body_m_s2,
+                spread2: 0.0,
+                step2: 0.0,
+                rate_rad_s: 0.0,
+                tau_s: rule.base_s,
             });
             return;
         };
         Self::rebias(st, bias_rad_s);
-        // Both stages and their sensitivities turn with the body, in one product:
-        // v ← R(φ)ᵀ v, S ← R(φ)ᵀ (S − [v]× dt).
-        let mut held = SMatrix::<f64, 3, 8>::zeros();
+        // Both stages, their sensitivities and the last sample turn with the body, in one
+        // product: v ← R(φ)ᵀ v, S ← R(φ)ᵀ (S − [v]× dt).
+        let mut held = SMatrix::<f64, 3, 9>::zeros();
         held.fixed_view_mut::<3, 3>(0, 0)
             .copy_from(&(st.s1 - skew(&st.lp1) * dt_s));
         held.fixed_view_mut::<3, 3>(0, 3)
             .copy_from(&(st.s2 - skew(&st.lp2) * dt_s));
         held.set_column(6, &st.lp1);
         held.set_column(7, &st.lp2);
+        held.set_column(8, &st.last_f_m_s2);
         let turned = dq.to_rotation_matrix().into_inner().transpose() * held;
-        let a = dt_s / (tau_s + dt_s);
+        // The motion over the base time constant, then this sample's τ from it.
+        let lp2: Vec3 = turned.column(7).into();
+        let last: Vec3 = turned.column(8).into();
+        let judge = dt_s / (rule.base_s + dt_s);
+        st.spread2 += ((f_body_m_s2 - lp2).norm_squared() - st.spread2) * judge;
+        st.step2 += ((f_body_m_s2 - last).norm_squared() - st.step2) * judge;
+        let rate = rotvec_from_quat(dq).norm() / dt_s;
+        st.rate_rad_s += (rate - st.rate_rad_s) * judge;
+        // Per axis, as the window's motion: spread² / 3 less the white noise's ‖Δf‖² / 6.
+        let accel = (st.spread2 / 3.0 - st.step2 / 6.0).max(0.0).sqrt();
+        st.tau_s = rule.tau_s(accel, st.rate_rad_s);
+        st.last_f_m_s2 = *f_body_m_s2;
+        let a = dt_s / (st.tau_s + dt_s);
         st.lp1 = turned.column(6) + (f_body_m_s2 - turned.column(6)) * a;
         st.s1 = turned.fixed_view::<3, 3>(0, 0) * (1.0 - a);
-        let lp2: Vec3 = turned.column(7).into();
         st.lp2 = lp2 + (st.lp1 - lp2) * a;
         st.s2 = turned.fixed_view::<3, 3>(0, 3) * (1.0 - a) + st.s1 * a;
     }
@@ -112,6 +185,12 @@ impl TiltLowpass {
             f_body_m_s2: st.lp2,
             sensitivity: st.s2,
         })
+    }
+
+    /// The time constant in use, s; `None` before the first sample.
+    #[cfg(test)]
+    fn tau_s(&self) -> Option<f64> {
+        self.stages.as_ref().map(|st| st.tau_s)
     }
 }
 
@@ -137,7 +216,13 @@ mod tests {
                 q *= quat_from_rotvec(&(w_true * dt));
             }
             let dq = quat_from_rotvec(&((w_true + bias_true - bias_est) * dt));
-            lp.push(&dq, &(q.inverse() * G_NED), dt, tau, bias_est);
+            lp.push(
+                &dq,
+                &(q.inverse() * G_NED),
+                dt,
+                &TauRule::fixed(tau),
+                bias_est,
+            );
         }
         let out = lp.output(bias_est).expect("filled");
         (out.f_body_m_s2, q.inverse() * G_NED, lp)
@@ -209,7 +294,13 @@ mod tests {
             let t = k as f64 * dt;
             let a = amp * (std::f64::consts::TAU * hz * t).sin();
             let f = G_NED + Vec3::new(a, 0.0, 0.0);
-            lp.push(&Quat::identity(), &f, dt, tau, &Vec3::zeros());
+            lp.push(
+                &Quat::identity(),
+                &f,
+                dt,
+                &TauRule::fixed(tau),
+                &Vec3::zeros(),
+            );
             if t > 15.0 {
                 let out = lp.output(&Vec3::zeros()).expect("filled");
                 peak = peak.max(out.f_body_m_s2.x.abs());
@@ -217,5 +308,79 @@ mod tests {
         }
         let expected = amp / (1.0 + (std::f64::consts::TAU * hz * tau).powi(2));
         assert!((peak / expected - 1.0).abs() < 0.05, "{peak} vs {expected}");
+    }
+
+    /// The rule's known answers: τ³ = 2 A / (g (2π)² ε ω) inside [base, max]; the base at
+    /// rest (no acceleration to leak) and when fixed; the longest without rotation.
+    #[test]
+    fn the_rule_balances_the_leak_against_the_gyro_error() {
+        let rule = TauRule {
+            base_s: 1.0,
+            max_s: 3.0,
+            gyro_error: 0.01,
+        };
+        let (accel, rate) = (2.0, 0.3);
+        let w = std::f64::consts::TAU;
+        let expected = (2.0 * accel / (STANDARD_GRAVITY_M_S2 * w * w * 0.01 * rate)).cbrt();
+        assert!(expected > 1.0 && expected < 3.0, "{expected}");
+        assert!((rule.tau_s(accel, rate) - expected).abs() < 1e-12);
+        assert_eq!(rule.tau_s(0.0, rate), 1.0);
+        assert_eq!(rule.tau_s(accel, 0.0), 3.0);
+        assert_eq!(rule.tau_s(accel, 20.0), 1.0);
+        assert_eq!(TauRule::fixed(1.5).tau_s(accel, 0.0), 1.5);
+    }
+
+    /// A body swept back and forth at 1 Hz (4 m/s²) without turning takes the longest time
+    /// constant, and its output keeps about a ninth of the leak the base one keeps (the
+    /// analytic two-stage steady state at 3 s against 1 s); the same sweep while the body
+    /// spins at 360 °/s about the vertical keeps the base time constant.
+    #[test]
+    fn the_time_constant_follows_the_motion() {
+        let rule = TauRule {
+            base_s: 1.0,
+            max_s: 3.0,
+            gyro_error: 0.01,
+        };
+        let dt = 0.002;
+        let sweep = |rate_rad_s: f64, rule: &TauRule| {
+            let mut lp = TiltLowpass::new();
+            let mut q = Quat::identity();
+            let dq = quat_from_rotvec(&Vec3::new(0.0, 0.0, rate_rad_s * dt));
+            let mut peak: f64 = 0.0;
+            let mut tau = 0.0;
+            for k in 0..30_000 {
+                let t = k as f64 * dt;
+                if k > 0 {
+                    q *= dq;
+                }
+                let a_ned = Vec3::new(4.0 * (std::f64::consts::TAU * t).sin(), 0.0, 0.0);
+                lp.push(
+                    &dq,
+                    &(q.inverse() * (G_NED + a_ned)),
+                    dt,
+                    rule,
+                    &Vec3::zeros(),
+                );
+                if t > 40.0 {
+                    let out = lp.output(&Vec3::zeros()).expect("filled");
+                    let leak = q * out.f_body_m_s2 - G_NED;
+                    peak = peak.max(leak.xy().norm());
+                    tau = lp.tau_s().expect("filled");
+                }
+            }
+            (peak, tau)
+        };
+        let (still_base, _) = sweep(0.0, &TauRule::fixed(1.0));
+        let (still, tau_still) = sweep(0.0, &rule);
+        assert!((tau_still - 3.0).abs() < 1e-9, "τ {tau_still}");
+        let ratio = still / still_base;
+        let w = std::f64::consts::TAU;
+        let expected = (1.0 + w * w) / (1.0 + 9.0 * w * w);
+        assert!(
+            (ratio / expected - 1.0).abs() < 0.1,
+            "{ratio} vs {expected}"
+        );
+        let (_, tau_spin) = sweep(std::f64::consts::TAU, &rule);
+        assert!((tau_spin - 1.0).abs() < 1e-9, "τ {tau_spin}");
     }
 }
