@@ -100,8 +100,10 @@ pub struct LowDynamicConfig {
     /// (`aukf/tilt_lowpass.rs`).
     pub tilt_lowpass_tau_s: f64,
     /// The low-passed tilt's added σ per unit of motion (as `tilt_sigma_per_motion`, which
-    /// the window's mean uses), at `tilt_lowpass_tau_s`; a longer time constant leaves
-    /// (τ₀/τ)² of it.
+    /// the window's mean uses). It is the same at any time constant: the leak it stands for
+    /// falls as (τ₀/τ)² with a longer one, but consecutive windows then share more of their
+    /// error, and R scaled down with the leak was worse (README, tilt under linear
+    /// acceleration).
     pub tilt_lowpass_sigma_per_motion: f64,
     /// The longest time constant of that low-pass, s. It follows the motion from
     /// `tilt_lowpass_tau_s` up to this: the leak of a linear acceleration A falls as 1/τ²
@@ -109,7 +111,8 @@ pub struct LowDynamicConfig {
     /// at f = 1 Hz (`aukf/tilt_lowpass.rs`); at or below `tilt_lowpass_tau_s`: fixed.
     pub tilt_lowpass_tau_max_s: f64,
     /// ε of that rule: the gyro's relative error of an angle turned (scale and misalignment
-    /// after calibration).
+    /// after calibration, and whatever else grows with the memory; 0.01 was chosen on seeds
+    /// 1–5 and the four BROAD trials).
     pub tilt_lowpass_gyro_error: f64,
     /// The magnetometer's delay behind the gyro is learned online (the field's fast part in
     /// the gyro's frame regressed on ω × m) and compensated, up to this, s; 0: neither.

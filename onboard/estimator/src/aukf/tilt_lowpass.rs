@@ -16,7 +16,6 @@
 //! - The measurement model knows it: the output is the specific force in body axes
 //!   minus S (b − b̂), so a tilt update sees the bias through the low-pass as well, and does not
 //!   read the low-pass's lag behind a bias error as a tilt error.
-
 //!
 //! The time constant follows the motion. A longer memory leaves less of a linear
 //! acceleration (A at f passes two stages as A / (1 + (2π f τ)²)) but carries more of the
@@ -26,6 +25,7 @@
 //! differences show) and ω over the base time constant and takes that τ, between the base and
 //! the longest allowed. A body that translates without turning gets the longest memory; one
 //! at rest, or turning fast, the base.
+
 use crate::earth::STANDARD_GRAVITY_M_S2;
 use crate::math::{Quat, Vec3, rotvec_from_quat, skew};
 use nalgebra::{Matrix3, SMatrix};
