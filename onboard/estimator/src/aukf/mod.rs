@@ -475,7 +475,8 @@ impl<C: FilterCore<AttState, 7, 7> + Send> AttitudeFilter<C> {
         let w_raw = s.gyr_body_rad_s;
         let w = self.corrected_rate(&w_raw, &x);
         let increment = self.integrator.push(&w, dt);
-        self.turned_since_field_rad += w.norm() * dt;
+        let rate_rad_s = w.norm();
+        self.turned_since_field_rad += rate_rad_s * dt;
         // (12)–(13) low-dynamic: one rotation per sample, no coning term, the rate taken at the
         // middle of the period (trapezoid).
         let single = match self.cfg.process.gyro_samples {
@@ -499,14 +500,14 @@ impl<C: FilterCore<AttState, 7, 7> + Send> AttitudeFilter<C> {
             }
         }
         let dq = quat_from_rotvec(&phi_sample);
-        let lc = &self.cfg.low_dynamic;
-        let rule = TauRule {
-            base_s: lc.tilt_lowpass_tau_s,
-            max_s: lc.tilt_lowpass_tau_max_s,
-            gyro_error: lc.tilt_lowpass_gyro_error,
-        };
-        self.tilt_lp
-            .push(&dq, &s.acc_body_m_s2, dt, &rule, &removed.bias_rad_s);
+        self.tilt_lp.push(
+            &dq,
+            rate_rad_s,
+            &s.acc_body_m_s2,
+            dt,
+            &TauRule::from(&self.cfg.low_dynamic),
+            &removed.bias_rad_s,
+        );
         self.dv.push(
             s.stamp_ns,
             &phi_sample,

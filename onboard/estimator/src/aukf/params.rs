@@ -92,7 +92,8 @@ pub struct LowDynamicConfig {
     /// acceleration correlated over τ averages down by √(τ/window)), rad per rad.
     pub tilt_sigma_per_motion: f64,
     /// Tilt from the specific force low-passed in the gyro's frame (two first-order stages of
-    /// this time constant) instead of the window's mean, s; 0: the window's mean. Gravity is
+    /// this time constant at least, longer as the motion asks: `tilt_lowpass_tau_max_s`)
+    /// instead of the window's mean, s; 0: the window's mean. Gravity is
     /// constant in that frame, so the filter delays nothing of it, while a linear
     /// acceleration of frequency f is attenuated by 1 + (2π f τ)² (68 at 1.3 Hz, the pace of
     /// hand-held motion, where a 1 s mean passes a fifth of it: |sin(π f T)/(π f T)| = 0.20).

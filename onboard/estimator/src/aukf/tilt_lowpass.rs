@@ -26,8 +26,9 @@
 //! the longest allowed. A body that translates without turning gets the longest memory; one
 //! at rest, or turning fast, the base.
 
+use crate::config::LowDynamicConfig;
 use crate::earth::STANDARD_GRAVITY_M_S2;
-use crate::math::{Quat, Vec3, rotvec_from_quat, skew};
+use crate::math::{Quat, Vec3, skew};
 use nalgebra::{Matrix3, SMatrix};
 
 /// The pace of the linear acceleration the time constant is chosen against, Hz (hand-held
@@ -43,6 +44,16 @@ pub(super) struct TauRule {
     pub(super) max_s: f64,
     /// ε: the gyro's relative error of an angle turned (scale and misalignment).
     pub(super) gyro_error: f64,
+}
+
+impl From<&LowDynamicConfig> for TauRule {
+    fn from(lc: &LowDynamicConfig) -> Self {
+        Self {
+            base_s: lc.tilt_lowpass_tau_s,
+            max_s: lc.tilt_lowpass_tau_max_s,
+            gyro_error: lc.tilt_lowpass_gyro_error,
+        }
+    }
 }
 
 impl TauRule {
@@ -121,11 +132,13 @@ impl TiltLowpass {
         }
     }
 
-    /// One sample: the rotation increment `dq` over `dt_s` (from rates less `bias_rad_s`),
-    /// then the specific force `f_body_m_s2` at its end; the time constant from `rule`.
+    /// One sample: the rotation increment `dq` over `dt_s` (from rates less `bias_rad_s`, of
+    /// magnitude `rate_rad_s`), then the specific force `f_body_m_s2` at its end; the time
+    /// constant from `rule`.
     pub(super) fn push(
         &mut self,
         dq: &Quat,
+        rate_rad_s: f64,
         f_body_m_s2: &Vec3,
         dt_s: f64,
         rule: &TauRule,
@@ -164,8 +177,7 @@ impl TiltLowpass {
         let judge = dt_s / (rule.base_s + dt_s);
         st.spread2 += ((f_body_m_s2 - lp2).norm_squared() - st.spread2) * judge;
         st.step2 += ((f_body_m_s2 - last).norm_squared() - st.step2) * judge;
-        let rate = rotvec_from_quat(dq).norm() / dt_s;
-        st.rate_rad_s += (rate - st.rate_rad_s) * judge;
+        st.rate_rad_s += (rate_rad_s - st.rate_rad_s) * judge;
         // Per axis, as the window's motion: spread² / 3 less the white noise's ‖Δf‖² / 6.
         let accel = (st.spread2 / 3.0 - st.step2 / 6.0).max(0.0).sqrt();
         st.tau_s = rule.tau_s(accel, st.rate_rad_s);
@@ -215,9 +227,11 @@ mod tests {
             if k > 0 {
                 q *= quat_from_rotvec(&(w_true * dt));
             }
-            let dq = quat_from_rotvec(&((w_true + bias_true - bias_est) * dt));
+            let w_gyro = w_true + bias_true - bias_est;
+            let dq = quat_from_rotvec(&(w_gyro * dt));
             lp.push(
                 &dq,
+                w_gyro.norm(),
                 &(q.inverse() * G_NED),
                 dt,
                 &TauRule::fixed(tau),
@@ -296,6 +310,7 @@ mod tests {
             let f = G_NED + Vec3::new(a, 0.0, 0.0);
             lp.push(
                 &Quat::identity(),
+                0.0,
                 &f,
                 dt,
                 &TauRule::fixed(tau),
@@ -356,6 +371,7 @@ mod tests {
                 let a_ned = Vec3::new(4.0 * (std::f64::consts::TAU * t).sin(), 0.0, 0.0);
                 lp.push(
                     &dq,
+                    rate_rad_s,
                     &(q.inverse() * (G_NED + a_ned)),
                     dt,
                     rule,
