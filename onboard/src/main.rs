@@ -470,7 +470,15 @@ fn apply_calibration(
         .apply_to_config(cfg)
         .context("the configuration with the calibration's [noise] and [timing] applied")?;
     if announce && applied.noise {
-        eprintln!("note: process noise and tilt σ from the calibration's [noise] section");
+        let p = &cfg.process;
+        eprintln!(
+            "note: from the calibration's [noise] section: gyro noise {:.4} °/s/√Hz, bias \
+             Gauss–Markov σ {:.4} °/s and τ {:.0} s, tilt σ {:.2}°",
+            p.gyro_noise_density_deg_s_sqrt_hz,
+            p.gyro_bias_sigma_deg_s,
+            p.gyro_bias_tau_s,
+            cfg.low_dynamic.tilt_sigma_deg
+        );
     }
     if announce && applied.timing {
         eprintln!(

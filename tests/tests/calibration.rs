@@ -425,3 +425,54 @@ fn calibrating_from_the_bench_runs_fixes_the_uncalibrated_flight() {
         "{fixed:?}"
     );
 }
+
+/// The Allan figures of a static bench run (a drift of τ ≈ 20 s) applied to hand-held runs:
+/// the attitude stays that of the defaults. Taking the drift's τ as the filter's bias memory
+/// made the estimate of the turn-on bias decay within it (roll 0.31° against 0.11°, seed 6).
+#[test]
+fn allan_figures_applied_keep_the_attitude() {
+    let got = calibrate::allan(&run(&Scenario::static_bench(), 3).1, |_| {}).unwrap();
+    let cal = Calibration {
+        noise: Some(got.noise.clone()),
+        ..Default::default()
+    };
+    let defaults = onboard::config::EstimatorConfig::default();
+    let mut with_allan = defaults.clone();
+    cal.apply_to_config(&mut with_allan).unwrap();
+    assert!(got.noise.gyro_bias_tau_s.iter().all(|&t| t < 60.0));
+    assert_eq!(
+        with_allan.process.gyro_bias_tau_s,
+        defaults.process.gyro_bias_tau_s
+    );
+    for seed in [6, 7] {
+        let (_, rec) = run(&Scenario::low_dynamic(), seed);
+        let score = |cfg: &onboard::config::EstimatorConfig| {
+            let calibrator = onboard::calibration::Calibrator::new(&cal).unwrap();
+            let mut est = onboard::build_estimator("aukf-rbf", cfg, calibrator).unwrap();
+            let r = onboard::eval::evaluate(&rec, est.as_mut(), |_, _| {});
+            r.windows.whole.unwrap()
+        };
+        let (d, a) = (score(&defaults), score(&with_allan));
+        eprintln!(
+            "seed {seed}: defaults {:.3}/{:.3}/{:.3}°, Allan {:.3}/{:.3}/{:.3}°",
+            d.roll_rms_deg,
+            d.pitch_rms_deg,
+            d.yaw_rms_deg,
+            a.roll_rms_deg,
+            a.pitch_rms_deg,
+            a.yaw_rms_deg
+        );
+        assert!(
+            a.roll_rms_deg < 1.15 * d.roll_rms_deg,
+            "seed {seed}: {a:?} vs {d:?}"
+        );
+        assert!(
+            a.pitch_rms_deg < 1.15 * d.pitch_rms_deg,
+            "seed {seed}: {a:?} vs {d:?}"
+        );
+        assert!(
+            a.yaw_rms_deg < 1.15 * d.yaw_rms_deg,
+            "seed {seed}: {a:?} vs {d:?}"
+        );
+    }
+}

@@ -171,9 +171,11 @@ pub struct Calibration {
 impl Calibration {
     /// Sets what the sensor's sections say of the filter:
     /// - from `[noise]`, the gyro's process noise (the largest axis of each: the filter has
-    ///   one value for all three) and the accelerometer's tilt σ of one window at rest (bias
-    ///   instability and white noise over the window, over g; never below 0.1°, which
-    ///   calibration residuals exceed). Non-finite or non-positive figures are skipped.
+    ///   one value for all three; see `apply_noise` for the bias drift) and the
+    ///   accelerometer's tilt σ of one window at rest (bias instability and white noise over
+    ///   the window, over g), which raises the configured tilt σ and never lowers it: a
+    ///   static recording cannot see the calibration's residual offset, which that σ stands
+    ///   for. Non-finite or non-positive figures are skipped.
     /// - from `[timing]`, the IMU's delay.
     ///
     /// The configuration is validated again afterwards: an error names the field.
@@ -194,20 +196,39 @@ impl Calibration {
         Ok(applied)
     }
 
+    /// The Allan figures as the filter's process noise.
+    ///
+    /// The bias drift is identified as a Gauss–Markov process about the sensor's turn-on
+    /// bias, while the filter's one bias state also holds that turn-on residual, a constant.
+    /// A drift's correlation time shorter than the filter's (`gyro_bias_tau_s`, 300 s by
+    /// default) would make the estimate of that constant decay to zero within it (a
+    /// hand-held run's roll 0.11 → 0.31°, README), so the filter keeps its own memory and
+    /// takes the drift's driving noise: σ² (1 − e^(−2dt/τ)) ≈ 2σ² dt/τ the same, σ_f = σ
+    /// √(τ_f/τ). A drift slower than the filter's memory is taken as it is. Of the three
+    /// axes the one that drives most.
     fn apply_noise(n: &NoiseCalibration, cfg: &mut crate::config::EstimatorConfig) {
         let ok = |v: f64| v.is_finite() && v > 0.0;
         let max = |v: &[f64; 3]| v.iter().copied().filter(|v| ok(*v)).fold(0.0_f64, f64::max);
         if max(&n.gyro_noise_density_deg_s_sqrt_hz) > 0.0 {
             cfg.process.gyro_noise_density_deg_s_sqrt_hz = max(&n.gyro_noise_density_deg_s_sqrt_hz);
         }
-        if let Some(i) = (0..3)
+        let tau_f = cfg.process.gyro_bias_tau_s;
+        let drift = (0..3)
             .filter(|&i| ok(n.gyro_bias_sigma_deg_s[i]))
-            .max_by(|a, b| n.gyro_bias_sigma_deg_s[*a].total_cmp(&n.gyro_bias_sigma_deg_s[*b]))
-        {
-            cfg.process.gyro_bias_sigma_deg_s = n.gyro_bias_sigma_deg_s[i];
-            if ok(n.gyro_bias_tau_s[i]) {
-                cfg.process.gyro_bias_tau_s = n.gyro_bias_tau_s[i];
-            }
+            .map(|i| {
+                let (sigma, tau) = (n.gyro_bias_sigma_deg_s[i], n.gyro_bias_tau_s[i]);
+                if ok(tau) && tau < tau_f {
+                    (sigma * (tau_f / tau).sqrt(), tau_f)
+                } else if ok(tau) {
+                    (sigma, tau)
+                } else {
+                    (sigma, tau_f)
+                }
+            })
+            .max_by(|a, b| (a.0 * a.0 / a.1).total_cmp(&(b.0 * b.0 / b.1)));
+        if let Some((sigma, tau)) = drift {
+            cfg.process.gyro_bias_sigma_deg_s = sigma;
+            cfg.process.gyro_bias_tau_s = tau;
         }
         let (vrw, bi) = (
             max(&n.accel_noise_density_m_s2_sqrt_hz),
@@ -216,7 +237,7 @@ impl Calibration {
         if vrw > 0.0 || bi > 0.0 {
             let window = cfg.low_dynamic.window_s.max(1e-3);
             let tilt = (vrw / window.sqrt()).hypot(bi) / crate::earth::STANDARD_GRAVITY_M_S2;
-            cfg.low_dynamic.tilt_sigma_deg = tilt.to_degrees().max(0.1);
+            cfg.low_dynamic.tilt_sigma_deg = cfg.low_dynamic.tilt_sigma_deg.max(tilt.to_degrees());
         }
     }
 }
@@ -361,30 +382,52 @@ mod tests {
     use super::*;
 
     /// A NaN in `[noise]` used to become the bias σ (and freeze the attitude): non-finite
-    /// figures are skipped, the accelerometer's set the tilt σ, and the result is validated.
+    /// figures are skipped and the result is validated. Known answers for the rest: the
+    /// axis whose drift drives most (y: 0.03 °/s over 250 s) keeps the filter's 300 s memory
+    /// with the same driving noise, σ 0.03 √(300/250); the accelerometer's 0.176° is below
+    /// the configured residual, which stays.
     #[test]
-    fn noise_section_skips_non_finite_figures_and_sets_the_tilt_sigma() {
+    fn noise_section_skips_non_finite_figures_and_keeps_the_bias_memory() {
+        let noise = NoiseCalibration {
+            gyro_noise_density_deg_s_sqrt_hz: [0.01, f64::NAN, 0.012],
+            gyro_bias_sigma_deg_s: [f64::NAN, 0.03, 0.02],
+            gyro_bias_tau_s: [100.0, 250.0, f64::INFINITY],
+            gyro_bias_instability_deg_s: [0.0; 3],
+            accel_noise_density_m_s2_sqrt_hz: [0.002, 0.002, 0.003],
+            accel_bias_instability_m_s2: [0.03, 0.02, f64::NAN],
+        };
         let cal = Calibration {
+            noise: Some(noise.clone()),
+            ..Default::default()
+        };
+        let mut cfg = crate::config::EstimatorConfig::default();
+        let (tau_f, tilt_f) = (cfg.process.gyro_bias_tau_s, cfg.low_dynamic.tilt_sigma_deg);
+        let applied = cal.apply_to_config(&mut cfg).expect("valid");
+        assert!(applied.noise && !applied.timing);
+        assert_eq!(cfg.process.gyro_noise_density_deg_s_sqrt_hz, 0.012);
+        assert_eq!(cfg.process.gyro_bias_tau_s, tau_f);
+        let want = 0.03 * (tau_f / 250.0).sqrt();
+        assert!((cfg.process.gyro_bias_sigma_deg_s - want).abs() < 1e-12);
+        assert_eq!(cfg.low_dynamic.tilt_sigma_deg, tilt_f);
+        assert!(cfg.validate().is_ok());
+
+        // A drift slower than the filter's memory is taken as it is; a noisy accelerometer
+        // (0.2 m/s² of bias instability: 1.17°) raises the tilt σ.
+        let slow = Calibration {
             noise: Some(NoiseCalibration {
-                gyro_noise_density_deg_s_sqrt_hz: [0.01, f64::NAN, 0.012],
-                gyro_bias_sigma_deg_s: [f64::NAN, 0.03, 0.02],
-                gyro_bias_tau_s: [100.0, 250.0, f64::INFINITY],
-                gyro_bias_instability_deg_s: [0.0; 3],
-                accel_noise_density_m_s2_sqrt_hz: [0.002, 0.002, 0.003],
-                accel_bias_instability_m_s2: [0.03, 0.02, f64::NAN],
+                gyro_bias_sigma_deg_s: [0.01, 0.01, 0.01],
+                gyro_bias_tau_s: [1000.0, 1000.0, 1000.0],
+                accel_bias_instability_m_s2: [0.2, 0.0, 0.0],
+                ..noise
             }),
             ..Default::default()
         };
         let mut cfg = crate::config::EstimatorConfig::default();
-        let applied = cal.apply_to_config(&mut cfg).expect("valid");
-        assert!(applied.noise && !applied.timing);
-        assert_eq!(cfg.process.gyro_noise_density_deg_s_sqrt_hz, 0.012);
-        assert_eq!(cfg.process.gyro_bias_sigma_deg_s, 0.03);
-        assert_eq!(cfg.process.gyro_bias_tau_s, 250.0);
-        // hypot(0.003/√1 s, 0.03)/g = 0.176°.
-        let want = (0.003f64).hypot(0.03) / crate::earth::STANDARD_GRAVITY_M_S2;
+        slow.apply_to_config(&mut cfg).expect("valid");
+        assert_eq!(cfg.process.gyro_bias_sigma_deg_s, 0.01);
+        assert_eq!(cfg.process.gyro_bias_tau_s, 1000.0);
+        let want = (0.003f64).hypot(0.2) / crate::earth::STANDARD_GRAVITY_M_S2;
         assert!((cfg.low_dynamic.tilt_sigma_deg - want.to_degrees()).abs() < 1e-9);
-        assert!(cfg.validate().is_ok());
     }
 
     /// `[timing]` sets the IMU delay; one beyond what the output may be carried over is

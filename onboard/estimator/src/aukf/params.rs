@@ -16,7 +16,9 @@ pub struct ProcessConfig {
     pub gyro_noise_density_deg_s_sqrt_hz: f64,
     /// Steady-state σ of the first-order Gauss–Markov gyro bias (12)–(13), °/s.
     pub gyro_bias_sigma_deg_s: f64,
-    /// Correlation time τ of the gyro bias (13), s.
+    /// Correlation time τ of the gyro bias (13), s. It is also how long the estimate of the
+    /// turn-on bias's residual (a constant) is remembered, so a calibration's faster drift
+    /// keeps it and takes only its driving noise (`Calibration::apply_to_config`).
     pub gyro_bias_tau_s: f64,
     /// Residual gyro scale-factor uncertainty (fraction). A change of rate Δω changes the
     /// apparent bias by up to this fraction of Δω, so it drives the bias process noise.
