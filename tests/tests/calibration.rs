@@ -428,7 +428,7 @@ fn calibrating_from_the_bench_runs_fixes_the_uncalibrated_flight() {
 
 /// The Allan figures of a static bench run (a drift of τ ≈ 20 s) applied to hand-held runs:
 /// the attitude stays that of the defaults. Taking the drift's τ as the filter's bias memory
-/// made the estimate of the turn-on bias decay within it (roll 0.31° against 0.11°, seed 6).
+/// made the estimate of the turn-on bias decay within it (roll 0.34° against 0.13°, seed 6).
 #[test]
 fn allan_figures_applied_keep_the_attitude() {
     let got = calibrate::allan(&run(&Scenario::static_bench(), 3).1, |_| {}).unwrap();
