@@ -209,31 +209,45 @@ struct StaticSegment {
     acc_mean: Vec3,
 }
 
-/// Static stretches: 1 s windows whose gyro and accelerometer spread are at the noise level and
-/// whose mean specific force equals the previous window's; runs of ≥ 3 windows, edges dropped.
+/// The motion a window may show and still be at rest: the spread of its block means about
+/// the window's mean, gyro (°/s) and accelerometer (m/s²), both as vector norms.
+const STATIC_GYRO_DEG_S: f64 = 0.5;
+const STATIC_ACCEL_M_S2: f64 = 0.08;
+/// The blocks those spreads are of, s. White noise of density N spreads a block's mean by
+/// N / √T whatever the sample rate, so the test is the same at 100 Hz and 1 kHz; the spread
+/// of single samples grows as √rate (a good MEMS gyro at rest, 0.01 °/s/√Hz on each axis,
+/// spreads 1 kHz samples by 0.55 °/s, and was refused).
+const STATIC_BLOCK_S: f64 = 0.1;
+
+/// Static stretches: 1 s windows whose gyro and accelerometer block means stay at rest
+/// (`STATIC_*`) and whose mean specific force equals the previous window's; runs of ≥ 3
+/// windows, edges dropped.
 fn static_segments(rec: &Recording) -> Vec<StaticSegment> {
-    let n_win = rate_hz(rec).round().max(10.0) as usize;
+    let fs = rate_hz(rec);
+    let n_win = fs.round().max(10.0) as usize;
+    let n_block = (fs * STATIC_BLOCK_S).round().max(1.0) as usize;
     let rows = &rec.rows;
     let mut windows: Vec<(usize, usize, bool, Vec3)> = Vec::new();
     let mut k = 0;
     while k + n_win <= rows.len() {
         let w = &rows[k..k + n_win];
-        let mean = |f: &dyn Fn(&crate::csvio::Row) -> [f64; 3]| {
-            w.iter().fold(Vec3::zeros(), |a, r| a + Vec3::from(f(r))) / w.len() as f64
+        let mean = |rows: &[crate::csvio::Row], f: &dyn Fn(&crate::csvio::Row) -> [f64; 3]| {
+            rows.iter().fold(Vec3::zeros(), |a, r| a + Vec3::from(f(r))) / rows.len() as f64
         };
-        let am = mean(&|r| r.sample.imu.acc_body_m_s2);
-        let gm = mean(&|r| r.sample.imu.gyr_body_rad_s);
+        let acc = |r: &crate::csvio::Row| r.sample.imu.acc_body_m_s2;
+        let gyr = |r: &crate::csvio::Row| r.sample.imu.gyr_body_rad_s;
+        let (am, gm) = (mean(w, &acc), mean(w, &gyr));
         let spread = |f: &dyn Fn(&crate::csvio::Row) -> [f64; 3], m: &Vec3| {
-            (w.iter()
-                .map(|r| (Vec3::from(f(r)) - m).norm_squared())
-                .sum::<f64>()
-                / w.len() as f64)
-                .sqrt()
+            let (sum, n) = w.chunks_exact(n_block).fold((0.0, 0usize), |(s, n), b| {
+                (s + (mean(b, f) - m).norm_squared(), n + 1)
+            });
+            (sum / n.max(1) as f64).sqrt()
         };
-        let a_sd = spread(&|r| r.sample.imu.acc_body_m_s2, &am);
-        let g_sd = spread(&|r| r.sample.imu.gyr_body_rad_s, &gm);
+        let a_sd = spread(&acc, &am);
+        let g_sd = spread(&gyr, &gm);
         let still_after = windows.last().is_none_or(|p| (p.3 - am).norm() < 0.03);
-        let quiet = a_sd < 0.08 && g_sd < 0.5f64.to_radians() && still_after;
+        let quiet =
+            a_sd < STATIC_ACCEL_M_S2 && g_sd < STATIC_GYRO_DEG_S.to_radians() && still_after;
         windows.push((k, k + n_win, quiet, am));
         k += n_win;
     }
@@ -295,7 +309,7 @@ pub fn accel(rec: &Recording) -> Result<AccelResult, CalibrateError> {
             format!(
                 "too few orientations: {} static positions (≥ 3 s each) found, six or more are \
                  needed (each axis down and up); if the sensor was held still, it was not static \
-                 enough (the specific force must settle within 0.08 m/s²)",
+                 enough (its 0.1 s means must stay within 0.08 m/s² and 0.5 °/s)",
                 segs.len()
             ),
         ));

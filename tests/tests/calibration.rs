@@ -426,53 +426,119 @@ fn calibrating_from_the_bench_runs_fixes_the_uncalibrated_flight() {
     );
 }
 
-/// The Allan figures of a static bench run (a drift of τ ≈ 20 s) applied to hand-held runs:
-/// the attitude stays that of the defaults. Taking the drift's τ as the filter's bias memory
-/// made the estimate of the turn-on bias decay within it (roll 0.34° against 0.13°, seed 6).
+/// The Allan figures of a static bench run applied to hand-held runs of the same sensor.
+/// - The simulator's sensor (0.01 °/s/√Hz, a drift of 0.02 °/s over 20 s) is below the
+///   defaults, which stay. Its drift's τ taken as the filter's bias memory, as before, made the
+///   estimate of the turn-on bias decay within it.
+/// - A noisier one (0.03 °/s/√Hz, 0.1 °/s over 20 s) raises the noise, and the drift keeps the
+///   filter's memory with its driving noise: better than the defaults and than its τ as the
+///   memory.
 #[test]
-fn allan_figures_applied_keep_the_attitude() {
-    let got = calibrate::allan(&run(&Scenario::static_bench(), 3).1, |_| {}).unwrap();
-    let cal = Calibration {
-        noise: Some(got.noise.clone()),
-        ..Default::default()
+fn allan_figures_raise_the_noise_and_keep_the_bias_memory() {
+    let noisy = |mut sc: Scenario| {
+        sc.sensor.gyro_noise_density_deg_s_sqrt_hz = 0.03;
+        sc.sensor.gyro_drift_sigma_deg_s = 0.1;
+        sc.sensor.gyro_drift_tau_s = 20.0;
+        sc
     };
+    let quiet = |sc: Scenario| sc;
     let defaults = onboard::config::EstimatorConfig::default();
-    let mut with_allan = defaults.clone();
-    cal.apply_to_config(&mut with_allan).unwrap();
-    assert!(got.noise.gyro_bias_tau_s.iter().all(|&t| t < 60.0));
-    assert_eq!(
-        with_allan.process.gyro_bias_tau_s,
-        defaults.process.gyro_bias_tau_s
-    );
-    for seed in [6, 7] {
-        let (_, rec) = run(&Scenario::low_dynamic(), seed);
-        let score = |cfg: &onboard::config::EstimatorConfig| {
-            let calibrator = onboard::calibration::Calibrator::new(&cal).unwrap();
-            let mut est = onboard::build_estimator("aukf-rbf", cfg, calibrator).unwrap();
-            let r = onboard::eval::evaluate(&rec, est.as_mut(), |_, _| {});
-            r.windows.whole.unwrap()
+    let tilt = |w: &onboard::eval::WindowStats| w.roll_rms_deg.hypot(w.pitch_rms_deg);
+    for (name, sensor) in [
+        ("quiet", &quiet as &dyn Fn(Scenario) -> Scenario),
+        ("noisy", &noisy),
+    ] {
+        let got = calibrate::allan(&run(&sensor(Scenario::static_bench()), 3).1, |_| {}).unwrap();
+        let noise = got.noise.clone();
+        assert!(noise.gyro_bias_tau_s.iter().all(|&t| t < 60.0), "{noise:?}");
+        let cal = Calibration {
+            noise: Some(noise.clone()),
+            ..Default::default()
         };
-        let (d, a) = (score(&defaults), score(&with_allan));
-        eprintln!(
-            "seed {seed}: defaults {:.3}/{:.3}/{:.3}°, Allan {:.3}/{:.3}/{:.3}°",
-            d.roll_rms_deg,
-            d.pitch_rms_deg,
-            d.yaw_rms_deg,
-            a.roll_rms_deg,
-            a.pitch_rms_deg,
-            a.yaw_rms_deg
+        let mut with_allan = defaults.clone();
+        cal.apply_to_config(&mut with_allan).unwrap();
+        assert_eq!(
+            with_allan.process.gyro_bias_tau_s,
+            defaults.process.gyro_bias_tau_s
         );
-        assert!(
-            a.roll_rms_deg < 1.15 * d.roll_rms_deg,
-            "seed {seed}: {a:?} vs {d:?}"
-        );
-        assert!(
-            a.pitch_rms_deg < 1.15 * d.pitch_rms_deg,
-            "seed {seed}: {a:?} vs {d:?}"
-        );
-        assert!(
-            a.yaw_rms_deg < 1.15 * d.yaw_rms_deg,
-            "seed {seed}: {a:?} vs {d:?}"
-        );
+        if name == "quiet" {
+            assert_eq!(with_allan.process, defaults.process);
+        } else {
+            assert!(with_allan.process.gyro_noise_density_deg_s_sqrt_hz > 0.025);
+            assert!(
+                with_allan.process.gyro_bias_sigma_deg_s
+                    > 2.0 * defaults.process.gyro_bias_sigma_deg_s
+            );
+        }
+        // The figures as they are: the drift's σ and τ as the filter's bias.
+        let mut as_they_are = with_allan.clone();
+        as_they_are.process.gyro_bias_sigma_deg_s = noise.gyro_bias_sigma_deg_s[1];
+        as_they_are.process.gyro_bias_tau_s = noise.gyro_bias_tau_s[1];
+        for seed in [6, 7] {
+            let (_, rec) = run(&sensor(Scenario::low_dynamic()), seed);
+            let score = |cfg: &onboard::config::EstimatorConfig| {
+                let calibrator = onboard::calibration::Calibrator::new(&cal).unwrap();
+                let mut est = onboard::build_estimator("aukf-rbf", cfg, calibrator).unwrap();
+                let r = onboard::eval::evaluate(&rec, est.as_mut(), |_, _| {});
+                r.windows.whole.unwrap()
+            };
+            let (d, a, t) = (score(&defaults), score(&with_allan), score(&as_they_are));
+            eprintln!(
+                "{name} seed {seed}: roll/pitch/yaw defaults {:.3}/{:.3}/{:.3}°, Allan \
+                 {:.3}/{:.3}/{:.3}°, its τ as the memory {:.3}/{:.3}/{:.3}°",
+                d.roll_rms_deg,
+                d.pitch_rms_deg,
+                d.yaw_rms_deg,
+                a.roll_rms_deg,
+                a.pitch_rms_deg,
+                a.yaw_rms_deg,
+                t.roll_rms_deg,
+                t.pitch_rms_deg,
+                t.yaw_rms_deg
+            );
+            if name == "quiet" {
+                assert!(
+                    tilt(&a) < 0.6 * tilt(&t),
+                    "{name} seed {seed}: {a:?} vs {t:?}"
+                );
+            } else {
+                assert!(
+                    tilt(&a) < 0.8 * tilt(&d),
+                    "{name} seed {seed}: {a:?} vs {d:?}"
+                );
+                assert!(a.yaw_rms_deg < 1.05 * d.yaw_rms_deg, "{name} seed {seed}");
+                assert!(tilt(&a) < tilt(&t), "{name} seed {seed}: {a:?} vs {t:?}");
+            }
+        }
+    }
+}
+
+/// At rest is at rest whatever the sample rate: at 1 kHz the simulator's good MEMS sensor
+/// spreads single samples by 0.55 °/s and 0.08 m/s², which the static test used to refuse
+/// (no position found, no Allan analysis). Its 0.1 s means do not.
+#[test]
+fn a_sensor_at_rest_is_found_at_1_khz() {
+    let mut six = Scenario::six_position();
+    six.imu_rate_hz = 1000.0;
+    let (truth, rec) = run(&six, 7);
+    let got = calibrate::accel(&rec).unwrap();
+    assert_eq!(got.positions, 6);
+    for i in 0..3 {
+        let mg = (got.calibration.offset_m_s2[i] - truth.true_calibration.accel.offset_m_s2[i])
+            .abs()
+            / 9.80665
+            * 1e3;
+        eprintln!("1 kHz accel offset {i}: error {mg:.4} mg");
+        assert!(mg < 1.0, "offset {i}: {mg} mg off");
+    }
+    let mut bench = Scenario::static_bench();
+    bench.imu_rate_hz = 1000.0;
+    bench.duration_s = 660.0;
+    let got = calibrate::allan(&run(&bench, 1).1, |_| {}).unwrap();
+    for i in 0..3 {
+        let n = got.noise.gyro_noise_density_deg_s_sqrt_hz[i];
+        let want = bench.sensor.gyro_noise_density_deg_s_sqrt_hz;
+        eprintln!("1 kHz gyro ARW {i}: {:+.2} %", 100.0 * (n - want) / want);
+        assert!(((n - want) / want).abs() < 0.1, "ARW {i}: {n} vs {want}");
     }
 }

@@ -171,11 +171,11 @@ pub struct Calibration {
 impl Calibration {
     /// Sets what the sensor's sections say of the filter:
     /// - from `[noise]`, the gyro's process noise (the largest axis of each: the filter has
-    ///   one value for all three; see `apply_noise` for the bias drift) and the
-    ///   accelerometer's tilt σ of one window at rest (bias instability and white noise over
-    ///   the window, over g), which raises the configured tilt σ and never lowers it: a
-    ///   static recording cannot see the calibration's residual offset, which that σ stands
-    ///   for. Non-finite or non-positive figures are skipped.
+    ///   one value for all three; see `apply_noise`) and the accelerometer's tilt σ of one
+    ///   window at rest (bias instability and white noise over the window, over g). Each
+    ///   raises the configured figure and never lowers it: a static recording sees neither
+    ///   the errors of motion nor the calibration's residual offset, which the tilt σ
+    ///   stands for. Non-finite or non-positive figures are skipped.
     /// - from `[timing]`, the IMU's delay.
     ///
     /// The configuration is validated again afterwards: an error names the field.
@@ -196,7 +196,10 @@ impl Calibration {
         Ok(applied)
     }
 
-    /// The Allan figures as the filter's process noise.
+    /// The Allan figures as the filter's process noise. They raise it and never lower it: a
+    /// record at rest sees neither a temperature ramp, nor a g-sensitive gyro, nor the
+    /// scale and misalignment errors of a turning one, and the configured noise (the
+    /// defaults: twice the simulator's sensor) is the margin for them (README).
     ///
     /// The bias drift is identified as a Gauss–Markov process about the sensor's turn-on
     /// bias, while the filter's one bias state also holds that turn-on residual, a constant.
@@ -205,14 +208,16 @@ impl Calibration {
     /// hand-held run's roll 0.13 → 0.34°, README), so the filter keeps its own memory and
     /// takes the drift's driving noise: σ² (1 − e^(−2dt/τ)) ≈ 2σ² dt/τ the same, σ_f = σ
     /// √(τ_f/τ). A drift slower than the filter's memory is taken as it is. Of the three
-    /// axes the one that drives most.
+    /// axes the one that drives most, if it drives more than the configured bias.
     fn apply_noise(n: &NoiseCalibration, cfg: &mut crate::config::EstimatorConfig) {
         let ok = |v: f64| v.is_finite() && v > 0.0;
         let max = |v: &[f64; 3]| v.iter().copied().filter(|v| ok(*v)).fold(0.0_f64, f64::max);
-        if max(&n.gyro_noise_density_deg_s_sqrt_hz) > 0.0 {
-            cfg.process.gyro_noise_density_deg_s_sqrt_hz = max(&n.gyro_noise_density_deg_s_sqrt_hz);
-        }
-        let tau_f = cfg.process.gyro_bias_tau_s;
+        let p = &mut cfg.process;
+        p.gyro_noise_density_deg_s_sqrt_hz = p
+            .gyro_noise_density_deg_s_sqrt_hz
+            .max(max(&n.gyro_noise_density_deg_s_sqrt_hz));
+        let tau_f = p.gyro_bias_tau_s;
+        let drive = |(sigma, tau): (f64, f64)| sigma * sigma / tau;
         let drift = (0..3)
             .filter(|&i| ok(n.gyro_bias_sigma_deg_s[i]))
             .map(|i| {
@@ -225,10 +230,12 @@ impl Calibration {
                     (sigma, tau_f)
                 }
             })
-            .max_by(|a, b| (a.0 * a.0 / a.1).total_cmp(&(b.0 * b.0 / b.1)));
-        if let Some((sigma, tau)) = drift {
-            cfg.process.gyro_bias_sigma_deg_s = sigma;
-            cfg.process.gyro_bias_tau_s = tau;
+            .max_by(|a, b| drive(*a).total_cmp(&drive(*b)));
+        if let Some((sigma, tau)) = drift
+            && drive((sigma, tau)) > drive((p.gyro_bias_sigma_deg_s, tau_f))
+        {
+            p.gyro_bias_sigma_deg_s = sigma;
+            p.gyro_bias_tau_s = tau;
         }
         let (vrw, bi) = (
             max(&n.accel_noise_density_m_s2_sqrt_hz),
@@ -382,13 +389,13 @@ mod tests {
     use super::*;
 
     /// A NaN in `[noise]` used to become the bias σ (and freeze the attitude): non-finite
-    /// figures are skipped and the result is validated. Known answers for the rest: the
-    /// axis whose drift drives most (y: 0.03 °/s over 250 s) keeps the filter's 300 s memory
-    /// with the same driving noise, σ 0.03 √(300/250); the accelerometer's 0.176° is below
-    /// the configured residual, which stays.
+    /// figures are skipped and the result is validated. Known answers for the rest: figures
+    /// below the configured ones leave them; a faster, larger drift keeps the filter's 300 s
+    /// memory with the same driving noise; a slower one is taken as it is; a noisy
+    /// accelerometer raises the tilt σ.
     #[test]
-    fn noise_section_skips_non_finite_figures_and_keeps_the_bias_memory() {
-        let noise = NoiseCalibration {
+    fn noise_section_raises_the_noise_and_keeps_the_bias_memory() {
+        let quiet = NoiseCalibration {
             gyro_noise_density_deg_s_sqrt_hz: [0.01, f64::NAN, 0.012],
             gyro_bias_sigma_deg_s: [f64::NAN, 0.03, 0.02],
             gyro_bias_tau_s: [100.0, 250.0, f64::INFINITY],
@@ -396,35 +403,49 @@ mod tests {
             accel_noise_density_m_s2_sqrt_hz: [0.002, 0.002, 0.003],
             accel_bias_instability_m_s2: [0.03, 0.02, f64::NAN],
         };
-        let cal = Calibration {
-            noise: Some(noise.clone()),
-            ..Default::default()
+        let apply = |n: &NoiseCalibration| {
+            let cal = Calibration {
+                noise: Some(n.clone()),
+                ..Default::default()
+            };
+            let mut cfg = crate::config::EstimatorConfig::default();
+            let applied = cal.apply_to_config(&mut cfg).expect("valid");
+            assert!(applied.noise && !applied.timing);
+            assert!(cfg.validate().is_ok());
+            cfg
         };
-        let mut cfg = crate::config::EstimatorConfig::default();
-        let (tau_f, tilt_f) = (cfg.process.gyro_bias_tau_s, cfg.low_dynamic.tilt_sigma_deg);
-        let applied = cal.apply_to_config(&mut cfg).expect("valid");
-        assert!(applied.noise && !applied.timing);
-        assert_eq!(cfg.process.gyro_noise_density_deg_s_sqrt_hz, 0.012);
-        assert_eq!(cfg.process.gyro_bias_tau_s, tau_f);
-        let want = 0.03 * (tau_f / 250.0).sqrt();
-        assert!((cfg.process.gyro_bias_sigma_deg_s - want).abs() < 1e-12);
-        assert_eq!(cfg.low_dynamic.tilt_sigma_deg, tilt_f);
-        assert!(cfg.validate().is_ok());
+        let defaults = crate::config::EstimatorConfig::default();
+        let (p0, tilt0) = (&defaults.process, defaults.low_dynamic.tilt_sigma_deg);
 
-        // A drift slower than the filter's memory is taken as it is; a noisy accelerometer
-        // (0.2 m/s² of bias instability: 1.17°) raises the tilt σ.
-        let slow = Calibration {
-            noise: Some(NoiseCalibration {
-                gyro_bias_sigma_deg_s: [0.01, 0.01, 0.01],
-                gyro_bias_tau_s: [1000.0, 1000.0, 1000.0],
-                accel_bias_instability_m_s2: [0.2, 0.0, 0.0],
-                ..noise
-            }),
-            ..Default::default()
+        // Below the defaults (0.02 °/s/√Hz; 0.1 °/s over 300 s; 0.176° of tilt against 0.5°).
+        let cfg = apply(&quiet);
+        assert_eq!(cfg.process, *p0);
+        assert_eq!(cfg.low_dynamic.tilt_sigma_deg, tilt0);
+
+        // y drifts 0.1 °/s over 30 s: ten times the default's drive, kept over 300 s as
+        // σ 0.1 √(300/30).
+        let fast = NoiseCalibration {
+            gyro_noise_density_deg_s_sqrt_hz: [0.03, f64::NAN, 0.012],
+            gyro_bias_sigma_deg_s: [f64::NAN, 0.1, 0.02],
+            gyro_bias_tau_s: [100.0, 30.0, f64::INFINITY],
+            ..quiet.clone()
         };
-        let mut cfg = crate::config::EstimatorConfig::default();
-        slow.apply_to_config(&mut cfg).expect("valid");
-        assert_eq!(cfg.process.gyro_bias_sigma_deg_s, 0.01);
+        let cfg = apply(&fast);
+        assert_eq!(cfg.process.gyro_noise_density_deg_s_sqrt_hz, 0.03);
+        assert_eq!(cfg.process.gyro_bias_tau_s, p0.gyro_bias_tau_s);
+        let want = 0.1 * (p0.gyro_bias_tau_s / 30.0).sqrt();
+        assert!((cfg.process.gyro_bias_sigma_deg_s - want).abs() < 1e-12);
+
+        // 0.2 °/s over 1000 s drives more than the default and is slower: taken as it is;
+        // 0.2 m/s² of bias instability is 1.17° of tilt.
+        let slow = NoiseCalibration {
+            gyro_bias_sigma_deg_s: [0.2, 0.2, 0.2],
+            gyro_bias_tau_s: [1000.0, 1000.0, 1000.0],
+            accel_bias_instability_m_s2: [0.2, 0.0, 0.0],
+            ..quiet
+        };
+        let cfg = apply(&slow);
+        assert_eq!(cfg.process.gyro_bias_sigma_deg_s, 0.2);
         assert_eq!(cfg.process.gyro_bias_tau_s, 1000.0);
         let want = (0.003f64).hypot(0.2) / crate::earth::STANDARD_GRAVITY_M_S2;
         assert!((cfg.low_dynamic.tilt_sigma_deg - want.to_degrees()).abs() < 1e-9);
