@@ -205,7 +205,7 @@ impl Calibration {
     /// bias, while the filter's one bias state also holds that turn-on residual, a constant.
     /// A drift's correlation time shorter than the filter's (`gyro_bias_tau_s`, 300 s by
     /// default) would make the estimate of that constant decay to zero within it (a
-    /// hand-held run's roll 0.13 → 0.34°, README), so the filter keeps its own memory and
+    /// hand-held run's roll 0.13 → 0.34°, seed 6), so the filter keeps its own memory and
     /// takes the drift's driving noise: σ² (1 − e^(−2dt/τ)) ≈ 2σ² dt/τ the same, σ_f = σ
     /// √(τ_f/τ). A drift slower than the filter's memory is taken as it is. Of the three
     /// axes the one that drives most, if it drives more than the configured bias.
