@@ -472,8 +472,9 @@ fn apply_calibration(
     if announce && applied.noise {
         let p = &cfg.process;
         eprintln!(
-            "note: from the calibration's [noise] section: gyro noise {:.4} °/s/√Hz, bias \
-             Gauss–Markov σ {:.4} °/s and τ {:.0} s, tilt σ {:.2}°",
+            "note: with the calibration's [noise] section (its figures raise the \
+             configuration's, never lower them): gyro noise {:.4} °/s/√Hz, bias Gauss–Markov σ \
+             {:.4} °/s and τ {:.0} s, tilt σ {:.2}°",
             p.gyro_noise_density_deg_s_sqrt_hz,
             p.gyro_bias_sigma_deg_s,
             p.gyro_bias_tau_s,
