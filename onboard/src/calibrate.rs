@@ -309,7 +309,8 @@ pub fn accel(rec: &Recording) -> Result<AccelResult, CalibrateError> {
             format!(
                 "too few orientations: {} static positions (≥ 3 s each) found, six or more are \
                  needed (each axis down and up); if the sensor was held still, it was not static \
-                 enough (its 0.1 s means must stay within 0.08 m/s² and 0.5 °/s)",
+                 enough (its {STATIC_BLOCK_S} s means must stay within {STATIC_ACCEL_M_S2} m/s² \
+                 and {STATIC_GYRO_DEG_S} °/s)",
                 segs.len()
             ),
         ));

@@ -443,7 +443,6 @@ fn allan_figures_raise_the_noise_and_keep_the_bias_memory() {
     };
     let quiet = |sc: Scenario| sc;
     let defaults = onboard::config::EstimatorConfig::default();
-    let tilt = |w: &onboard::eval::WindowStats| w.roll_rms_deg.hypot(w.pitch_rms_deg);
     for (name, sensor) in [
         ("quiet", &quiet as &dyn Fn(Scenario) -> Scenario),
         ("noisy", &noisy),
@@ -484,30 +483,37 @@ fn allan_figures_raise_the_noise_and_keep_the_bias_memory() {
             };
             let (d, a, t) = (score(&defaults), score(&with_allan), score(&as_they_are));
             eprintln!(
-                "{name} seed {seed}: roll/pitch/yaw defaults {:.3}/{:.3}/{:.3}°, Allan \
-                 {:.3}/{:.3}/{:.3}°, its τ as the memory {:.3}/{:.3}/{:.3}°",
+                "{name} seed {seed}: roll/pitch/yaw (inclination) defaults {:.3}/{:.3}/{:.3}° \
+                 ({:.3}°), Allan {:.3}/{:.3}/{:.3}° ({:.3}°), its τ as the memory \
+                 {:.3}/{:.3}/{:.3}° ({:.3}°)",
                 d.roll_rms_deg,
                 d.pitch_rms_deg,
                 d.yaw_rms_deg,
+                d.inclination_rms_deg,
                 a.roll_rms_deg,
                 a.pitch_rms_deg,
                 a.yaw_rms_deg,
+                a.inclination_rms_deg,
                 t.roll_rms_deg,
                 t.pitch_rms_deg,
-                t.yaw_rms_deg
+                t.yaw_rms_deg,
+                t.inclination_rms_deg
             );
             if name == "quiet" {
                 assert!(
-                    tilt(&a) < 0.6 * tilt(&t),
+                    a.inclination_rms_deg < 0.6 * t.inclination_rms_deg,
                     "{name} seed {seed}: {a:?} vs {t:?}"
                 );
             } else {
                 assert!(
-                    tilt(&a) < 0.8 * tilt(&d),
+                    a.inclination_rms_deg < 0.8 * d.inclination_rms_deg,
                     "{name} seed {seed}: {a:?} vs {d:?}"
                 );
                 assert!(a.yaw_rms_deg < 1.05 * d.yaw_rms_deg, "{name} seed {seed}");
-                assert!(tilt(&a) < tilt(&t), "{name} seed {seed}: {a:?} vs {t:?}");
+                assert!(
+                    a.inclination_rms_deg < t.inclination_rms_deg,
+                    "{name} seed {seed}: {a:?} vs {t:?}"
+                );
             }
         }
     }

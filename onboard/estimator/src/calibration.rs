@@ -198,8 +198,8 @@ impl Calibration {
 
     /// The Allan figures as the filter's process noise. They raise it and never lower it: a
     /// record at rest sees neither a temperature ramp, nor a g-sensitive gyro, nor the
-    /// scale and misalignment errors of a turning one, and the configured noise (the
-    /// defaults: twice the simulator's sensor) is the margin for them (README).
+    /// scale and misalignment errors of a turning one, and the configured noise is the
+    /// margin for them (the default noise density is twice the simulator's sensor's; README).
     ///
     /// The bias drift is identified as a Gauss–Markov process about the sensor's turn-on
     /// bias, while the filter's one bias state also holds that turn-on residual, a constant.
@@ -221,13 +221,14 @@ impl Calibration {
         let drift = (0..3)
             .filter(|&i| ok(n.gyro_bias_sigma_deg_s[i]))
             .map(|i| {
-                let (sigma, tau) = (n.gyro_bias_sigma_deg_s[i], n.gyro_bias_tau_s[i]);
-                if ok(tau) && tau < tau_f {
+                let sigma = n.gyro_bias_sigma_deg_s[i];
+                let tau = Some(n.gyro_bias_tau_s[i])
+                    .filter(|t| ok(*t))
+                    .unwrap_or(tau_f);
+                if tau < tau_f {
                     (sigma * (tau_f / tau).sqrt(), tau_f)
-                } else if ok(tau) {
-                    (sigma, tau)
                 } else {
-                    (sigma, tau_f)
+                    (sigma, tau)
                 }
             })
             .max_by(|a, b| drive(*a).total_cmp(&drive(*b)));
