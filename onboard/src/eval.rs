@@ -85,6 +85,10 @@ pub struct EstimatorResult {
     /// How honest the uncertainty is (absent for estimators without a covariance).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub consistency: Option<Consistency>,
+    /// The errors split by time scale over the `movement` window where the data marks one,
+    /// the whole run otherwise (absent without a reference).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub error_split: Option<ErrorSplit>,
 }
 
 /// How honest an estimator's uncertainty is: NIS per degree of freedom of each kind of
@@ -132,6 +136,159 @@ impl CoverageAcc {
     }
 }
 
+/// The scored errors split by time scale, roll / pitch / yaw, degrees: the RMS of their
+/// means over consecutive blocks of `block_s` (what an estimator's tilt and heading
+/// corrections leave: drift, a slow tilt or heading offset) and the RMS of their deviations
+/// within the blocks (timing, vibration, the reference's own fast errors); slow² + fast² is
+/// the window's mean square, exactly. Two shares of the fast part's variance say where it
+/// comes from, each explained linearly (least squares on three axes within the blocks, so an
+/// offset or a calibration of the sensor changes neither):
+/// - `fast_explained_by_specific_force`: an error that follows the acceleration sample by
+///   sample is a linear-acceleration effect — on the gyro (g-sensitivity), on a mount that
+///   flexes, on a reference whose markers lag — or an estimator that follows the
+///   accelerometer too closely (on the simulator, which has none of the others, `aukf-rbf`'s
+///   share is 0–2 %);
+/// - `fast_explained_by_rate`: an error that follows the body rate is a time offset between
+///   the IMU and the reference (error ≈ ω Δt).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct ErrorSplit {
+    pub block_s: f64,
+    pub blocks: usize,
+    pub slow_rms_deg: [f64; 3],
+    pub fast_rms_deg: [f64; 3],
+    pub fast_explained_by_specific_force: [f64; 3],
+    pub fast_explained_by_rate: [f64; 3],
+}
+
+/// The block length of [`ErrorSplit`], s.
+pub const ERROR_SPLIT_BLOCK_S: f64 = 1.0;
+
+/// Σx, Σxxᵀ and Σx eᵀ of one regressor x (3 axes) against the errors e over the current
+/// block, and their centred sums over the closed blocks.
+#[derive(Debug, Clone, Copy, Default)]
+struct CrossMoments {
+    sum_x: [f64; 3],
+    sum_xx: [[f64; 3]; 3],
+    sum_xe: [[f64; 3]; 3],
+    s_xx: [[f64; 3]; 3],
+    s_xe: [[f64; 3]; 3],
+}
+
+impl CrossMoments {
+    fn add(&mut self, x: &[f64; 3], e: &[f64; 3]) {
+        for a in 0..3 {
+            self.sum_x[a] += x[a];
+            for b in 0..3 {
+                self.sum_xx[a][b] += x[a] * x[b];
+                self.sum_xe[a][b] += x[a] * e[b];
+            }
+        }
+    }
+
+    /// Centres the block's sums (n samples, errors summing to `sum_e`) and starts a new one.
+    fn close_block(&mut self, n: f64, sum_e: &[f64; 3]) {
+        for a in 0..3 {
+            for b in 0..3 {
+                self.s_xx[a][b] += self.sum_xx[a][b] - self.sum_x[a] * self.sum_x[b] / n;
+                self.s_xe[a][b] += self.sum_xe[a][b] - self.sum_x[a] * sum_e[b] / n;
+            }
+        }
+        self.sum_x = [0.0; 3];
+        self.sum_xx = [[0.0; 3]; 3];
+        self.sum_xe = [[0.0; 3]; 3];
+    }
+
+    /// The share of each error axis' within-block variance (`fast_sq`) that x explains.
+    fn explained(&self, fast_sq: &[f64; 3]) -> [f64; 3] {
+        let s_xx = nalgebra::Matrix3::from_fn(|i, j| self.s_xx[i][j]);
+        // A regressor that never changed within a block explains nothing.
+        let Some(inv) = s_xx.try_inverse() else {
+            return [0.0; 3];
+        };
+        let mut share = [0.0; 3];
+        for (a, v) in share.iter_mut().enumerate() {
+            let s_xe = nalgebra::Vector3::from_fn(|i, _| self.s_xe[i][a]);
+            if fast_sq[a] > 0.0 {
+                *v = (s_xe.dot(&(inv * s_xe)) / fast_sq[a]).clamp(0.0, 1.0);
+            }
+        }
+        share
+    }
+}
+
+/// The current block's sums, folded into the window's at each block's end: constant memory.
+#[derive(Debug, Clone, Copy, Default)]
+struct SplitAcc {
+    block_start_ns: Option<u64>,
+    n: f64,
+    sum_e: [f64; 3],
+    sum_ee: [f64; 3],
+    force: CrossMoments,
+    rate: CrossMoments,
+    blocks: usize,
+    samples: f64,
+    slow_sq: [f64; 3],
+    fast_sq: [f64; 3],
+}
+
+impl SplitAcc {
+    fn add(&mut self, stamp_ns: u64, e_rad: &[f64; 6], imu: &crate::sample::ImuSample) {
+        let block_ns = (ERROR_SPLIT_BLOCK_S * 1e9) as u64;
+        match self.block_start_ns {
+            Some(t0) if stamp_ns.saturating_sub(t0) < block_ns => {}
+            _ => {
+                self.close_block();
+                self.block_start_ns = Some(stamp_ns);
+            }
+        }
+        let e = [e_rad[0], e_rad[1], e_rad[2]];
+        self.n += 1.0;
+        for a in 0..3 {
+            self.sum_e[a] += e[a];
+            self.sum_ee[a] += e[a] * e[a];
+        }
+        self.force.add(&imu.acc_body_m_s2, &e);
+        self.rate.add(&imu.gyr_body_rad_s, &e);
+    }
+
+    /// Folds the current block in: n ē² to the slow part, Σ(e − ē)² to the fast part, the
+    /// centred cross moments to the regressions.
+    fn close_block(&mut self) {
+        let n = self.n;
+        if n > 0.0 {
+            self.blocks += 1;
+            self.samples += n;
+            for a in 0..3 {
+                let slow = self.sum_e[a] * self.sum_e[a] / n;
+                self.slow_sq[a] += slow;
+                self.fast_sq[a] += (self.sum_ee[a] - slow).max(0.0);
+            }
+            self.force.close_block(n, &self.sum_e);
+            self.rate.close_block(n, &self.sum_e);
+        }
+        self.n = 0.0;
+        self.sum_e = [0.0; 3];
+        self.sum_ee = [0.0; 3];
+    }
+
+    fn finish(&self) -> Option<ErrorSplit> {
+        let mut acc = *self;
+        acc.close_block();
+        if acc.samples < 2.0 {
+            return None;
+        }
+        let rms = |sq: f64| (sq / acc.samples).sqrt().to_degrees();
+        Some(ErrorSplit {
+            block_s: ERROR_SPLIT_BLOCK_S,
+            blocks: acc.blocks,
+            slow_rms_deg: acc.slow_sq.map(rms),
+            fast_rms_deg: acc.fast_sq.map(rms),
+            fast_explained_by_specific_force: acc.force.explained(&acc.fast_sq),
+            fast_explained_by_rate: acc.rate.explained(&acc.fast_sq),
+        })
+    }
+}
+
 /// The errors of `q_est` against `q_ref` (both `q_ned_from_body`), evaluated in the reference's
 /// own navigation frame: [roll, pitch, yaw] Euler differences (wrapped), then BROAD's
 /// total = 2 acos|w|, heading = 2 atan|z/w|, inclination = 2 acos √(w² + z²) of
@@ -174,6 +331,7 @@ pub struct Scorer {
     step_ns: u128,
     rows: usize,
     consistency: CoverageAcc,
+    split: SplitAcc,
 }
 
 impl Scorer {
@@ -189,6 +347,7 @@ impl Scorer {
             step_ns: 0,
             rows: 0,
             consistency: CoverageAcc::default(),
+            split: SplitAcc::default(),
         }
     }
 
@@ -212,6 +371,10 @@ impl Scorer {
         if row.movement == Some(true) {
             self.moving.add(&e);
         }
+        if !self.has_movement || row.movement == Some(true) {
+            let imu = &row.sample.imu;
+            self.split.add(imu.stamp_ns, &e, imu);
+        }
     }
 
     /// The result of `estimator`, reported as `name` (its own, or a label for one setting of
@@ -230,6 +393,7 @@ impl Scorer {
             },
             stats,
             consistency: self.consistency.finish(estimator.nis_tally()),
+            error_split: self.split.finish(),
         }
     }
 }
@@ -422,6 +586,49 @@ pub fn format_table(report: &Report) -> String {
             cover
         );
     }
+    let mut header = false;
+    for r in &report.estimators {
+        let Some(sp) = &r.error_split else { continue };
+        if !header {
+            let window = if report
+                .estimators
+                .iter()
+                .any(|r| r.windows.movement.is_some())
+            {
+                "movement"
+            } else {
+                "whole"
+            };
+            let _ = writeln!(
+                out,
+                "error by time scale ({window}, {:.0} s blocks; roll/pitch/yaw °): RMS of the \
+                 blocks' means (slow: what the tilt and heading corrections leave) and within them \
+                 (fast), and the shares of the fast part that follow the specific force sample \
+                 by sample (a linear-acceleration effect on the gyro, the mount or the reference) \
+                 and the body rate (a time offset to the reference)",
+                sp.block_s
+            );
+            header = true;
+        }
+        let three = |v: [f64; 3]| format!("{:.3}/{:.3}/{:.3}", v[0], v[1], v[2]);
+        let share = |v: [f64; 3]| {
+            format!(
+                "{:.0}/{:.0}/{:.0} %",
+                100.0 * v[0],
+                100.0 * v[1],
+                100.0 * v[2]
+            )
+        };
+        let _ = writeln!(
+            out,
+            "{:<ew$} slow {} | fast {} | of the fast part, the specific force explains {}, the rate {}",
+            r.name,
+            three(sp.slow_rms_deg),
+            three(sp.fast_rms_deg),
+            share(sp.fast_explained_by_specific_force),
+            share(sp.fast_explained_by_rate),
+        );
+    }
     out
 }
 
@@ -447,6 +654,71 @@ fn removed_field(label: &str, nt: Option<[i64; 3]>, ms: u64) -> String {
 mod tests {
     use super::*;
     use crate::math::quat_from_euler_zyx;
+
+    /// Known answer: at 100 Hz over 20 blocks of 1 s, roll error = the block's offset c_k plus
+    /// 0.05 rad per m/s² of the y specific force's 5 Hz swing plus a 7 Hz term the force does
+    /// not have. Whole periods in every block: the sines have zero block means and are
+    /// orthogonal, so slow = RMS(c_k), fast² = (0.05 B)²/2 + D²/2, and the force explains
+    /// (0.05 B)² / ((0.05 B)² + D²); the rate (other frequencies) explains nothing.
+    #[test]
+    fn error_split_recovers_the_slow_the_fast_and_what_the_force_explains() {
+        use std::f64::consts::TAU;
+        let (b, d, k) = (2.0, 0.004, 0.05);
+        let mut acc = SplitAcc::default();
+        let mut mean_sq = [0.0; 3];
+        let n = 2000;
+        let offset = |block: usize| 0.01 * ((block % 5) as f64 - 1.0);
+        for i in 0..n {
+            let t = i as f64 * 0.01;
+            let block = i / 100;
+            let f = [
+                0.1 * (TAU * 3.0 * t).sin(),
+                b * (TAU * 5.0 * t).sin(),
+                -9.81 + 0.1 * (TAU * 19.0 * t).sin(),
+            ];
+            let w = [
+                0.2 * (TAU * 11.0 * t).sin(),
+                0.2 * (TAU * 13.0 * t).sin(),
+                0.2 * (TAU * 17.0 * t).sin(),
+            ];
+            let roll = offset(block) + k * f[1] + d * (TAU * 7.0 * t).sin();
+            let e = [roll, 0.003, 0.0, 0.0, 0.0, 0.0];
+            for a in 0..3 {
+                mean_sq[a] += e[a] * e[a] / n as f64;
+            }
+            let imu = crate::sample::ImuSample {
+                stamp_ns: (i as u64) * 10_000_000,
+                gyr_body_rad_s: w,
+                acc_body_m_s2: f,
+                mag_body_ut: None,
+            };
+            acc.add(imu.stamp_ns, &e, &imu);
+        }
+        let sp = acc.finish().expect("scored samples");
+        assert_eq!(sp.blocks, 20);
+        let slow = (0..20).map(|j| offset(j).powi(2)).sum::<f64>() / 20.0;
+        let fast = (k * b).powi(2) / 2.0 + d * d / 2.0;
+        let rel = |got_deg: f64, want_rad_sq: f64| {
+            (got_deg.to_radians().powi(2) / want_rad_sq - 1.0).abs()
+        };
+        assert!(rel(sp.slow_rms_deg[0], slow) < 1e-9, "{sp:?}");
+        assert!(rel(sp.fast_rms_deg[0], fast) < 1e-9, "{sp:?}");
+        // slow² + fast² is the window's mean square, on every axis.
+        for a in 0..3 {
+            let total = sp.slow_rms_deg[a].powi(2) + sp.fast_rms_deg[a].powi(2);
+            assert!((total - mean_sq[a].sqrt().to_degrees().powi(2)).abs() < 1e-9);
+        }
+        // A constant error is all slow.
+        assert!(
+            sp.fast_rms_deg[1] < 1e-6 && (sp.slow_rms_deg[1] - 0.003f64.to_degrees()).abs() < 1e-9
+        );
+        let share = (k * b).powi(2) / ((k * b).powi(2) + d * d);
+        assert!(
+            (sp.fast_explained_by_specific_force[0] - share).abs() < 1e-6,
+            "{sp:?}"
+        );
+        assert!(sp.fast_explained_by_rate[0] < 1e-6, "{sp:?}");
+    }
 
     #[test]
     fn broad_metric_separates_heading_and_inclination() {

@@ -19,7 +19,7 @@ import argparse
 
 import numpy as np
 
-from sensor_csv import columns, reference_frame, rotation_matrices
+from sensor_csv import columns_with_reference, rotation_matrices
 
 
 def rotvec_matrix(phi: np.ndarray) -> np.ndarray:
@@ -40,10 +40,7 @@ def main() -> None:
                     help="the window whose mean gyro is taken as its bias (--carry gyro)")
     ap.add_argument("--imu-delay-s", type=float, default=0.0)
     args = ap.parse_args()
-    col = columns(args.sensor_csv)
-    frame = reference_frame(col)
-    if frame is None:
-        raise SystemExit(f"{args.sensor_csv}: needs ref_q_enu_* or ref_q_ned_* columns")
+    col, frame = columns_with_reference(args.sensor_csv)
     names = ["t_s"] + [f"acc_{a}_m_s2" for a in "xyz"] + [f"gyr_{a}_rad_s" for a in "xyz"]
     names += [f"ref_q_{frame}_{c}" for c in "wxyz"]
     has_movement = "movement" in col

@@ -16,6 +16,16 @@ def reference_frame(col: dict):
     return "enu" if "ref_q_enu_w" in col else "ned" if "ref_q_ned_w" in col else None
 
 
+def columns_with_reference(path: str):
+    """The columns and the reference's frame of a file that must have a reference; exits
+    naming the file and the columns it lacks otherwise."""
+    col = columns(path)
+    frame = reference_frame(col)
+    if frame is None:
+        raise SystemExit(f"{path}: needs ref_q_enu_* or ref_q_ned_* columns")
+    return col, frame
+
+
 def rotation_matrices(q: np.ndarray) -> np.ndarray:
     """Body-to-navigation matrices of scalar-first quaternions: one (3 × 3) for q of shape
     (4,), n of them (n × 3 × 3) for q of shape (n, 4)."""

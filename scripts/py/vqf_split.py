@@ -1,0 +1,116 @@
+"""Causal VQF's error on a sensor CSV, split by time scale as `onboard eval` splits its own.
+
+Usage: python vqf_split.py SENSOR.csv [--carry-s C] [--block-s 1]
+Needs PyPI `vqf==2.1.2` (not in requirements.txt: no test uses it) and numpy.
+
+VQF 9D (`VQF(Ts).updateBatch`, defaults) runs over the gyro, accelerometer and magnetometer;
+its output is turned on by the gyro over `--carry-s` (0.0025: its best timing against BROAD's
+reference, README) and scored against the reference quaternion (`ref_q_enu_*` or `ref_q_ned_*`)
+in the reference's frame over `movement` rows (every row without that column): roll / pitch /
+yaw Euler (z-y-x) differences, wrapped; the RMS of their means over consecutive blocks of
+`--block-s` (slow) and of the deviations within the blocks (fast), and the shares of the fast
+part's variance that the specific force and the body rate explain by least squares on their
+three axes within the blocks: the definitions of `onboard::eval::ErrorSplit`.
+"""
+
+import argparse
+
+import numpy as np
+from vqf import VQF
+
+from sensor_csv import columns_with_reference
+
+
+def qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    w1, x1, y1, z1 = a.T
+    w2, x2, y2, z2 = b.T
+    return np.stack([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2], 1)
+
+
+def euler_zyx(q: np.ndarray) -> np.ndarray:
+    w, x, y, z = q.T
+    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1, 1))
+    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return np.stack([roll, pitch, yaw], 1)
+
+
+def explained(x: np.ndarray, e: np.ndarray, block: np.ndarray, fast_sq: np.ndarray) -> np.ndarray:
+    """Share of each error axis' within-block variance that x (n × 3) explains."""
+    xc = x.copy()
+    ec = e.copy()
+    for b in np.unique(block):
+        s = block == b
+        xc[s] -= xc[s].mean(0)
+        ec[s] -= ec[s].mean(0)
+    sxx = xc.T @ xc
+    sxe = xc.T @ ec
+    beta = np.linalg.solve(sxx, sxe)
+    return np.clip(np.einsum("ia,ia->a", sxe, beta) / fast_sq, 0, 1)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("sensor_csv")
+    ap.add_argument("--carry-s", type=float, default=0.0)
+    ap.add_argument("--block-s", type=float, default=1.0)
+    args = ap.parse_args()
+    col, frame = columns_with_reference(args.sensor_csv)
+    d = np.genfromtxt(args.sensor_csv, delimiter=",", skip_header=1)
+    t = d[:, col["t_s"]]
+    gyr = np.ascontiguousarray(d[:, [col[f"gyr_{a}_rad_s"] for a in "xyz"]])
+    acc = np.ascontiguousarray(d[:, [col[f"acc_{a}_m_s2"] for a in "xyz"]])
+    mag = np.ascontiguousarray(d[:, [col[f"mag_{a}_uT"] for a in "xyz"]])
+    q_ref = d[:, [col[f"ref_q_{frame}_{c}"] for c in "wxyz"]]
+    ts = float(np.median(np.diff(t)))
+    q = VQF(ts).updateBatch(gyr, acc, mag)["quat9D"]
+    if args.carry_s > 0:
+        phi = gyr * args.carry_s
+        th = np.linalg.norm(phi, axis=1, keepdims=True)
+        dq = np.hstack([np.cos(th / 2), np.where(th > 0, np.sin(th / 2) / np.maximum(th, 1e-300), 0.5) * phi])
+        q = qmul(q, dq)
+    if frame == "ned":
+        # VQF's frame is ENU: q_ned = q(ned←enu) ⊗ q_enu.
+        ned_from_enu = np.array([[0.0, np.sqrt(0.5), np.sqrt(0.5), 0.0]])
+        q = qmul(np.repeat(ned_from_enu, len(q), 0), q)
+    ok = np.all(np.isfinite(q_ref), 1)
+    if "movement" in col:
+        ok &= d[:, col["movement"]] == 1
+    e = euler_zyx(q[ok]) - euler_zyx(q_ref[ok])
+    e = (e + np.pi) % (2 * np.pi) - np.pi
+    qe = qmul(q[ok], q_ref[ok] * np.array([1, -1, -1, -1]))
+    w, z = np.abs(qe[:, 0]), np.abs(qe[:, 3])
+    total = 2 * np.arccos(np.clip(w, 0, 1))
+    heading = 2 * np.arctan(z / np.maximum(w, 1e-12))
+    incl = 2 * np.arccos(np.clip(np.sqrt(w * w + z * z), 0, 1))
+    # Blocks as the Rust accumulator cuts them: a new one when a scored sample is block_s or
+    # more after the current block's first.
+    tt = t[ok]
+    block = np.zeros(len(tt), dtype=int)
+    start, k = tt[0], 0
+    for i, ti in enumerate(tt):
+        if ti - start >= args.block_s:
+            start, k = ti, k + 1
+        block[i] = k
+    slow_sq = np.zeros(3)
+    fast_sq = np.zeros(3)
+    for b in range(k + 1):
+        s = block == b
+        m = e[s].mean(0)
+        slow_sq += s.sum() * m * m
+        fast_sq += ((e[s] - m) ** 2).sum(0)
+    n = len(e)
+    deg = np.degrees
+    print(f"{args.sensor_csv}: causal VQF 9D, output carried {args.carry_s * 1e3:.2f} ms, {n} samples")
+    print("BROAD RMS total / heading / inclination: "
+          + " / ".join(f"{deg(np.sqrt(np.mean(v ** 2))):.3f}" for v in (total, heading, incl)) + " °")
+    f3 = lambda v: "/".join(f"{x:.3f}" for x in v)
+    p3 = lambda v: "/".join(f"{100 * x:.0f}" for x in v)
+    print(f"slow {f3(deg(np.sqrt(slow_sq / n)))} | fast {f3(deg(np.sqrt(fast_sq / n)))} | of the fast part, "
+          f"the specific force explains {p3(explained(acc[ok], e, block, fast_sq))} %, "
+          f"the rate {p3(explained(gyr[ok], e, block, fast_sq))} %")
+
+
+if __name__ == "__main__":
+    main()
