@@ -1134,3 +1134,62 @@ fn every_update_reaches_the_estimate(scenario: &str) {
         );
     }
 }
+
+/// `eval`'s error split on a real chain with a known cause: an IMU whose samples lag the motion
+/// by 20 ms (the simulator's `sensor.imu_delay_s`) on hand-held motion (`fast-translation`),
+/// scored as it is, gains a fast error d = ω Δt on the axes the body turns about. Told the
+/// delay, the estimator takes it out, so d's share of the delayed run's fast variance is
+/// 1 − fast²(told) / fast²(as it is); the body rate must explain that share (within 0.1) on
+/// each axis where d is at least a third of it, and told the delay, the rate explains under
+/// a tenth on every axis. slow² + fast² is the whole run's mean square on every axis.
+#[test]
+fn the_error_split_finds_a_time_offset_in_the_fast_part() {
+    for seed in 6..=7 {
+        let mut sc = Scenario::by_name("fast-translation").expect("scenario");
+        sc.sensor.imu_delay_s = 0.02;
+        let rec = recording(&sc, seed);
+        let mut told = EstimatorConfig::default();
+        told.process.imu_delay_s = 0.02;
+        let plain = aukf_rbf(&rec, &EstimatorConfig::default());
+        let compensated = aukf_rbf(&rec, &told);
+        for r in [&plain, &compensated] {
+            let w = r.windows.whole.expect("whole");
+            let sp = r.error_split.expect("split");
+            let rms = [w.roll_rms_deg, w.pitch_rms_deg, w.yaw_rms_deg];
+            for a in 0..3 {
+                let total = sp.slow_rms_deg[a].hypot(sp.fast_rms_deg[a]);
+                assert!(
+                    (total - rms[a]).abs() < 1e-9 * rms[a].max(1.0),
+                    "{sp:?} {w:?}"
+                );
+            }
+        }
+        let (p, c) = (
+            plain.error_split.expect("split"),
+            compensated.error_split.expect("split"),
+        );
+        eprintln!("seed {seed}: as it is {p:?}\ntold the delay {c:?}");
+        let mut checked = 0;
+        for a in 0..3 {
+            let added = 1.0 - (c.fast_rms_deg[a] / p.fast_rms_deg[a]).powi(2);
+            if added >= 1.0 / 3.0 {
+                checked += 1;
+                assert!(
+                    (p.fast_explained_by_rate[a] - added).abs() < 0.1,
+                    "seed {seed} axis {a}: the rate explains {:.2} of the fast part, the delay \
+                     added {added:.2}",
+                    p.fast_explained_by_rate[a]
+                );
+            }
+            assert!(
+                c.fast_explained_by_rate[a] < 0.1,
+                "seed {seed} axis {a}: told the delay, the rate still explains {:.2}",
+                c.fast_explained_by_rate[a]
+            );
+        }
+        assert!(
+            checked >= 2,
+            "seed {seed}: the delay must show on roll and pitch"
+        );
+    }
+}
