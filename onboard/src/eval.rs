@@ -3,7 +3,8 @@
 
 use crate::csvio::{Recording, RecordingInfo, RefFrame, Row};
 use crate::estimator::Estimator;
-use crate::math::{Quat, euler_zyx, q_ned_from_enu, wrap_pi};
+use crate::math::{Quat, Vec3, euler_zyx, q_ned_from_enu, wrap_pi};
+use nalgebra::Matrix3;
 use serde::Serialize;
 use std::time::Instant;
 
@@ -152,6 +153,8 @@ impl CoverageAcc {
 ///   the IMU and the reference (error ≈ ω Δt).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct ErrorSplit {
+    /// The window split: "movement" where the data marks one, "whole" otherwise.
+    pub window: &'static str,
     pub block_s: f64,
     pub blocks: usize,
     pub slow_rms_deg: [f64; 3],
@@ -163,112 +166,114 @@ pub struct ErrorSplit {
 /// The block length of [`ErrorSplit`], s.
 pub const ERROR_SPLIT_BLOCK_S: f64 = 1.0;
 
-/// Σx, Σxxᵀ and Σx eᵀ of one regressor x (3 axes) against the errors e over the current
-/// block, and their centred sums over the closed blocks.
+/// Σx and Σx eᵀ of one regressor x (3 axes) against the errors e over the current block
+/// (Σx xᵀ runs over the whole window: centring it needs only the block's Σx), and the centred
+/// sums S_xx, S_xe over the closed blocks.
 #[derive(Debug, Clone, Copy, Default)]
 struct CrossMoments {
-    sum_x: [f64; 3],
-    sum_xx: [[f64; 3]; 3],
-    sum_xe: [[f64; 3]; 3],
-    s_xx: [[f64; 3]; 3],
-    s_xe: [[f64; 3]; 3],
+    sum_x: Vec3,
+    sum_xe: Matrix3<f64>,
+    s_xx: Matrix3<f64>,
+    s_xe: Matrix3<f64>,
 }
 
 impl CrossMoments {
-    fn add(&mut self, x: &[f64; 3], e: &[f64; 3]) {
-        for a in 0..3 {
-            self.sum_x[a] += x[a];
-            for b in 0..3 {
-                self.sum_xx[a][b] += x[a] * x[b];
-                self.sum_xe[a][b] += x[a] * e[b];
-            }
-        }
+    fn add(&mut self, x: &Vec3, e: &Vec3) {
+        self.sum_x += x;
+        self.s_xx += x * x.transpose();
+        self.sum_xe += x * e.transpose();
     }
 
     /// Centres the block's sums (n samples, errors summing to `sum_e`) and starts a new one.
-    fn close_block(&mut self, n: f64, sum_e: &[f64; 3]) {
-        for a in 0..3 {
-            for b in 0..3 {
-                self.s_xx[a][b] += self.sum_xx[a][b] - self.sum_x[a] * self.sum_x[b] / n;
-                self.s_xe[a][b] += self.sum_xe[a][b] - self.sum_x[a] * sum_e[b] / n;
-            }
-        }
-        self.sum_x = [0.0; 3];
-        self.sum_xx = [[0.0; 3]; 3];
-        self.sum_xe = [[0.0; 3]; 3];
+    fn close_block(&mut self, n: f64, sum_e: &Vec3) {
+        self.s_xx -= self.sum_x * self.sum_x.transpose() / n;
+        self.s_xe += self.sum_xe - self.sum_x * sum_e.transpose() / n;
+        self.sum_x = Vec3::zeros();
+        self.sum_xe = Matrix3::zeros();
     }
 
-    /// The share of each error axis' within-block variance (`fast_sq`) that x explains.
-    fn explained(&self, fast_sq: &[f64; 3]) -> [f64; 3] {
-        let s_xx = nalgebra::Matrix3::from_fn(|i, j| self.s_xx[i][j]);
+    /// The share of each error axis' within-block variance (`fast_sq`) that x explains:
+    /// s_xeᵀ S_xx⁻¹ s_xe / fast² per axis.
+    fn explained(&self, fast_sq: &Vec3) -> [f64; 3] {
         // A regressor that never changed within a block explains nothing.
-        let Some(inv) = s_xx.try_inverse() else {
+        let Some(inv) = self.s_xx.try_inverse() else {
             return [0.0; 3];
         };
-        let mut share = [0.0; 3];
-        for (a, v) in share.iter_mut().enumerate() {
-            let s_xe = nalgebra::Vector3::from_fn(|i, _| self.s_xe[i][a]);
+        let explained = (self.s_xe.transpose() * inv * self.s_xe).diagonal();
+        std::array::from_fn(|a| {
             if fast_sq[a] > 0.0 {
-                *v = (s_xe.dot(&(inv * s_xe)) / fast_sq[a]).clamp(0.0, 1.0);
+                (explained[a] / fast_sq[a]).clamp(0.0, 1.0)
+            } else {
+                0.0
             }
-        }
-        share
+        })
     }
 }
 
-/// The current block's sums, folded into the window's at each block's end: constant memory.
-#[derive(Debug, Clone, Copy, Default)]
+/// The window's Σe² and the current block's Σe, folded into the slow part (n ē² a block) at
+/// each block's end: constant memory. The fast part is what is left of Σe².
+#[derive(Debug, Clone, Copy)]
 struct SplitAcc {
+    window: &'static str,
     block_start_ns: Option<u64>,
     n: f64,
-    sum_e: [f64; 3],
-    sum_ee: [f64; 3],
+    sum_e: Vec3,
     force: CrossMoments,
     rate: CrossMoments,
     blocks: usize,
     samples: f64,
-    slow_sq: [f64; 3],
-    fast_sq: [f64; 3],
+    sum_sq: Vec3,
+    slow_sq: Vec3,
 }
 
 impl SplitAcc {
-    fn add(&mut self, stamp_ns: u64, e_rad: &[f64; 6], imu: &crate::sample::ImuSample) {
-        let block_ns = (ERROR_SPLIT_BLOCK_S * 1e9) as u64;
-        match self.block_start_ns {
-            Some(t0) if stamp_ns.saturating_sub(t0) < block_ns => {}
-            _ => {
-                self.close_block();
-                self.block_start_ns = Some(stamp_ns);
-            }
+    fn new(window: &'static str) -> Self {
+        Self {
+            window,
+            block_start_ns: None,
+            n: 0.0,
+            sum_e: Vec3::zeros(),
+            force: CrossMoments::default(),
+            rate: CrossMoments::default(),
+            blocks: 0,
+            samples: 0.0,
+            sum_sq: Vec3::zeros(),
+            slow_sq: Vec3::zeros(),
         }
-        let e = [e_rad[0], e_rad[1], e_rad[2]];
-        self.n += 1.0;
-        for a in 0..3 {
-            self.sum_e[a] += e[a];
-            self.sum_ee[a] += e[a] * e[a];
-        }
-        self.force.add(&imu.acc_body_m_s2, &e);
-        self.rate.add(&imu.gyr_body_rad_s, &e);
     }
 
-    /// Folds the current block in: n ē² to the slow part, Σ(e − ē)² to the fast part, the
-    /// centred cross moments to the regressions.
+    /// One scored sample: its errors `e_rad` ([`attitude_errors`]; roll, pitch, yaw are used)
+    /// and the IMU sample they belong to.
+    fn add(&mut self, e_rad: &[f64; 6], imu: &crate::sample::ImuSample) {
+        let block_ns = (ERROR_SPLIT_BLOCK_S * 1e9) as u64;
+        if self
+            .block_start_ns
+            .is_none_or(|t0| imu.stamp_ns.saturating_sub(t0) >= block_ns)
+        {
+            self.close_block();
+            self.block_start_ns = Some(imu.stamp_ns);
+        }
+        let e = Vec3::new(e_rad[0], e_rad[1], e_rad[2]);
+        self.n += 1.0;
+        self.sum_e += e;
+        self.sum_sq += e.component_mul(&e);
+        self.force.add(&Vec3::from(imu.acc_body_m_s2), &e);
+        self.rate.add(&Vec3::from(imu.gyr_body_rad_s), &e);
+    }
+
+    /// Folds the current block in: n ē² to the slow part, the centred cross moments to the
+    /// regressions.
     fn close_block(&mut self) {
         let n = self.n;
         if n > 0.0 {
             self.blocks += 1;
             self.samples += n;
-            for a in 0..3 {
-                let slow = self.sum_e[a] * self.sum_e[a] / n;
-                self.slow_sq[a] += slow;
-                self.fast_sq[a] += (self.sum_ee[a] - slow).max(0.0);
-            }
+            self.slow_sq += self.sum_e.component_mul(&self.sum_e) / n;
             self.force.close_block(n, &self.sum_e);
             self.rate.close_block(n, &self.sum_e);
         }
         self.n = 0.0;
-        self.sum_e = [0.0; 3];
-        self.sum_ee = [0.0; 3];
+        self.sum_e = Vec3::zeros();
     }
 
     fn finish(&self) -> Option<ErrorSplit> {
@@ -277,14 +282,16 @@ impl SplitAcc {
         if acc.samples < 2.0 {
             return None;
         }
-        let rms = |sq: f64| (sq / acc.samples).sqrt().to_degrees();
+        let fast_sq = (acc.sum_sq - acc.slow_sq).map(|v| v.max(0.0));
+        let rms = |sq: &Vec3| std::array::from_fn(|a| (sq[a] / acc.samples).sqrt().to_degrees());
         Some(ErrorSplit {
+            window: acc.window,
             block_s: ERROR_SPLIT_BLOCK_S,
             blocks: acc.blocks,
-            slow_rms_deg: acc.slow_sq.map(rms),
-            fast_rms_deg: acc.fast_sq.map(rms),
-            fast_explained_by_specific_force: acc.force.explained(&acc.fast_sq),
-            fast_explained_by_rate: acc.rate.explained(&acc.fast_sq),
+            slow_rms_deg: rms(&acc.slow_sq),
+            fast_rms_deg: rms(&fast_sq),
+            fast_explained_by_specific_force: acc.force.explained(&fast_sq),
+            fast_explained_by_rate: acc.rate.explained(&fast_sq),
         })
     }
 }
@@ -347,7 +354,11 @@ impl Scorer {
             step_ns: 0,
             rows: 0,
             consistency: CoverageAcc::default(),
-            split: SplitAcc::default(),
+            split: SplitAcc::new(if info.has_movement {
+                "movement"
+            } else {
+                "whole"
+            }),
         }
     }
 
@@ -373,7 +384,7 @@ impl Scorer {
         }
         if !self.has_movement || row.movement == Some(true) {
             let imu = &row.sample.imu;
-            self.split.add(imu.stamp_ns, &e, imu);
+            self.split.add(&e, imu);
         }
     }
 
@@ -590,23 +601,14 @@ pub fn format_table(report: &Report) -> String {
     for r in &report.estimators {
         let Some(sp) = &r.error_split else { continue };
         if !header {
-            let window = if report
-                .estimators
-                .iter()
-                .any(|r| r.windows.movement.is_some())
-            {
-                "movement"
-            } else {
-                "whole"
-            };
             let _ = writeln!(
                 out,
-                "error by time scale ({window}, {:.0} s blocks; roll/pitch/yaw °): RMS of the \
+                "error by time scale ({}, {:.0} s blocks; roll/pitch/yaw °): RMS of the \
                  blocks' means (slow: what the tilt and heading corrections leave) and within them \
                  (fast), and the shares of the fast part that follow the specific force sample \
                  by sample (a linear-acceleration effect on the gyro, the mount or the reference) \
                  and the body rate (a time offset to the reference)",
-                sp.block_s
+                sp.window, sp.block_s
             );
             header = true;
         }
@@ -664,7 +666,7 @@ mod tests {
     fn error_split_recovers_the_slow_the_fast_and_what_the_force_explains() {
         use std::f64::consts::TAU;
         let (b, d, k) = (2.0, 0.004, 0.05);
-        let mut acc = SplitAcc::default();
+        let mut acc = SplitAcc::new("whole");
         let mut mean_sq = [0.0; 3];
         let n = 2000;
         let offset = |block: usize| 0.01 * ((block % 5) as f64 - 1.0);
@@ -692,7 +694,7 @@ mod tests {
                 acc_body_m_s2: f,
                 mag_body_ut: None,
             };
-            acc.add(imu.stamp_ns, &e, &imu);
+            acc.add(&e, &imu);
         }
         let sp = acc.finish().expect("scored samples");
         assert_eq!(sp.blocks, 20);

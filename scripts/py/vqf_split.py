@@ -36,18 +36,19 @@ def euler_zyx(q: np.ndarray) -> np.ndarray:
     return np.stack([roll, pitch, yaw], 1)
 
 
-def explained(x: np.ndarray, e: np.ndarray, block: np.ndarray, fast_sq: np.ndarray) -> np.ndarray:
-    """Share of each error axis' within-block variance that x (n × 3) explains."""
-    xc = x.copy()
-    ec = e.copy()
-    for b in np.unique(block):
-        s = block == b
-        xc[s] -= xc[s].mean(0)
-        ec[s] -= ec[s].mean(0)
-    sxx = xc.T @ xc
+def block_centred(x: np.ndarray, block: np.ndarray) -> np.ndarray:
+    """x (n × 3) less the mean of its block, row by row (`block` the rows' block numbers)."""
+    count = np.bincount(block)
+    means = np.stack([np.bincount(block, weights=x[:, a]) / count for a in range(3)], 1)
+    return x - means[block]
+
+
+def explained(xc: np.ndarray, ec: np.ndarray) -> np.ndarray:
+    """Share of each error axis' within-block variance that the regressor explains (both
+    block-centred, n × 3)."""
     sxe = xc.T @ ec
-    beta = np.linalg.solve(sxx, sxe)
-    return np.clip(np.einsum("ia,ia->a", sxe, beta) / fast_sq, 0, 1)
+    beta = np.linalg.solve(xc.T @ xc, sxe)
+    return np.clip(np.einsum("ia,ia->a", sxe, beta) / (ec ** 2).sum(0), 0, 1)
 
 
 def main() -> None:
@@ -93,13 +94,9 @@ def main() -> None:
         if ti - start >= args.block_s:
             start, k = ti, k + 1
         block[i] = k
-    slow_sq = np.zeros(3)
-    fast_sq = np.zeros(3)
-    for b in range(k + 1):
-        s = block == b
-        m = e[s].mean(0)
-        slow_sq += s.sum() * m * m
-        fast_sq += ((e[s] - m) ** 2).sum(0)
+    ec = block_centred(e, block)
+    fast_sq = (ec ** 2).sum(0)
+    slow_sq = (e ** 2).sum(0) - fast_sq
     n = len(e)
     deg = np.degrees
     print(f"{args.sensor_csv}: causal VQF 9D, output carried {args.carry_s * 1e3:.2f} ms, {n} samples")
@@ -108,8 +105,8 @@ def main() -> None:
     f3 = lambda v: "/".join(f"{x:.3f}" for x in v)
     p3 = lambda v: "/".join(f"{100 * x:.0f}" for x in v)
     print(f"slow {f3(deg(np.sqrt(slow_sq / n)))} | fast {f3(deg(np.sqrt(fast_sq / n)))} | of the fast part, "
-          f"the specific force explains {p3(explained(acc[ok], e, block, fast_sq))} %, "
-          f"the rate {p3(explained(gyr[ok], e, block, fast_sq))} %")
+          f"the specific force explains {p3(explained(block_centred(acc[ok], block), ec))} %, "
+          f"the rate {p3(explained(block_centred(gyr[ok], block), ec))} %")
 
 
 if __name__ == "__main__":
