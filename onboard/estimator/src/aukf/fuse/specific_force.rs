@@ -39,16 +39,26 @@ pub(in crate::aukf) struct ForceWindow {
     pub t_s: f64,
     /// IMU samples in the window.
     pub samples: f64,
-    /// Consecutive windows share all but one of this many epochs.
+    /// Epochs in the window (one update per epoch: consecutive windows overlap by all but one).
     pub epochs: usize,
 }
 
 /// h(X) = C_b^n f^b. R of one window: the GPS velocity noise of its two ends, the rest of the
 /// specific force's error, the IMU's own white noise (vibration) over √samples and, along its
 /// direction, what the latency's uncertainty moves the IMU's window mean by. One update
-/// per epoch over the last `epochs` epochs: consecutive windows share all but one epoch, so
-/// each counts 1/`epochs` of its information (R × epochs in the gain); the NIS uses R itself,
-/// the innovation's real predicted covariance.
+/// per epoch over the last `epochs` epochs, each counted 1/`epochs` of one (R × epochs in the
+/// gain); the NIS uses R itself, the innovation's real predicted covariance.
+///
+/// What the windows share: the IMU side, all but one epoch of its samples, and with it what
+/// `specific_force_sigma_m_s2` stands for (vibration, lever arm, timing). The GPS side is the
+/// difference of the window's two end velocities, and consecutive windows have no end in
+/// common: white velocity noise makes their GPS errors independent. Counting the GPS part
+/// once and only the rest `epochs` times was measured (seeds 1–5, every `compare` scenario)
+/// and not kept: on `high-dynamic` (seed 2) the roll σ falls by 9–19 % but stays 3–8 × the
+/// roll error (that excess is not this weighting's); the medians move both ways (bias-ramp
+/// roll 0.274 → 0.240°, uncalibrated pitch 0.84 → 0.77° but its yaw 3.24 → 3.49°, fast
+/// translation's outage yaw 0.551 → 0.577°, high-dynamic roll 0.116 → 0.122°). A real
+/// receiver's velocity errors are correlated over its own filter's time, too.
 pub(in crate::aukf) fn specific_force(
     w: &ForceWindow,
     hc: &HighDynamicConfig,
