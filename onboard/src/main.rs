@@ -562,7 +562,8 @@ fn eval_cmd(a: &EvalArgs) -> Result<()> {
                  bias_x_deg_s,bias_y_deg_s,bias_z_deg_s,res_0,res_1,res_2,\
                  roll_sigma_deg,pitch_sigma_deg,yaw_sigma_deg,nis_dof,dof,mag_disturbed,\
                  mag_magnet_removed,mag_offset_removed,mag_delay_ms,roll_err_deg,pitch_err_deg,yaw_err_deg,\
-                 heading_err_deg,inclination_err_deg,spin_scale_ppm"
+                 heading_err_deg,inclination_err_deg,spin_scale_ppm,\
+                 acc_bias_x_m_s2,acc_bias_y_m_s2,acc_bias_z_m_s2"
             )?;
             Some(w)
         }
@@ -615,7 +616,7 @@ fn eval_cmd(a: &EvalArgs) -> Result<()> {
                 };
                 writeln!(
                     t,
-                    "{},{:.4},{:.4},{:.4},{:.4},{:?},{:.4},{:.4},{:?},{:?},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.4},{:.4},{:.4},{:.4},{},{},{},{},{:.3},{},{:.1}",
+                    "{},{:.4},{:.4},{:.4},{:.4},{:?},{:.4},{:.4},{:?},{:?},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.4},{:.4},{:.4},{:.4},{},{},{},{},{:.3},{},{:.1},{:.5},{:.5},{:.5}",
                     setup.label,
                     e.stamp_ns as f64 * 1e-9,
                     d.x,
@@ -642,7 +643,10 @@ fn eval_cmd(a: &EvalArgs) -> Result<()> {
                     u8::from(e.mag_offset_removed),
                     e.mag_delay_s * 1e3,
                     err,
-                    e.spin_scale * 1e6
+                    e.spin_scale * 1e6,
+                    e.acc_bias_body_m_s2.x,
+                    e.acc_bias_body_m_s2.y,
+                    e.acc_bias_body_m_s2.z
                 )?;
             }
         }

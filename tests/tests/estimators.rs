@@ -1193,3 +1193,55 @@ fn the_error_split_finds_a_time_offset_in_the_fast_part() {
         );
     }
 }
+
+/// The accelerometer's residual bias as a state: with five times the simulator's calibrated
+/// residual (σ 0.1 m/s² per axis, 0.57° of tilt; the filter's prior σ is 0.02) on the hand-held
+/// run with GPS, the filter learns it along the right direction — at least 40 % of it by the
+/// run's end (53–66 % on seeds 1–10: a prior five times too small is slow to leave), and less
+/// than a quarter of it across — and the tilt is better than with the state held at zero (as
+/// `docs/paper-state.toml` holds it) on every seed.
+#[test]
+fn an_accelerometer_bias_is_learned() {
+    let mut sc = Scenario::low_dynamic();
+    sc.sensor.accel_bias_sigma_m_s2 = 0.1;
+    let on = EstimatorConfig::default();
+    let mut off = EstimatorConfig::default();
+    off.process.initial_accel_bias_sigma_m_s2 = 1e-9;
+    off.process.accel_bias_random_walk_m_s2_sqrt_s = 1e-12;
+    for seed in 1..=5 {
+        let run = simulate(&sc, seed, |_| {}).expect("simulate");
+        let want_m_s2 = nalgebra::Vector3::from(run.true_calibration.accel.offset_m_s2);
+        let rec = parse_csv("sim", &write_csv(&run.rows, false)).expect("parse");
+        let mut est = build_estimator("aukf-rbf", &on, Calibrator::default()).expect("build");
+        let mut learned_m_s2 = nalgebra::Vector3::zeros();
+        for row in &rec.rows {
+            if let Ok(e) = est.step(&row.sample) {
+                learned_m_s2 = e.acc_bias_body_m_s2;
+            }
+        }
+        let along = learned_m_s2.dot(&want_m_s2) / want_m_s2.norm_squared();
+        let across = (learned_m_s2 - want_m_s2 * along).norm() / want_m_s2.norm();
+        let tilt = |r: &onboard::eval::EstimatorResult| {
+            r.windows.whole.expect("whole").inclination_rms_deg
+        };
+        let (r_on, r_off) = (aukf_rbf(&rec, &on), aukf_rbf(&rec, &off));
+        eprintln!(
+            "seed {seed}: learned {:.4?} m/s² (drawn {:.4?}: {along:.2} along, {across:.2} \
+             across), inclination {:.3}° (held at zero {:.3}°)",
+            learned_m_s2.as_slice(),
+            want_m_s2.as_slice(),
+            tilt(&r_on),
+            tilt(&r_off)
+        );
+        assert!(
+            (0.4..=1.2).contains(&along) && across < 0.25,
+            "seed {seed}: learned {learned_m_s2:?} m/s², drawn {want_m_s2:?} m/s²"
+        );
+        assert!(
+            tilt(&r_on) < tilt(&r_off),
+            "seed {seed}: inclination {:.3}° with, {:.3}° without",
+            tilt(&r_on),
+            tilt(&r_off)
+        );
+    }
+}

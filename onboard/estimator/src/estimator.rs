@@ -117,6 +117,9 @@ pub struct Estimate {
     pub gyro_bias_rad_s: Vec3,
     /// Scale-factor error of the spin-axis gyro (it reads (1 + s) ω; 0 where not estimated).
     pub spin_scale: f64,
+    /// The accelerometer's residual bias, body axes, m/s² (it reads f + b; 0 where not
+    /// estimated).
+    pub acc_bias_body_m_s2: Vec3,
     /// Diagonal of P: attitude error (rad²) then bias (rad²/s²).
     pub p_diag: [f64; 6],
     pub mode: DynamicMode,
@@ -162,6 +165,7 @@ impl Default for Estimate {
             euler_rad: Vec3::zeros(),
             gyro_bias_rad_s: Vec3::zeros(),
             spin_scale: 0.0,
+            acc_bias_body_m_s2: Vec3::zeros(),
             p_diag: [0.0; 6],
             mode: DynamicMode::Low,
             mu: 1.0,

@@ -33,8 +33,14 @@ pub trait FilterCore<S: Manifold<D>, const D: usize, const NQ: usize> {
     fn inflate(&mut self, q: &SMatrix<f64, D, D>);
     fn apply_correction(&mut self, dx: &SVector<f64, D>);
     fn predict(&mut self, q_sqrt: &SMatrix<f64, NQ, NQ>, f: impl FnMut(&S, &SVector<f64, NQ>) -> S);
-    /// Time update with a given linearisation: `x_next` = f(x̂, 0), P ← F P Fᵀ + Q.
-    fn propagate_linear(&mut self, x_next: S, f: &SMatrix<f64, D, D>, q: &SMatrix<f64, D, D>);
+    /// Time update with a given linearisation: `x_next` = f(x̂, 0), P ← F P Fᵀ + Q, F's rows
+    /// from `K` on diagonal ([`crate::ukf::propagate_covariance`]).
+    fn propagate_linear<const K: usize>(
+        &mut self,
+        x_next: S,
+        f: &SMatrix<f64, D, D>,
+        q: &SMatrix<f64, D, D>,
+    );
     #[allow(clippy::too_many_arguments)]
     fn update<const M: usize>(
         &mut self,
@@ -82,8 +88,13 @@ impl<S: Manifold<D>, const D: usize, const NQ: usize, const NA: usize, const NS:
     ) {
         UkfCore::predict(self, q_sqrt, f)
     }
-    fn propagate_linear(&mut self, x_next: S, f: &SMatrix<f64, D, D>, q: &SMatrix<f64, D, D>) {
-        UkfCore::propagate_linear(self, x_next, f, q)
+    fn propagate_linear<const K: usize>(
+        &mut self,
+        x_next: S,
+        f: &SMatrix<f64, D, D>,
+        q: &SMatrix<f64, D, D>,
+    ) {
+        UkfCore::propagate_linear::<K>(self, x_next, f, q)
     }
     fn update<const M: usize>(
         &mut self,
@@ -190,8 +201,13 @@ impl<S: Manifold<D>, const D: usize, const NQ: usize> FilterCore<S, D, NQ> for E
         }
         self.x = x_next;
     }
-    fn propagate_linear(&mut self, x_next: S, f: &SMatrix<f64, D, D>, q: &SMatrix<f64, D, D>) {
-        self.p = propagate_covariance(&self.p, f, q, &self.p_reset, &mut self.health);
+    fn propagate_linear<const K: usize>(
+        &mut self,
+        x_next: S,
+        f: &SMatrix<f64, D, D>,
+        q: &SMatrix<f64, D, D>,
+    ) {
+        self.p = propagate_covariance::<D, K>(&self.p, f, q, &self.p_reset, &mut self.health);
         self.x = x_next;
     }
     fn update<const M: usize>(

@@ -134,17 +134,68 @@ pub fn robust_cholesky<const N: usize>(
     None
 }
 
-/// F P Fᵀ + Q, symmetrised; `p_reset` (counted) when it is not finite.
-pub fn propagate_covariance<const D: usize>(
+/// Whether every value is finite: 0 x is ±0 for a finite x and NaN otherwise, summed in four
+/// lanes (a loop that stops early, or one chain of sums, does not vectorise).
+fn all_finite(values: &[f64]) -> bool {
+    let mut lanes = [0.0f64; 4];
+    let mut chunks = values.chunks_exact(4);
+    for chunk in &mut chunks {
+        for (lane, v) in lanes.iter_mut().zip(chunk) {
+            *lane += v * 0.0;
+        }
+    }
+    for v in chunks.remainder() {
+        lanes[0] += v * 0.0;
+    }
+    lanes.iter().sum::<f64>() == 0.0
+}
+
+/// P ← F P Fᵀ + Q (symmetrised; `p_reset` if it is not finite) for an F whose rows from `K`
+/// on are diagonal (states that only decay or hold: biases, scales). With T = F[..K, :] P, the
+/// first K rows of F P Fᵀ are T Fᵀ and the rest are F's diagonal scaling P: 2 K D² + D²
+/// multiplications instead of 2 D³ (`K` = D: the plain product).
+pub fn propagate_covariance<const D: usize, const K: usize>(
     p: &SMatrix<f64, D, D>,
     f: &SMatrix<f64, D, D>,
     q: &SMatrix<f64, D, D>,
     p_reset: &SMatrix<f64, D, D>,
     health: &mut UkfHealth,
 ) -> SMatrix<f64, D, D> {
-    let p = f * p * f.transpose() + q;
-    if p.iter().all(|v| v.is_finite()) {
-        (p + p.transpose()) * 0.5
+    // F's dense rows, each contiguous (nalgebra stores by column).
+    let mut f_dense = [[0.0; D]; K];
+    for (i, row) in f_dense.iter_mut().enumerate() {
+        for (m, v) in row.iter_mut().enumerate() {
+            *v = f[(i, m)];
+        }
+    }
+    let dot = |a: &[f64; D], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
+    // T = F[..K, :] P; P is symmetric, so T[i][j] is row i of F dotted with column j of P.
+    let mut t = [[0.0; D]; K];
+    for (t_row, f_row) in t.iter_mut().zip(&f_dense) {
+        for (j, v) in t_row.iter_mut().enumerate() {
+            *v = dot(f_row, p.column(j).as_slice());
+        }
+    }
+    let mut out = SMatrix::<f64, D, D>::zeros();
+    for j in K..D {
+        for i in K..D {
+            out[(i, j)] = f[(i, i)] * p[(i, j)] * f[(j, j)];
+        }
+    }
+    // The first K rows are T Fᵀ: dense against F's dense rows, T scaled by the diagonal beyond.
+    for (i, t_row) in t.iter().enumerate() {
+        for (j, f_row) in f_dense.iter().enumerate() {
+            out[(i, j)] = dot(t_row, f_row);
+        }
+        for j in K..D {
+            let v = t_row[j] * f[(j, j)];
+            out[(i, j)] = v;
+            out[(j, i)] = v;
+        }
+    }
+    let out = out + q;
+    if all_finite(out.as_slice()) {
+        (out + out.transpose()) * 0.5
     } else {
         health.covariance_resets += 1;
         *p_reset
@@ -256,8 +307,13 @@ impl<S: Manifold<D>, const D: usize, const NQ: usize, const NA: usize, const NS:
 
     /// Time update by linearisation: `x_next` = f(x̂, 0), P ← F P Fᵀ + Q (F and Q in the tangent
     /// space). The sigma points are drawn afresh at the next update.
-    pub fn propagate_linear(&mut self, x_next: S, f: &SMatrix<f64, D, D>, q: &SMatrix<f64, D, D>) {
-        self.p = propagate_covariance(&self.p, f, q, &self.p_reset, &mut self.health);
+    pub fn propagate_linear<const K: usize>(
+        &mut self,
+        x_next: S,
+        f: &SMatrix<f64, D, D>,
+        q: &SMatrix<f64, D, D>,
+    ) {
+        self.p = propagate_covariance::<D, K>(&self.p, f, q, &self.p_reset, &mut self.health);
         self.x = x_next;
         self.sigma_valid = false;
     }
@@ -430,6 +486,49 @@ impl<S: Manifold<D>, const D: usize, const NQ: usize, const NA: usize, const NS:
 mod tests {
     use super::*;
     use nalgebra::{Matrix1, Matrix2, Matrix4, Vector1, Vector2, Vector4};
+
+    /// The structured product equals the dense one when the rows from `K` on are
+    /// diagonal (and with every row dense), and does not when a later row is not diagonal.
+    #[test]
+    fn structured_propagation_equals_the_dense_product() {
+        const D: usize = 6;
+        let mut a = SMatrix::<f64, D, D>::zeros();
+        let mut f = SMatrix::<f64, D, D>::zeros();
+        for i in 0..D {
+            for j in 0..D {
+                a[(i, j)] = ((i * 7 + j * 3) as f64).sin();
+                if i < 2 {
+                    f[(i, j)] = ((i * 5 + j) as f64).cos();
+                }
+            }
+            if i >= 2 {
+                f[(i, i)] = 0.9 + 0.01 * i as f64;
+            }
+        }
+        let p = a * a.transpose() + SMatrix::<f64, D, D>::identity();
+        let q = SMatrix::<f64, D, D>::identity() * 0.01;
+        let mut health = UkfHealth::default();
+        let dense = |f: &SMatrix<f64, D, D>| f * p * f.transpose() + q;
+        let structured = propagate_covariance::<D, 2>(&p, &f, &q, &p, &mut health);
+        assert!((dense(&f) - structured).abs().max() < 1e-12);
+        let all_dense = propagate_covariance::<D, D>(&p, &f, &q, &p, &mut health);
+        assert!((dense(&f) - all_dense).abs().max() < 1e-12);
+        f[(4, 1)] = 0.5;
+        let structured = propagate_covariance::<D, 2>(&p, &f, &q, &p, &mut health);
+        assert!((dense(&f) - structured).abs().max() > 1e-3);
+        let all_dense = propagate_covariance::<D, D>(&p, &f, &q, &p, &mut health);
+        assert!((dense(&f) - all_dense).abs().max() < 1e-12);
+        assert_eq!(health.covariance_resets, 0);
+        // A value that is not finite anywhere (one off-diagonal entry) resets P, counted.
+        let reset = SMatrix::<f64, D, D>::identity() * 7.0;
+        for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+            let mut p_bad = p;
+            p_bad[(5, 4)] = bad;
+            let out = propagate_covariance::<D, 2>(&p_bad, &f, &q, &reset, &mut health);
+            assert_eq!(out, reset);
+        }
+        assert_eq!(health.covariance_resets, 3);
+    }
 
     /// A plain linear Kalman filter, the oracle.
     fn kf_step(

@@ -6,7 +6,7 @@ use super::fuse::{self, ForceWindow, Fused};
 use super::gps::FixRecord;
 use super::latency::LatencyInUse;
 use super::window::WindowMeans;
-use super::{AttState, AttitudeFilter, Tangent, Variant, deg};
+use super::{AttState, AttitudeFilter, NX, Tangent, Variant, deg};
 use crate::aukf::field::{FieldVerdict, WindowField};
 use crate::estimator::{Accepted, DynamicMode, GpsAiding, rotate_yaw};
 use crate::filter_core::FilterCore;
@@ -14,7 +14,7 @@ use crate::math::{Vec3, wrap_pi};
 use crate::rbf::RBF_IN;
 use crate::sample::GpsEpoch;
 
-impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
+impl<C: FilterCore<AttState, NX, NX>> AttitudeFilter<C> {
     /// The updates this sample is due, made in order (the time update has been made).
     pub(super) fn fuse_for_sample(&mut self, s: &Accepted) {
         // A fix that arrived between two whole updates (consecutive-samples) is used at the

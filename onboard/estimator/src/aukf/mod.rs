@@ -12,9 +12,10 @@
 //! `process.rs` is the time update, `params.rs` the sections of the configuration, `state.rs`
 //! the state on its manifold.
 //!
-//! The quaternion has four components but three degrees of freedom, so a 7×7 covariance of
-//! [q, b_g] is singular by construction. The covariance is kept on the 6-dimensional tangent
-//! space instead (attitude error in body axes, bias error), with sigma points formed as
+//! The quaternion has four components but three degrees of freedom, so a covariance of its
+//! components is singular by construction. The covariance is kept on the 10-dimensional
+//! tangent space instead (attitude error in body axes, gyro-bias error, spin-scale error,
+//! accelerometer-bias error), with sigma points formed as
 //! q ⊗ exp(δθ) — the usual way to keep P symmetric positive definite (USQUE, Crassidis–Markley).
 
 use crate::calibration::Calibrator;
@@ -52,7 +53,7 @@ pub use field::{FieldVerdict, MagField};
 use gps::GpsTracker;
 pub use latency::LatencyEstimator;
 use process::ProcessStep;
-pub use state::{AttState, AttitudeEkf, AttitudeUkf};
+pub use state::{AttState, AttitudeEkf, AttitudeUkf, NX};
 pub(crate) use state::{Tangent, TangentCov};
 use tilt_lowpass::{TauRule, TiltLowpass};
 use window::DeltaVBuffer;
@@ -101,7 +102,7 @@ impl Variant {
 }
 
 /// The AUKF family (and, with an [`AttitudeEkf`] core, the `ekf` baseline).
-pub struct AttitudeFilter<C: FilterCore<AttState, 7, 7> = AttitudeUkf> {
+pub struct AttitudeFilter<C: FilterCore<AttState, NX, NX> = AttitudeUkf> {
     variant: Variant,
     cfg: EstimatorConfig,
     frontend: Frontend,
@@ -189,6 +190,7 @@ impl AttitudeFilter<AttitudeEkf> {
 
 fn initial_state(cfg: &EstimatorConfig) -> (AttState, TangentCov) {
     let p = &cfg.process;
+    let accb0 = p.initial_accel_bias_sigma_m_s2;
     let p0 = TangentCov::from_diagonal(&Tangent::from_column_slice(&[
         deg(p.initial_yaw_sigma_deg).powi(2),
         deg(p.initial_yaw_sigma_deg).powi(2),
@@ -197,18 +199,22 @@ fn initial_state(cfg: &EstimatorConfig) -> (AttState, TangentCov) {
         deg(p.initial_bias_sigma_deg_s).powi(2),
         deg(p.initial_bias_sigma_deg_s).powi(2),
         p.initial_spin_scale_sigma.powi(2),
+        accb0 * accb0,
+        accb0 * accb0,
+        accb0 * accb0,
     ]));
     (
         AttState {
             q_ned_from_body: Quat::identity(),
             gyro_bias_rad_s: Vec3::zeros(),
             spin_scale: 0.0,
+            acc_bias_body_m_s2: Vec3::zeros(),
         },
         p0,
     )
 }
 
-impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
+impl<C: FilterCore<AttState, NX, NX>> AttitudeFilter<C> {
     fn with_core(
         variant: Variant,
         cfg: &EstimatorConfig,
@@ -300,11 +306,13 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
             rate_noise_rad_s: rate_noise,
             bias_drive_rad_s: bias_drive,
             scale_drive,
+            acc_bias_drive_m_s2: self.cfg.process.accel_bias_random_walk_m_s2_sqrt_s * dt_s.sqrt(),
         };
         match self.cfg.process.propagation {
             Propagation::Linearised => {
                 let (x_next, f, q) = step.linearised(self.core.state());
-                self.core.propagate_linear(x_next, &f, &q);
+                // Only the attitude's rows of F are dense (process.rs).
+                self.core.propagate_linear::<3>(x_next, &f, &q);
             }
             Propagation::Unscented => self
                 .core
@@ -327,7 +335,7 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
         });
         self.core
             .inflate(&TangentCov::from_diagonal(&Tangent::from_column_slice(&[
-                att, att, att, 0.0, 0.0, 0.0, 0.0,
+                att, att, att, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
             ])));
     }
 
@@ -348,6 +356,7 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
             q_ned_from_body: q0,
             gyro_bias_rad_s: Vec3::zeros(),
             spin_scale: 0.0,
+            acc_bias_body_m_s2: Vec3::zeros(),
         });
         // Initial covariance: tilt and yaw σ in NED, carried into the body axes of q0.
         let p = &self.cfg.process;
@@ -398,6 +407,7 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
             e.p_diag[i] = p[(i, i)];
         }
         e.spin_scale = x.spin_scale;
+        e.acc_bias_body_m_s2 = x.acc_bias_body_m_s2;
         e.set_attitude_sigma(&p.fixed_view::<3, 3>(0, 0).into_owned());
         e.mag_disturbed = self.field.disturbed;
         e.mag_magnet_removed = self.dv.hard_iron.active;
@@ -409,7 +419,7 @@ impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
     }
 }
 
-impl<C: FilterCore<AttState, 7, 7> + Send> AttitudeFilter<C> {
+impl<C: FilterCore<AttState, NX, NX> + Send> AttitudeFilter<C> {
     /// One sample; see [`Estimator::step`] (which guards it).
     fn step_unguarded(&mut self, sample: &SensorSample) -> Result<(), RejectReason> {
         let s = match self.frontend.accept(sample) {
@@ -557,7 +567,7 @@ impl<C: FilterCore<AttState, 7, 7> + Send> AttitudeFilter<C> {
     }
 }
 
-impl<C: FilterCore<AttState, 7, 7> + Send> Estimator for AttitudeFilter<C> {
+impl<C: FilterCore<AttState, NX, NX> + Send> Estimator for AttitudeFilter<C> {
     fn name(&self) -> &'static str {
         self.variant.name()
     }

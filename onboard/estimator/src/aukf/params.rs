@@ -34,6 +34,11 @@ pub struct ProcessConfig {
     pub initial_spin_scale_sigma: f64,
     /// Random walk of that scale-factor error, per √s.
     pub spin_scale_random_walk_per_sqrt_s: f64,
+    /// Initial σ of the accelerometer's residual bias (per body axis, a state), m/s²
+    /// (0.02: about 0.12° of tilt).
+    pub initial_accel_bias_sigma_m_s2: f64,
+    /// Random walk of that bias, m/s² per √s.
+    pub accel_bias_random_walk_m_s2_sqrt_s: f64,
     /// Remove Earth rate and transport rate (14) once GPS gives position and velocity.
     pub earth_and_transport_rate: bool,
     /// Coefficients of the coning term of (22).
@@ -69,6 +74,8 @@ impl Default for ProcessConfig {
             initial_bias_sigma_deg_s: 0.5,
             initial_spin_scale_sigma: 0.003,
             spin_scale_random_walk_per_sqrt_s: 1e-5,
+            initial_accel_bias_sigma_m_s2: 0.02,
+            accel_bias_random_walk_m_s2_sqrt_s: 1e-4,
             earth_and_transport_rate: true,
             coning: ConingCoefficients::Paper,
             subsampling: Subsampling::PolynomialFit,
@@ -408,6 +415,14 @@ impl ProcessConfig {
         positive(
             "spin_scale_random_walk_per_sqrt_s",
             self.spin_scale_random_walk_per_sqrt_s,
+        )?;
+        positive(
+            "initial_accel_bias_sigma_m_s2",
+            self.initial_accel_bias_sigma_m_s2,
+        )?;
+        positive(
+            "accel_bias_random_walk_m_s2_sqrt_s",
+            self.accel_bias_random_walk_m_s2_sqrt_s,
         )?;
         if !(0.0..=MAX_IMU_DELAY_S).contains(&self.imu_delay_s) {
             return Err(invalid(

@@ -3,8 +3,9 @@
 //! With the paper's α = 10⁻³ the sigma points sit 10⁻³ σ from the mean, so the unscented time
 //! update of the attitude is the linearised one to within rounding: over one IMU period the
 //! model is a rotation by a small increment, nearly linear in the attitude error, the bias error
-//! and the scale error. Propagating P with the analytic Jacobian (P ← F P Fᵀ + Q) costs one 7×7
-//! product instead of 29 model evaluations and a Cholesky factor per sample; the unscented
+//! and the scale error. Propagating P with the analytic Jacobian (P ← F P Fᵀ + Q, of whose F
+//! only the attitude's three rows are dense) costs about 500 multiplications instead of 41 model
+//! evaluations and a Cholesky factor per sample; the unscented
 //! transform keeps the measurement updates, where the models are nonlinear
 //! (`process.propagation = "unscented"` restores the sigma-point time update).
 
@@ -31,6 +32,8 @@ pub(super) struct ProcessStep {
     pub rate_noise_rad_s: f64,
     pub bias_drive_rad_s: f64,
     pub scale_drive: f64,
+    /// Accelerometer-bias random walk over the increment, m/s².
+    pub acc_bias_drive_m_s2: f64,
 }
 
 impl ProcessStep {
@@ -49,6 +52,7 @@ impl ProcessStep {
             q_ned_from_body: x.q_ned_from_body * quat_from_rotvec(&phi),
             gyro_bias_rad_s: x.gyro_bias_rad_s * self.bias_decay + Vec3::new(w[3], w[4], w[5]),
             spin_scale: x.spin_scale + w[6],
+            acc_bias_body_m_s2: x.acc_bias_body_m_s2 + Vec3::new(w[7], w[8], w[9]),
         }
     }
 
@@ -62,6 +66,9 @@ impl ProcessStep {
             self.bias_drive_rad_s,
             self.bias_drive_rad_s,
             self.scale_drive,
+            self.acc_bias_drive_m_s2,
+            self.acc_bias_drive_m_s2,
+            self.acc_bias_drive_m_s2,
         ]))
     }
 
@@ -88,7 +95,9 @@ impl ProcessStep {
         for i in 3..6 {
             f[(i, i)] = self.bias_decay;
         }
-        f[(6, 6)] = 1.0;
+        for i in 6..10 {
+            f[(i, i)] = 1.0;
+        }
         let mut q = TangentCov::zeros();
         let angle_noise = self.rate_noise_rad_s * self.dt_s;
         q.fixed_view_mut::<3, 3>(0, 0)
@@ -97,10 +106,14 @@ impl ProcessStep {
             q[(i, i)] = self.bias_drive_rad_s * self.bias_drive_rad_s;
         }
         q[(6, 6)] = self.scale_drive * self.scale_drive;
+        for i in 7..10 {
+            q[(i, i)] = self.acc_bias_drive_m_s2 * self.acc_bias_drive_m_s2;
+        }
         let x_next = AttState {
             q_ned_from_body: x.q_ned_from_body * dq,
             gyro_bias_rad_s: x.gyro_bias_rad_s * self.bias_decay,
             spin_scale: x.spin_scale,
+            acc_bias_body_m_s2: x.acc_bias_body_m_s2,
         };
         (x_next, f, q)
     }
@@ -141,6 +154,7 @@ mod tests {
             rate_noise_rad_s: 0.02f64.to_radians() / 1e-3f64.sqrt(),
             bias_drive_rad_s: 1e-6,
             scale_drive: 1e-5 * 1e-3f64.sqrt(),
+            acc_bias_drive_m_s2: 1e-4 * 1e-3f64.sqrt(),
         }
     }
 
@@ -149,11 +163,14 @@ mod tests {
             q_ned_from_body: crate::math::quat_from_euler_zyx(0.4, -0.2, 1.3),
             gyro_bias_rad_s: Vec3::new(0.0015, -0.0025, 0.0008),
             spin_scale: 0.002,
+            acc_bias_body_m_s2: Vec3::new(0.02, -0.01, 0.03),
         };
         // A correlated P: attitude σ ~ 1°, bias σ ~ 0.1 °/s, scale σ 3·10⁻³.
         let mut a = TangentCov::zeros();
-        let s = [0.017, 0.015, 0.02, 1.7e-3, 1.5e-3, 1.9e-3, 3e-3];
-        for i in 0..7 {
+        let s = [
+            0.017, 0.015, 0.02, 1.7e-3, 1.5e-3, 1.9e-3, 3e-3, 0.05, 0.04, 0.06,
+        ];
+        for i in 0..10 {
             a[(i, i)] = s[i];
             for j in 0..i {
                 a[(i, j)] = 0.3 * s[i] * ((i * 7 + j) as f64).sin();
@@ -171,7 +188,7 @@ mod tests {
         let x_model = st.model(&x, &Tangent::zeros());
         assert!(x_next.boxminus(&x_model).norm() < 1e-15);
         let eps = 1e-6;
-        for j in 0..7 {
+        for j in 0..10 {
             let mut d = Tangent::zeros();
             d[j] = eps;
             let plus = st
@@ -194,7 +211,7 @@ mod tests {
     fn linearised_time_update_equals_the_unscented_one() {
         let st = step();
         let (x, p) = state_and_covariance();
-        let mut ukf = UkfCore::<AttState, 7, 7, 14, 29>::new(x, p, &UkfParams::default())
+        let mut ukf = UkfCore::<AttState, 10, 10, 20, 41>::new(x, p, &UkfParams::default())
             .expect("parameters");
         ukf.predict(&st.noise_sqrt(), |x, w| st.model(x, w));
         let (x_next, f, q) = st.linearised(&x);

@@ -1,7 +1,7 @@
 //! (23), the accelerometer part: roll and pitch from the specific force (5), low-passed in the
 //! gyro's frame or averaged over a window.
 
-use super::{Measurement, roll_pitch, tilt_of, wrapped};
+use super::{Measurement, tilt_of, wrapped};
 use crate::accmag::tilt_from_accel;
 use crate::aukf::gate::Slot;
 use crate::aukf::params::LowDynamicConfig;
@@ -31,8 +31,13 @@ pub(in crate::aukf) fn tilt_sigma(
 pub(in crate::aukf) fn tilt(
     f_body_m_s2: &Vec3,
     sigma_rad: f64,
-) -> Measurement<2, fn(&AttState) -> Vector2<f64>> {
-    tilt_measured_by(f_body_m_s2, sigma_rad, roll_pitch)
+) -> Measurement<2, impl FnMut(&AttState) -> Vector2<f64> + use<>> {
+    let g = f_body_m_s2.norm();
+    tilt_measured_by(f_body_m_s2, sigma_rad, move |x: &AttState| {
+        let f = x.q_ned_from_body.inverse() * Vec3::new(0.0, 0.0, -g) + x.acc_bias_body_m_s2;
+        let (roll, pitch) = tilt_from_accel(&f);
+        Vector2::new(roll, pitch)
+    })
 }
 
 /// Roll and pitch of the low-passed specific force `lp`, whose value depends on the gyro bias
@@ -48,7 +53,8 @@ pub(in crate::aukf) fn tilt_lowpassed(
     let f_ned = Vec3::new(0.0, 0.0, -lp.f_body_m_s2.norm());
     let (s, b0) = (lp.sensitivity, *bias_rad_s);
     tilt_measured_by(&lp.f_body_m_s2, sigma_rad, move |x: &AttState| {
-        let f = x.q_ned_from_body.inverse() * f_ned - s * (x.gyro_bias_rad_s - b0);
+        let f = x.q_ned_from_body.inverse() * f_ned - s * (x.gyro_bias_rad_s - b0)
+            + x.acc_bias_body_m_s2;
         let (roll, pitch) = tilt_from_accel(&f);
         Vector2::new(roll, pitch)
     })
@@ -117,6 +123,7 @@ mod tests {
             q_ned_from_body: quat_from_euler_zyx(0.02, -0.03, 1.0),
             gyro_bias_rad_s: Vec3::new(0.001, 0.002, -0.001),
             spin_scale: 0.0,
+            acc_bias_body_m_s2: Vec3::zeros(),
         };
         let f = x.q_ned_from_body.inverse() * Vec3::new(0.0, 0.0, -g);
         // ∂f/∂b of a force held 2 s behind a bias error: −[f]× · 2 s.

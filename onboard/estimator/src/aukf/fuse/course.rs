@@ -127,6 +127,7 @@ mod tests {
                 q_ned_from_body: quat_from_euler_zyx(spin, 0.2, 45f64.to_radians()),
                 gyro_bias_rad_s: Vec3::zeros(),
                 spin_scale: 0.0,
+                acc_bias_body_m_s2: Vec3::zeros(),
             };
             assert!(
                 ((m.h)(&x)[0] - 45f64.to_radians()).abs() < 1e-12,
@@ -149,6 +150,7 @@ mod tests {
             q_ned_from_body: quat_from_euler_zyx(0.3, pitch_deg.to_radians(), 1.0),
             gyro_bias_rad_s: Vec3::zeros(),
             spin_scale: 0.0,
+            acc_bias_body_m_s2: Vec3::zeros(),
         };
         assert!(heading_defined(&at(30.0), 0));
         assert!(!heading_defined(&at(70.0), 0));

@@ -56,6 +56,10 @@ pub(in crate::aukf) fn mag_yaw(
     let mut mask = TangentCov::identity();
     mask.fixed_view_mut::<3, 3>(0, 0).copy_from(&about_vertical);
     mask.fixed_view_mut::<3, 3>(3, 3).copy_from(&about_vertical);
+    // Nor may it move the accelerometer's bias.
+    for i in 7..10 {
+        mask[(i, i)] = 0.0;
+    }
     let c = x.q_ned_from_body.to_rotation_matrix().into_inner();
     let p_nav = c * p.fixed_view::<3, 3>(0, 0) * c.transpose();
     let tilt_var = 0.5 * (p_nav[(0, 0)] + p_nav[(1, 1)]);
@@ -85,6 +89,7 @@ mod tests {
             q_ned_from_body: q,
             gyro_bias_rad_s: Vec3::zeros(),
             spin_scale: 0.0,
+            acc_bias_body_m_s2: Vec3::zeros(),
         }
     }
 
@@ -126,9 +131,10 @@ mod tests {
         let turned = level(quat_from_rotvec(&Vec3::new(0.0, 0.0, psi)));
         assert!(((m.h)(&turned)[0] - psi).abs() < 1e-9);
         let mask = m.mask.expect("projected");
-        let roll_and_turn = Tangent::from_column_slice(&[delta, 0.0, psi, 0.1, 0.0, 0.2, 0.3]);
+        let roll_and_turn =
+            Tangent::from_column_slice(&[delta, 0.0, psi, 0.1, 0.0, 0.2, 0.3, 0.01, 0.02, 0.03]);
         let kept = mask * roll_and_turn;
-        let want = Tangent::from_column_slice(&[0.0, 0.0, psi, 0.0, 0.0, 0.2, 0.3]);
+        let want = Tangent::from_column_slice(&[0.0, 0.0, psi, 0.0, 0.0, 0.2, 0.3, 0.0, 0.0, 0.0]);
         assert!((kept - want).abs().max() < 1e-12, "{kept}");
     }
 }

@@ -16,7 +16,7 @@ pub(super) use specific_force::{ForceWindow, gps_specific_force_ned, specific_fo
 pub(super) use tilt_fallback::tilt_fallback;
 
 use super::gate::Slot;
-use super::{AttState, AttitudeFilter, Tangent, TangentCov, deg};
+use super::{AttState, AttitudeFilter, NX, Tangent, TangentCov, deg};
 use crate::accmag::tilt_from_accel;
 use crate::estimator::{MeasurementKind, UpdateStat};
 use crate::filter_core::FilterCore;
@@ -89,12 +89,12 @@ pub(super) fn roll_pitch(x: &AttState) -> Vector2<f64> {
     Vector2::new(e.x, e.y)
 }
 
-impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
+impl<C: FilterCore<AttState, NX, NX>> AttitudeFilter<C> {
     /// `r_trace`: the trace of the measurement's own R (not scaled by `shared` or μ).
     fn record_innovation<const M: usize>(
         &mut self,
         kind: MeasurementKind,
-        inn: &Innovation<M, 7>,
+        inn: &Innovation<M, NX>,
         r_trace: f64,
     ) {
         // Another update in this step: the one before is kept among the earlier ones (the

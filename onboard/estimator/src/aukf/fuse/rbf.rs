@@ -2,13 +2,13 @@
 //! from the mean sensor readings of that epoch, and gives it in place of K(z − ẑ) during an
 //! outage (only on the outputs whose held-out error shows it predicts).
 
-use crate::aukf::{AttState, AttitudeFilter, Tangent};
+use crate::aukf::{AttState, AttitudeFilter, NX, Tangent};
 use crate::estimator::{Accepted, MeasurementKind};
 use crate::filter_core::FilterCore;
 use crate::math::Vec3;
 use crate::rbf::{RBF_IN, RBF_OUT};
 
-impl<C: FilterCore<AttState, 7, 7>> AttitudeFilter<C> {
+impl<C: FilterCore<AttState, NX, NX>> AttitudeFilter<C> {
     pub(in crate::aukf) fn rbf_input_mean(&self) -> [f64; RBF_IN] {
         let mut x = self.rbf_input_sum;
         let n = self.rbf_input_count.max(1) as f64;

@@ -23,7 +23,7 @@ pub(in crate::aukf) fn tilt_fallback(
         h: roll_pitch,
         residual: wrapped,
         mask: Some(TangentCov::from_diagonal(&Tangent::from_column_slice(&[
-            1.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0,
+            1.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
         ]))),
     }
 }
