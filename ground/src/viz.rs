@@ -5,7 +5,8 @@
 //! axes), `attitude/{roll,pitch,yaw}/{estimate,reference}`, `error/{roll,pitch,yaw}` with
 //! `error/band_95/{roll,pitch,yaw}_{hi,lo}` (±1.96 σ), `filter/{residual_0..2, mu, nis}`,
 //! `consistency/{nis_dof, chi2_95_lo, chi2_95_hi}` (the last update of a state; its step's
-//! earlier ones under `consistency/earlier/<kind>`), `bias/{x,y,z}`, `sigma/{roll,pitch,yaw}`
+//! earlier ones under `consistency/earlier/<kind>`), `bias/{x,y,z}` (gyro, °/s),
+//! `acc_bias/{x,y,z}` (accelerometer, m/s²), `sigma/{roll,pitch,yaw}`
 //! (° ; `sigma/{att_x,att_y,att_z}`, √P in body axes, for recordings without σ),
 //! `lanes/{gps,mode,imu,mag,annotations}` (state lanes), `events` (text log).
 
@@ -206,6 +207,9 @@ fn vehicle_views(vehicle: &str) -> rerun::blueprint::Horizontal {
                     .into(),
                 TimeSeriesView::new("gyro bias (°/s)")
                     .with_origin(format!("/{v}/bias"))
+                    .into(),
+                TimeSeriesView::new("accelerometer bias (m/s²)")
+                    .with_origin(format!("/{v}/acc_bias"))
                     .into(),
                 TimeSeriesView::new("roll/pitch/yaw σ (°)")
                     .with_origin(format!("/{v}/sigma"))
@@ -499,6 +503,7 @@ impl Viz {
         }
         for (i, axis) in ["x", "y", "z"].iter().enumerate() {
             self.scalar(format!("{v}/bias/{axis}"), m.gyro_bias_deg_s[i])?;
+            self.scalar(format!("{v}/acc_bias/{axis}"), m.acc_bias_body_m_s2[i])?;
         }
         if m.attitude_sigma_deg.iter().any(|s| *s > 0.0) {
             for (i, axis) in ["roll", "pitch", "yaw"].iter().enumerate() {

@@ -279,6 +279,10 @@ fn annotations_survive_round_trips() {
         "the step's earlier update is not in the .rrd"
     );
     assert!(
+        printed.contains("/demo/acc_bias/z"),
+        "the accelerometer's bias is not in the .rrd"
+    );
+    assert!(
         !printed.contains("to be removed"),
         "a removed window is in the .rrd"
     );

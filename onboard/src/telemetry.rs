@@ -258,6 +258,7 @@ pub fn state_msg(
         pitch_deg: d.y,
         yaw_deg: d.z,
         gyro_bias_deg_s: e.gyro_bias_rad_s.map(f64::to_degrees).into(),
+        acc_bias_body_m_s2: e.acc_bias_body_m_s2.into(),
         p_diag: e.p_diag,
         mode: mode(e.mode),
         mu: e.mu,
@@ -1179,6 +1180,22 @@ impl BlackBox {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The state message carries the biases in its units: the gyro's in °/s, the
+    /// accelerometer's in m/s², each axis where it was.
+    #[test]
+    fn the_state_message_carries_both_biases() {
+        let e = Estimate {
+            gyro_bias_rad_s: crate::math::Vec3::new(0.01, -0.02, 0.03),
+            acc_bias_body_m_s2: crate::math::Vec3::new(0.04, -0.05, 0.06),
+            ..Estimate::default()
+        };
+        let m = state_msg(&e, 1, 2, 3, "aukf-rbf", 0, 0);
+        assert_eq!(m.acc_bias_body_m_s2, [0.04, -0.05, 0.06]);
+        for (got, rad_s) in m.gyro_bias_deg_s.iter().zip([0.01f64, -0.02, 0.03]) {
+            assert!((got - rad_s.to_degrees()).abs() < 1e-12);
+        }
+    }
 
     /// Known answers: each flag's change is one event, with what was learned; nothing while
     /// the flags stay; the offset's going unsaid while a magnet takes over.

@@ -568,6 +568,7 @@ mod tests {
             pitch_deg: rpy_deg[1],
             yaw_deg: rpy_deg[2],
             gyro_bias_deg_s: [0.0; 3],
+            acc_bias_body_m_s2: [0.0; 3],
             p_diag: [0.0; 6],
             mode: Mode::High,
             mu: 0.7,

@@ -75,6 +75,10 @@ pub struct StateMsg {
     pub pitch_deg: f64,
     pub yaw_deg: f64,
     pub gyro_bias_deg_s: [f64; 3],
+    /// The accelerometer's learned residual bias, body axes, m/s² (it reads f + b; 0 for an
+    /// estimator without it; older recordings: absent, read as 0).
+    #[serde(default)]
+    pub acc_bias_body_m_s2: [f64; 3],
     /// Diagonal of P: attitude error (rad², body axes), bias ((rad/s)²).
     pub p_diag: [f64; 6],
     pub mode: Mode,
@@ -677,6 +681,7 @@ mod tests {
             pitch_deg: -2.0,
             yaw_deg: 30.0,
             gyro_bias_deg_s: [0.01, -0.02, 0.03],
+            acc_bias_body_m_s2: [0.004, -0.005, 0.006],
             p_diag: [1e-5; 6],
             mode: Mode::High,
             mu: 0.8,
