@@ -55,10 +55,12 @@ pub(in crate::aukf) struct ForceWindow {
 /// common: white velocity noise makes their GPS errors independent. Counting the GPS part
 /// once and only the rest `epochs` times was measured (seeds 1–5, every `compare` scenario)
 /// and not kept: on `high-dynamic` (seed 2) the roll σ falls by 9–19 % but stays 3–8 × the
-/// roll error (that excess is not this weighting's); the medians move both ways (bias-ramp
-/// roll 0.274 → 0.240°, uncalibrated pitch 0.84 → 0.77° but its yaw 3.24 → 3.49°, fast
-/// translation's outage yaw 0.551 → 0.577°, high-dynamic roll 0.116 → 0.122°). A real
-/// receiver's velocity errors are correlated over its own filter's time, too.
+/// roll error (counting every window whole, a probe, takes σ from 5.7 to 3.3 × the error: the
+/// IMU side's weighting is part of that excess, right where the IMU's errors are shared, as a
+/// real IMU's are and the simulator's are not; README, honest uncertainty); the medians move
+/// both ways (bias-ramp roll 0.274 → 0.240°, uncalibrated pitch 0.84 → 0.77° but its yaw
+/// 3.24 → 3.49°, fast translation's outage yaw 0.551 → 0.577°, high-dynamic roll 0.116 →
+/// 0.122°). A real receiver's velocity errors are correlated over its own filter's time, too.
 pub(in crate::aukf) fn specific_force(
     w: &ForceWindow,
     hc: &HighDynamicConfig,
