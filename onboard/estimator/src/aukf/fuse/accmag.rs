@@ -73,6 +73,7 @@ fn tilt_measured_by<H: FnMut(&AttState) -> Vector2<f64>>(
         z,
         r,
         shared: 1.0,
+        deweight: 1.0,
         h,
         residual: wrapped,
         mask: None,

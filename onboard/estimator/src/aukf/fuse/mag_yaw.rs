@@ -22,12 +22,13 @@ use nalgebra::{SMatrix, SVector};
 /// accelerometer owns the tilt, and a field the model does not know (soft iron, a nearby
 /// magnet not yet detected) must not tip it.
 ///
-/// R is the field's own `sigma_mag_rad`² plus the tilt's share, tan²(dip) times the tilt
-/// variance `p` gives — counted again beside P_zz, so that the field weighs no more than it
-/// did before the link was modelled: the link holds only while the field is the one modelled,
-/// and a heading off by an iron error the model does not know would otherwise carry a later
-/// correction of it into the tilt (the uncalibrated sensor, seed 15: roll 0.72 → 1.20° with
-/// the share counted once, 0.78° counted twice).
+/// R is the field's own `sigma_mag_rad`²; the gain counts the tilt's share, tan²(dip) times
+/// the tilt variance `p` gives, again beside P_zz (`deweight`), so that the field weighs no
+/// more than it did before the link was modelled: the link holds only while the field is the
+/// one modelled, and a heading off by an iron error the model does not know would otherwise
+/// carry a later correction of it into the tilt (the uncalibrated sensor, seed 15: roll 0.72
+/// → 1.20° with the share counted once, 0.78° counted twice). The NIS and the gate count it
+/// once, in P_zz: the second count is a margin of the gain's, not an error the innovation has.
 pub(in crate::aukf) fn mag_yaw(
     m_body_ut: &Vec3,
     x: &AttState,
@@ -64,14 +65,16 @@ pub(in crate::aukf) fn mag_yaw(
     let p_nav = c * p.fixed_view::<3, 3>(0, 0) * c.transpose();
     let tilt_var = 0.5 * (p_nav[(0, 0)] + p_nav[(1, 1)]);
     let tan_dip = (level.z / h_ut.max(1e-9)).abs().min(3.0);
-    let sigma_yaw = (sigma_mag_rad * sigma_mag_rad + tan_dip * tan_dip * tilt_var).sqrt();
+    let field_var = (sigma_mag_rad * sigma_mag_rad).max(1e-12);
+    let tilt_share = tan_dip * tan_dip * tilt_var;
     let cos_p = pitch.cos().abs().max(0.1);
     Measurement {
         slot: Slot::Mag,
         kind: MeasurementKind::MagYaw,
         z: SVector::<f64, 1>::new(yaw_m),
-        r: SMatrix::<f64, 1, 1>::new((sigma_yaw / cos_p).powi(2)),
+        r: SMatrix::<f64, 1, 1>::new(field_var / (cos_p * cos_p)),
         shared,
+        deweight: (field_var + tilt_share) / field_var,
         h,
         residual: wrapped,
         mask: Some(mask),
@@ -101,6 +104,7 @@ mod tests {
         let p = TangentCov::identity() * 1e-12;
         let mut m = mag_yaw(&Vec3::new(20.0, 5.0, 45.0), &x, &p, 0.01, 0.0, 4.0);
         assert!((m.r[(0, 0)] / 1e-4 - 1.0).abs() < 1e-6);
+        assert!((m.deweight - 1.0).abs() < 1e-6);
         assert_eq!(m.shared, 4.0);
         // A field 5 µT east of north in body axes: the body's x axis points west of north.
         assert!((m.z[0] + 5.0f64.atan2(20.0)).abs() < 1e-9);
@@ -118,11 +122,13 @@ mod tests {
         let dip = 60f64.to_radians();
         let field = Vec3::new(dip.cos(), 0.0, dip.sin()) * 50.0;
         let x = level(Quat::identity());
-        // A tilt σ of 1° adds tan(60°) · 1° to the field's 0.5° in R.
+        // A tilt σ of 1° adds tan(60°) · 1° to the field's 0.5° in the gain's R, not in R.
         let p = TangentCov::identity() * 1f64.to_radians().powi(2);
         let mut m = mag_yaw(&field, &x, &p, 0.5f64.to_radians(), 0.0, 1.0);
-        let want_r = 0.5f64.to_radians().powi(2) + 3.0 * 1f64.to_radians().powi(2);
-        assert!((m.r[(0, 0)] / want_r - 1.0).abs() < 1e-9);
+        let field_r = 0.5f64.to_radians().powi(2);
+        let gain_r = field_r + 3.0 * 1f64.to_radians().powi(2);
+        assert!((m.r[(0, 0)] / field_r - 1.0).abs() < 1e-9);
+        assert!((m.r[(0, 0)] * m.deweight / gain_r - 1.0).abs() < 1e-9);
         let delta = 0.2f64.to_radians();
         let rolled = level(quat_from_rotvec(&Vec3::new(delta, 0.0, 0.0)));
         let read = (m.h)(&rolled)[0];

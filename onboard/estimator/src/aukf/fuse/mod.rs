@@ -54,6 +54,9 @@ pub(super) struct Measurement<const M: usize, H: FnMut(&AttState) -> SVector<f64
     /// How many consecutive updates share its error (≥ 1): the gain counts each as that
     /// fraction of one independent measurement (R × this in the gain).
     pub shared: f64,
+    /// R × this in the gain beyond `shared` (≥ 1): a margin the model's innovation covariance
+    /// does not have (the NIS, the gate and μ leave it out).
+    pub deweight: f64,
     pub h: H,
     /// a − b in measurement space (wraps angles).
     pub residual: fn(&SVector<f64, M>, &SVector<f64, M>) -> SVector<f64, M>,
@@ -156,6 +159,7 @@ impl<C: FilterCore<AttState, NX, NX>> AttitudeFilter<C> {
             z,
             r,
             shared,
+            deweight,
             mut h,
             residual,
             mask,
@@ -171,7 +175,8 @@ impl<C: FilterCore<AttState, NX, NX>> AttitudeFilter<C> {
         let att_var_max = p[(0, 0)].max(p[(1, 1)]).max(p[(2, 2)]);
         let shared = shared.max(1.0);
         let r_trace = r.trace();
-        let (r, nis_r_scale) = (r * shared, 1.0 / shared);
+        let gain_r_scale = shared * deweight.max(1.0);
+        let (r, nis_r_scale) = (r * gain_r_scale, 1.0 / gain_r_scale);
         // Residuals of updates that share no error.
         let lag = shared.round() as usize;
         let mu_floor =

@@ -20,6 +20,7 @@ pub(in crate::aukf) fn tilt_fallback(
         z,
         r,
         shared: 1.0,
+        deweight: 1.0,
         h: roll_pitch,
         residual: wrapped,
         mask: Some(TangentCov::from_diagonal(&Tangent::from_column_slice(&[
