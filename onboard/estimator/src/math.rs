@@ -66,6 +66,23 @@ pub fn all_finite(values: &[f64]) -> bool {
     values.iter().all(|v| v.is_finite())
 }
 
+/// A deterministic standard normal generator for tests (Box–Muller over a 64-bit LCG): no
+/// dependency, the same draws on every machine.
+#[cfg(test)]
+pub(crate) fn lcg_normal(seed: u64) -> impl FnMut() -> f64 {
+    let mut rng = seed;
+    move || {
+        let mut u = || {
+            rng = rng
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((rng >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+        };
+        let (a, b) = (u(), u());
+        (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -165,18 +165,7 @@ mod tests {
         let dt = 1.0 / 286.0;
         let field_ned_ut = Vec3::new(20.0, 1.0, 45.0);
         let mut md = MagDelay::default();
-        let mut rng = 12345u64;
-        let mut normal = || {
-            // Box–Muller from an LCG: deterministic, no dependency.
-            let mut u = || {
-                rng = rng
-                    .wrapping_mul(6364136223846793005)
-                    .wrapping_add(1442695040888963407);
-                ((rng >> 11) as f64 + 0.5) / (1u64 << 53) as f64
-            };
-            let (a, b) = (u(), u());
-            (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos()
-        };
+        let mut normal = crate::math::lcg_normal(12345);
         let rate = |t: f64| {
             Vec3::new(
                 3.0 * (1.3 * t).sin(),

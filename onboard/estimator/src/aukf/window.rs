@@ -28,6 +28,7 @@ pub(super) struct DeltaVBuffer {
     pub(super) len: usize,
     pub(super) q_int: Quat,
     pub(super) sum: Prefix,
+    /// The previous sample's specific force in the gyro's frame.
     pub(super) last_f: Option<Vec3>,
     /// What an accelerometer sample is: the specific force at its instant (the window's
     /// integral is then the trapezoid's) or the mean over its period (its own rectangle).
@@ -49,8 +50,10 @@ pub(super) struct DeltaVBuffer {
 pub(super) struct Prefix {
     pub(super) f_dt: Vec3,
     pub(super) f2_dt: f64,
-    /// Σ ‖f_k − f_{k−1}‖² dt: sample-to-sample changes, which smooth motion hardly makes and
-    /// white noise (vibration) makes at twice its variance.
+    /// Σ ‖f_k − f_{k−1}‖² dt in the gyro's frame: sample-to-sample changes, which smooth
+    /// motion hardly makes and white noise (vibration) makes at twice its variance. (In body
+    /// axes a spin would make them too: gravity turns by 10.8° a sample at 1080 °/s and
+    /// 100 Hz, 1.8 m/s² of change that is not noise.)
     pub(super) df2_dt: f64,
     pub(super) mag_dt: Vec3,
     pub(super) mag_t: f64,
@@ -213,8 +216,8 @@ impl DeltaVBuffer {
         self.sum.f_dt += f_period * dt_s;
         self.sum.rot_dt += rot_period * dt_s;
         self.sum.f2_dt += f_body_m_s2.norm_squared() * dt_s;
-        if let Some(last) = self.last_f.replace(*f_body_m_s2) {
-            self.sum.df2_dt += (f_body_m_s2 - last).norm_squared() * dt_s;
+        if let Some(last) = self.last_f.replace(f_int) {
+            self.sum.df2_dt += (f_int - last).norm_squared() * dt_s;
         }
         self.mag_hold.tick(dt_s);
         if let Some(m) = mag_body_ut {
@@ -365,35 +368,98 @@ mod tests {
         }
     }
 
+    /// `n` samples at 100 Hz of a body turning at `w_rad_s` from identity: (k, the turn since
+    /// the sample before and its quaternion, the attitude after it).
+    fn turning(w_rad_s: Vec3, n: u64) -> impl Iterator<Item = (u64, Vec3, Quat, Quat)> {
+        let phi = w_rad_s * 0.01;
+        let dq = quat_from_rotvec(&phi);
+        (0..n).scan(Quat::identity(), move |q, k| {
+            *q *= dq;
+            Some((k, phi, dq, *q))
+        })
+    }
+
+    /// Sample `k` at 100 Hz (stamped at its end) of a body turned by `phi_rad` (`dq`) since
+    /// the one before, with its specific force and maybe a field.
+    fn push_turned(
+        dv: &mut DeltaVBuffer,
+        k: u64,
+        phi_rad: &Vec3,
+        dq: &Quat,
+        f_body_m_s2: &Vec3,
+        mag_body_ut: Option<&Vec3>,
+        cfg: &LowDynamicConfig,
+    ) {
+        let stamp_ns = (k + 1) * 10_000_000;
+        dv.push(
+            stamp_ns,
+            phi_rad,
+            dq,
+            f_body_m_s2,
+            mag_body_ut,
+            0.01,
+            cfg,
+            None,
+            false,
+        );
+    }
+
+    /// A body spinning at 1080 °/s about x at 100 Hz with a still force (gravity) plus white
+    /// noise of 0.1 m/s² per axis: the window's noise is the white noise's (known answer,
+    /// within its sampling spread over 100 samples), not the 0.75 m/s² that the spin's turn of
+    /// gravity between samples would read in body axes; without the noise it is nil.
+    #[test]
+    fn a_spin_is_not_read_as_vibration() {
+        let cfg = without_field_learning();
+        let w_rad_s = Vec3::new(1080f64.to_radians(), 0.0, 0.0);
+        let g_world = Vec3::new(0.0, 0.0, -9.81);
+        let mut normal = crate::math::lcg_normal(7);
+        for sigma in [0.0, 0.1] {
+            let mut dv = DeltaVBuffer::new(SampleKind::Instantaneous);
+            for (k, phi, dq, q) in turning(w_rad_s, 300) {
+                let noise = Vec3::new(normal(), normal(), normal()) * sigma;
+                push_turned(
+                    &mut dv,
+                    k,
+                    &phi,
+                    &dq,
+                    &(q.inverse() * g_world + noise),
+                    None,
+                    &cfg,
+                );
+            }
+            let means = dv
+                .means(1_000_000_000, 2_000_000_000)
+                .expect("in the buffer");
+            let read = means.noise_m_s2;
+            if sigma == 0.0 {
+                assert!(
+                    read < 1e-9,
+                    "a noiseless spin read {read} m/s² of vibration"
+                );
+            } else {
+                assert!((read / sigma - 1.0).abs() < 0.2, "{read} m/s² for {sigma}");
+            }
+        }
+    }
+
     /// A body turning at 30 °/s about z through a field fixed in the world, at 100 Hz: the
     /// window's mean field in the current body axes is the same whether the magnetometer
     /// gives it on every sample or on every 10th (and absent below half the window).
     #[test]
     fn a_field_on_every_tenth_sample_gives_the_windows_mean() {
         let cfg = without_field_learning();
-        let dt_s = 0.01;
         let w_rad_s = Vec3::new(0.0, 0.0, 30f64.to_radians());
         let m_world_ut = Vec3::new(20.0, 5.0, 40.0);
         let mean_with = |every: usize| {
             let mut dv = DeltaVBuffer::new(SampleKind::Instantaneous);
             let mut q = Quat::identity();
-            for k in 0..300u64 {
-                let phi = w_rad_s * dt_s;
-                let dq = quat_from_rotvec(&phi);
-                q *= dq;
+            for (k, phi, dq, q_k) in turning(w_rad_s, 300) {
+                q = q_k;
                 let m_body = q.inverse() * m_world_ut;
                 let mag = (k as usize).is_multiple_of(every).then_some(m_body);
-                dv.push(
-                    (k + 1) * 10_000_000,
-                    &phi,
-                    &dq,
-                    &Vec3::new(0.0, 0.0, -9.81),
-                    mag.as_ref(),
-                    dt_s,
-                    &cfg,
-                    None,
-                    false,
-                );
+                let g_body = Vec3::new(0.0, 0.0, -9.81);
+                push_turned(&mut dv, k, &phi, &dq, &g_body, mag.as_ref(), &cfg);
             }
             let means = dv
                 .means(2_000_000_000, 3_000_000_000)
