@@ -151,7 +151,8 @@ pub(super) struct WindowMeans {
     pub(super) f_body_m_s2: Vec3,
     /// √(mean ‖f‖² − ‖f̄‖²)/√3: the per-axis spread of the specific force, m/s².
     pub(super) motion_m_s2: f64,
-    /// √(mean ‖Δf‖² / 6): the per-axis white noise of the specific force (vibration), m/s².
+    /// √(mean ‖Δf‖² / 6), Δf between samples in the gyro's frame (a spin makes none): the
+    /// per-axis white noise of the specific force (vibration), m/s².
     pub(super) noise_m_s2: f64,
     pub(super) mag_body_ut: Option<Vec3>,
 }
