@@ -1212,19 +1212,18 @@ fn an_accelerometer_bias_is_learned() {
         let run = simulate(&sc, seed, |_| {}).expect("simulate");
         let want_m_s2 = nalgebra::Vector3::from(run.true_calibration.accel.offset_m_s2);
         let rec = parse_csv("sim", &write_csv(&run.rows, false)).expect("parse");
+        // One run gives both the bias learned by its end and the scores.
         let mut est = build_estimator("aukf-rbf", &on, Calibrator::default()).expect("build");
         let mut learned_m_s2 = nalgebra::Vector3::zeros();
-        for row in &rec.rows {
-            if let Ok(e) = est.step(&row.sample) {
-                learned_m_s2 = e.acc_bias_body_m_s2;
-            }
-        }
+        let r_on = evaluate(&rec, est.as_mut(), |_, e| {
+            learned_m_s2 = e.acc_bias_body_m_s2
+        });
+        let r_off = aukf_rbf(&rec, &off);
         let along = learned_m_s2.dot(&want_m_s2) / want_m_s2.norm_squared();
         let across = (learned_m_s2 - want_m_s2 * along).norm() / want_m_s2.norm();
         let tilt = |r: &onboard::eval::EstimatorResult| {
             r.windows.whole.expect("whole").inclination_rms_deg
         };
-        let (r_on, r_off) = (aukf_rbf(&rec, &on), aukf_rbf(&rec, &off));
         eprintln!(
             "seed {seed}: learned {:.4?} m/s² (drawn {:.4?}: {along:.2} along, {across:.2} \
              across), inclination {:.3}° (held at zero {:.3}°)",

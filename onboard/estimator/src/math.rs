@@ -61,9 +61,21 @@ pub fn skew(a: &Vec3) -> Matrix3<f64> {
     Matrix3::new(0.0, -a.z, a.y, a.z, 0.0, -a.x, -a.y, a.x, 0.0)
 }
 
-/// True when every component is finite.
+/// True when every component is finite: 0 x is ±0 for a finite x and NaN otherwise, summed
+/// in four lanes (a loop that stops early, or one chain of sums, does not vectorise; the
+/// covariance's check per step is a quarter of its time update otherwise).
 pub fn all_finite(values: &[f64]) -> bool {
-    values.iter().all(|v| v.is_finite())
+    let mut lanes = [0.0f64; 4];
+    let mut chunks = values.chunks_exact(4);
+    for chunk in &mut chunks {
+        for (lane, v) in lanes.iter_mut().zip(chunk) {
+            *lane += v * 0.0;
+        }
+    }
+    for v in chunks.remainder() {
+        lanes[0] += v * 0.0;
+    }
+    lanes.iter().sum::<f64>() == 0.0
 }
 
 /// A deterministic standard normal generator for tests (Box–Muller over a 64-bit LCG): no
@@ -86,6 +98,21 @@ pub(crate) fn lcg_normal(seed: u64) -> impl FnMut() -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Known answers on both the four-lane part and the remainder, for each kind of
+    /// non-finite value; an empty slice is all finite.
+    #[test]
+    fn all_finite_finds_any_non_finite_value() {
+        assert!(all_finite(&[]));
+        assert!(all_finite(&[1.0, -0.0, 1e300, -1e-300, 5.0, 6.0, 7.0]));
+        for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+            for at in 0..7 {
+                let mut v = [1.0, -2.0, 3.0, 1e300, 5.0, 6.0, 7.0];
+                v[at] = bad;
+                assert!(!all_finite(&v), "{bad} at {at}");
+            }
+        }
+    }
 
     #[test]
     fn wrap_pi_maps_into_half_open_interval() {

@@ -134,22 +134,6 @@ pub fn robust_cholesky<const N: usize>(
     None
 }
 
-/// Whether every value is finite: 0 x is ±0 for a finite x and NaN otherwise, summed in four
-/// lanes (a loop that stops early, or one chain of sums, does not vectorise).
-fn all_finite(values: &[f64]) -> bool {
-    let mut lanes = [0.0f64; 4];
-    let mut chunks = values.chunks_exact(4);
-    for chunk in &mut chunks {
-        for (lane, v) in lanes.iter_mut().zip(chunk) {
-            *lane += v * 0.0;
-        }
-    }
-    for v in chunks.remainder() {
-        lanes[0] += v * 0.0;
-    }
-    lanes.iter().sum::<f64>() == 0.0
-}
-
 /// P ← F P Fᵀ + Q (symmetrised; `p_reset` if it is not finite) for an F whose rows from `K`
 /// on are diagonal (states that only decay or hold: biases, scales). With T = F[..K, :] P, the
 /// first K rows of F P Fᵀ are T Fᵀ and the rest are F's diagonal scaling P: 2 K D² + D²
@@ -169,7 +153,7 @@ pub fn propagate_covariance<const D: usize, const K: usize>(
         }
     }
     let dot = |a: &[f64; D], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
-    // T = F[..K, :] P; P is symmetric, so T[i][j] is row i of F dotted with column j of P.
+    // T = F[..K, :] P: T[i][j] is row i of F dotted with column j of P.
     let mut t = [[0.0; D]; K];
     for (t_row, f_row) in t.iter_mut().zip(&f_dense) {
         for (j, v) in t_row.iter_mut().enumerate() {
@@ -194,7 +178,7 @@ pub fn propagate_covariance<const D: usize, const K: usize>(
         }
     }
     let out = out + q;
-    if all_finite(out.as_slice()) {
+    if crate::math::all_finite(out.as_slice()) {
         (out + out.transpose()) * 0.5
     } else {
         health.covariance_resets += 1;

@@ -28,12 +28,11 @@ pub(super) struct DeltaVBuffer {
     pub(super) len: usize,
     pub(super) q_int: Quat,
     pub(super) sum: Prefix,
-    /// The previous sample's specific force in the gyro's frame.
-    pub(super) last_f: Option<Vec3>,
     /// What an accelerometer sample is: the specific force at its instant (the window's
     /// integral is then the trapezoid's) or the mean over its period (its own rectangle).
     samples: SampleKind,
-    /// The previous sample's specific force and gyro frame (the trapezoid's other end).
+    /// The previous sample's specific force and gyro frame (the trapezoid's other end, and
+    /// what the sample-to-sample change is taken from).
     last_int: Option<(Vec3, Matrix3<f64>)>,
     /// What each field sample stands for (a magnetometer slower than the gyro).
     mag_hold: FieldHold,
@@ -167,7 +166,6 @@ impl DeltaVBuffer {
             len: 0,
             q_int: Quat::identity(),
             sum: Prefix::ZERO,
-            last_f: None,
             samples,
             last_int: None,
             mag_hold: FieldHold::default(),
@@ -179,7 +177,6 @@ impl DeltaVBuffer {
     pub(super) fn clear(&mut self) {
         self.len = 0;
         self.head = 0;
-        self.last_f = None;
         self.last_int = None;
         self.mag_hold = FieldHold::default();
         self.mag_delay.restart();
@@ -208,7 +205,11 @@ impl DeltaVBuffer {
         // sample's own value alone would stand half a period late, which a GPS velocity
         // difference over the same window does not: 0.04 m/s² of hand-held motion's jerk at
         // 100 Hz, a tenth of a degree of heading on an ideal sensor); the sample for means.
-        let (f_period, rot_period) = match (self.samples, self.last_int.replace((f_int, rot))) {
+        let prev = self.last_int.replace((f_int, rot));
+        if let Some((f_prev, _)) = prev {
+            self.sum.df2_dt += (f_int - f_prev).norm_squared() * dt_s;
+        }
+        let (f_period, rot_period) = match (self.samples, prev) {
             (SampleKind::Instantaneous, Some((f_prev, rot_prev))) => {
                 ((f_prev + f_int) * 0.5, (rot_prev + rot) * 0.5)
             }
@@ -217,9 +218,6 @@ impl DeltaVBuffer {
         self.sum.f_dt += f_period * dt_s;
         self.sum.rot_dt += rot_period * dt_s;
         self.sum.f2_dt += f_body_m_s2.norm_squared() * dt_s;
-        if let Some(last) = self.last_f.replace(f_int) {
-            self.sum.df2_dt += (f_int - last).norm_squared() * dt_s;
-        }
         self.mag_hold.tick(dt_s);
         if let Some(m) = mag_body_ut {
             // Without a magnet on the body (when one is learned and the raw field is off), or

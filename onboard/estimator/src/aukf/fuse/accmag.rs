@@ -32,11 +32,9 @@ pub(in crate::aukf) fn tilt(
     f_body_m_s2: &Vec3,
     sigma_rad: f64,
 ) -> Measurement<2, impl FnMut(&AttState) -> Vector2<f64> + use<>> {
-    let g = f_body_m_s2.norm();
+    let f_ned = Vec3::new(0.0, 0.0, -f_body_m_s2.norm());
     tilt_measured_by(f_body_m_s2, sigma_rad, move |x: &AttState| {
-        let f = x.q_ned_from_body.inverse() * Vec3::new(0.0, 0.0, -g) + x.acc_bias_body_m_s2;
-        let (roll, pitch) = tilt_from_accel(&f);
-        Vector2::new(roll, pitch)
+        roll_pitch_of(&(x.q_ned_from_body.inverse() * f_ned + x.acc_bias_body_m_s2))
     })
 }
 
@@ -53,11 +51,17 @@ pub(in crate::aukf) fn tilt_lowpassed(
     let f_ned = Vec3::new(0.0, 0.0, -lp.f_body_m_s2.norm());
     let (s, b0) = (lp.sensitivity, *bias_rad_s);
     tilt_measured_by(&lp.f_body_m_s2, sigma_rad, move |x: &AttState| {
-        let f = x.q_ned_from_body.inverse() * f_ned - s * (x.gyro_bias_rad_s - b0)
-            + x.acc_bias_body_m_s2;
-        let (roll, pitch) = tilt_from_accel(&f);
-        Vector2::new(roll, pitch)
+        roll_pitch_of(
+            &(x.q_ned_from_body.inverse() * f_ned - s * (x.gyro_bias_rad_s - b0)
+                + x.acc_bias_body_m_s2),
+        )
     })
+}
+
+/// Roll and pitch of a body-frame specific force.
+fn roll_pitch_of(f_body_m_s2: &Vec3) -> Vector2<f64> {
+    let (roll, pitch) = tilt_from_accel(f_body_m_s2);
+    Vector2::new(roll, pitch)
 }
 
 /// The tilt update of the force `f_body_m_s2` with σ `sigma_rad` and the model `h`.

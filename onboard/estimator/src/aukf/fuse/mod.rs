@@ -93,7 +93,8 @@ pub(super) fn roll_pitch(x: &AttState) -> Vector2<f64> {
 }
 
 impl<C: FilterCore<AttState, NX, NX>> AttitudeFilter<C> {
-    /// `r_trace`: the trace of the measurement's own R (not scaled by `shared` or μ).
+    /// `r_trace`: the trace of the measurement's own R (not scaled by `shared`, `deweight`
+    /// or μ).
     fn record_innovation<const M: usize>(
         &mut self,
         kind: MeasurementKind,
