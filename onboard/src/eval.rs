@@ -525,8 +525,9 @@ pub fn format_table(report: &Report) -> String {
             let _ = writeln!(
                 out,
                 "consistency: mean NIS/dof per kind of update (1 when honest; share inside the \
-                 χ² 95 % interval; RMS per component of the innovation and of R's σ, and R's \
-                 share of the innovation covariance S = R + P_zz), share of errors within 1.96 σ (roll/pitch/yaw; 0.95 when \
+                 χ² 95 % interval; RMS per component of the innovation and of R's σ, R less \
+                 what the state takes on of it, and R's share of the innovation covariance \
+                 S = R + P_zz), share of errors within 1.96 σ (roll/pitch/yaw; 0.95 when \
                  honest)"
             );
             header = true;

@@ -945,6 +945,45 @@ fn the_gps_course_gives_the_spin_axis_heading_and_a_course_across_it_is_not_used
     );
 }
 
+/// The course's NIS leaves out what the heading takes on of its R, the mounting's and crab's
+/// σ (`course.sigma_deg`): on the high-dynamic run with the plain UKF (μ = 1, so that the
+/// estimate's innovation variance is P_zz + R), every course update's NIS is, to rounding,
+/// ε² / (P_zz + R − σ_m²), not ε² / (P_zz + R), and the two differ in sum.
+#[test]
+fn the_course_nis_leaves_out_the_mounting_the_heading_takes_on() {
+    use onboard::estimator::MeasurementKind;
+    let cfg = EstimatorConfig::default();
+    let mount_var = cfg.course.sigma_deg.to_radians().powi(2);
+    let rec = recording(&Scenario::high_dynamic(), 1);
+    let mut est = build_estimator("ukf", &cfg, Calibrator::default()).expect("build");
+    let (mut n, mut seen, mut whole) = (0, 0.0, 0.0);
+    for row in &rec.rows {
+        let Ok(e) = est.step(&row.sample) else {
+            continue;
+        };
+        if e.measurement != MeasurementKind::Course {
+            continue;
+        }
+        let (eps, s) = (e.residual[0], e.residual_var[0]);
+        let expected = eps * eps / (s - mount_var);
+        assert!(
+            (e.nis - expected).abs() <= 1e-9 * expected.max(1e-12),
+            "NIS {} against ε²/(S − σ_m²) {expected}",
+            e.nis
+        );
+        n += 1;
+        seen += e.nis;
+        whole += eps * eps / s;
+    }
+    assert!(n > 50, "{n} course updates");
+    assert!(
+        seen > 1.2 * whole,
+        "mean NIS {:.3} leaving the mounting out, {:.3} with it",
+        seen / n as f64,
+        whole / n as f64
+    );
+}
+
 /// A field norm off the World Magnetic Model's intensity by more than the tolerance is not
 /// trusted for heading: on the uncalibrated sensor (its raw hard iron puts the norm ~8 µT off)
 /// the yaw over the run is better than with the check off on every seed, and on the calibrated

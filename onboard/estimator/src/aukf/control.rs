@@ -281,9 +281,13 @@ impl<C: FilterCore<AttState, NX, NX>> AttitudeFilter<C> {
             None => (w.f_body_m_s2, lc.tilt_sigma_per_motion),
         };
         let sigma = fuse::tilt_sigma(&f, w.motion_m_s2, per_motion, &lc, self.gps.gravity());
+        // The calibration residual is constant in body axes, and the accelerometer is the
+        // tilt's reference (the GPS specific force's IMU side carries the same residual): the
+        // estimate takes it on, and the innovation does not show it.
+        let residual = deg(lc.tilt_sigma_deg).powi(2);
         match lowpassed {
-            Some(lp) => self.fuse(fuse::tilt_lowpassed(&lp, &bias, sigma)),
-            None => self.fuse(fuse::tilt(&f, sigma)),
+            Some(lp) => self.fuse(fuse::tilt_lowpassed(&lp, &bias, sigma).absorbing(residual)),
+            None => self.fuse(fuse::tilt(&f, sigma).absorbing(residual)),
         };
     }
 

@@ -78,6 +78,7 @@ fn tilt_measured_by<H: FnMut(&AttState) -> Vector2<f64>>(
         r,
         shared: 1.0,
         deweight: 1.0,
+        absorbed: 0.0,
         h,
         residual: wrapped,
         mask: None,

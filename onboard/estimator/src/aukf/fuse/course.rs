@@ -65,8 +65,10 @@ fn course_of(c: &CourseInput, cfg: &CourseConfig) -> Option<(f64, f64, f64)> {
 /// The course, carried forward over the fix's latency at its own rate and turned by the
 /// mounting (`mount_yaw_deg`), as the heading of the spin axis `axis`. Its σ: the mounting and crab (`sigma_deg`), the sideslip of a turn (per m/s²
 /// of lateral acceleration), the GPS velocity's noise across the track (σ_v / speed) and what
-/// the latency's extrapolation may miss (a tenth of the turn over it). `None` below the least
-/// speed. μ may adapt to it while the vehicle drives straight (a turn's sideslip is a
+/// the latency's extrapolation may miss (a tenth of the turn over it). The mounting and crab
+/// are constant or slow, and while the course is the heading's reference the heading takes them
+/// on: no innovation shows them, and the NIS leaves them out (`absorbed`; the gain, the gate
+/// and μ count them). `None` below the least speed. μ may adapt to it while the vehicle drives straight (a turn's sideslip is a
 /// persistent error of the course itself) and the specific force's averaged NIS/dof
 /// `gps_nis_dof` says the GPS velocity agrees with the IMU.
 pub(in crate::aukf) fn course(
@@ -93,6 +95,7 @@ pub(in crate::aukf) fn course(
         r: SMatrix::<f64, 1, 1>::new(sigma * sigma),
         shared: 1.0,
         deweight: 1.0,
+        absorbed: deg(cfg.sigma_deg).powi(2),
         h: move |x: &AttState| SVector::<f64, 1>::new(axis_heading(x, axis)),
         residual: wrapped,
         mask: None,
@@ -137,6 +140,8 @@ mod tests {
         }
         let straight = deg(cfg.sigma_deg).hypot(0.05 / 10.0);
         assert!((m.r[(0, 0)].sqrt() - straight).abs() < 1e-12);
+        // The mounting's share is the heading's to take on: the NIS leaves it out.
+        assert!((m.absorbed - deg(cfg.sigma_deg).powi(2)).abs() < 1e-18);
         // Driving straight with the GPS agreeing with the IMU, μ may adapt to it; not while
         // the GPS disagrees (a noise burst).
         assert_eq!(m.slot, Slot::Course { adapt: true });

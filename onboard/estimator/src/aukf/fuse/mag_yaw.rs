@@ -75,6 +75,7 @@ pub(in crate::aukf) fn mag_yaw(
         r: SMatrix::<f64, 1, 1>::new(field_var / (cos_p * cos_p)),
         shared,
         deweight: (field_var + tilt_share) / field_var,
+        absorbed: 0.0,
         h,
         residual: wrapped,
         mask: Some(mask),

@@ -49,7 +49,8 @@ pub(super) struct Measurement<const M: usize, H: FnMut(&AttState) -> SVector<f64
     pub slot: Slot,
     pub kind: MeasurementKind,
     pub z: SVector<f64, M>,
-    /// The error covariance of this one measurement (the NIS and μ use it).
+    /// The error covariance of this one measurement (μ and the gate use it, the NIS it less
+    /// `absorbed`).
     pub r: SMatrix<f64, M, M>,
     /// How many consecutive updates share its error (≥ 1): the gain counts each as that
     /// fraction of one independent measurement (R × this in the gain).
@@ -57,12 +58,27 @@ pub(super) struct Measurement<const M: usize, H: FnMut(&AttState) -> SVector<f64
     /// R × this in the gain beyond `shared` (≥ 1): a margin the model's innovation covariance
     /// does not have (the NIS, the gate and μ leave it out).
     pub deweight: f64,
+    /// Variance per component of R that the state takes on (≥ 0, ≤ R's least diagonal): a
+    /// constant error of a reference the filter has no other of — a mounting, a calibration
+    /// residual — moves the estimate with it, so the innovation does not show it. The gain,
+    /// the gate and μ count it (R), the reported NIS does not (R less this).
+    pub absorbed: f64,
     pub h: H,
     /// a − b in measurement space (wraps angles).
     pub residual: fn(&SVector<f64, M>, &SVector<f64, M>) -> SVector<f64, M>,
     /// K becomes this times K: a diagonal of 1 and 0 freezes states, a projection keeps the
     /// correction in a subspace.
     pub mask: Option<TangentCov>,
+}
+
+impl<const M: usize, H: FnMut(&AttState) -> SVector<f64, M>> Measurement<M, H> {
+    /// The same measurement with `var` of its R taken on by the state (`absorbed`).
+    pub fn absorbing(self, var: f64) -> Self {
+        Self {
+            absorbed: var,
+            ..self
+        }
+    }
 }
 
 pub(super) fn wrapped<const M: usize>(a: &SVector<f64, M>, b: &SVector<f64, M>) -> SVector<f64, M> {
@@ -149,7 +165,8 @@ impl<C: FilterCore<AttState, NX, NX>> AttitudeFilter<C> {
     /// made again with R scaled by NIS / gate (so that it would sit on the gate) and no
     /// adaptation — a Huber-like bound on what one measurement can do, which neither lets a
     /// wrong measurement through whole nor ignores a real change for ever. The NIS reported is
-    /// the first one (the consistency statistic).
+    /// the first one's, with R less what the state takes on of it (`absorbed`: the
+    /// consistency statistic).
     pub(super) fn fuse<const M: usize, H: FnMut(&AttState) -> SVector<f64, M>>(
         &mut self,
         m: Measurement<M, H>,
@@ -161,10 +178,13 @@ impl<C: FilterCore<AttState, NX, NX>> AttitudeFilter<C> {
             r,
             shared,
             deweight,
+            absorbed,
             mut h,
             residual,
             mask,
         } = m;
+        let r_seen = r - SMatrix::<f64, M, M>::identity() * absorbed.clamp(0.0, r.diagonal().min());
+        let r_own = r;
         let gate = slot.nis_gate(&self.cfg);
         // "Model disturbance usually exists in the first stage of AUKF … μ_k is approximately
         // set to 1" (Section 3.2): no adaptation while the filter converges from its start.
@@ -175,7 +195,6 @@ impl<C: FilterCore<AttState, NX, NX>> AttitudeFilter<C> {
         let p = self.core.covariance();
         let att_var_max = p[(0, 0)].max(p[(1, 1)]).max(p[(2, 2)]);
         let shared = shared.max(1.0);
-        let r_trace = r.trace();
         let gain_r_scale = shared * deweight.max(1.0);
         let (r, nis_r_scale) = (r * gain_r_scale, 1.0 / gain_r_scale);
         // Residuals of updates that share no error.
@@ -224,10 +243,20 @@ impl<C: FilterCore<AttState, NX, NX>> AttitudeFilter<C> {
         };
         match result {
             Ok(inn) => {
-                self.record_innovation(kind, &inn, r_trace);
+                let nis = if r_seen == r_own {
+                    inn.nis
+                } else {
+                    seen_nis(&inn.residual, &(inn.predicted + r_seen)).unwrap_or(inn.nis)
+                };
+                self.record_innovation(kind, &Innovation { nis, ..inn }, r_seen.trace());
                 Fused::Applied(inn.correction)
             }
             Err(_) => Fused::Failed,
         }
     }
+}
+
+/// εᵀ S⁻¹ ε; `None` when S is not positive definite.
+fn seen_nis<const M: usize>(eps: &SVector<f64, M>, s: &SMatrix<f64, M, M>) -> Option<f64> {
+    nalgebra::Cholesky::new((s + s.transpose()) * 0.5).map(|c| eps.dot(&c.solve(eps)))
 }

@@ -77,6 +77,7 @@ pub(in crate::aukf) fn specific_force(
             + w.latency_ned_m_s2 * w.latency_ned_m_s2.transpose(),
         shared: w.epochs as f64,
         deweight: 1.0,
+        absorbed: 0.0,
         h: move |x: &AttState| x.q_ned_from_body * (f_body - x.acc_bias_body_m_s2),
         residual: plain,
         mask: None,

@@ -21,6 +21,7 @@ pub(in crate::aukf) fn tilt_fallback(
         r,
         shared: 1.0,
         deweight: 1.0,
+        absorbed: 0.0,
         h: roll_pitch,
         residual: wrapped,
         mask: Some(TangentCov::from_diagonal(&Tangent::from_column_slice(&[
