@@ -408,7 +408,19 @@ impl<C: FilterCore<AttState, NX, NX>> AttitudeFilter<C> {
         }
         e.spin_scale = x.spin_scale;
         e.acc_bias_body_m_s2 = x.acc_bias_body_m_s2;
-        e.set_attitude_sigma(&p.fixed_view::<3, 3>(0, 0).into_owned());
+        // What the estimate takes on and P does not hold (`fuse::Measurement::absorbed`): the
+        // accelerometer's calibration residual about the horizontal and, while the course is
+        // the heading's reference, the mounting about the vertical. The σ holds them.
+        let c = q.to_rotation_matrix().into_inner();
+        let tilt = deg(self.cfg.low_dynamic.tilt_sigma_deg).powi(2);
+        let yaw = match self.last_course_update_ns {
+            Some(t) if stamp_ns.saturating_sub(t) as f64 <= 2e9 * self.cfg.course.interval_s => {
+                deg(self.cfg.course.sigma_deg).powi(2)
+            }
+            _ => 0.0,
+        };
+        let taken_on = nalgebra::Matrix3::from_diagonal(&Vec3::new(tilt, tilt, yaw));
+        e.set_attitude_sigma(&(p.fixed_view::<3, 3>(0, 0) + c.transpose() * taken_on * c));
         e.mag_disturbed = self.field.disturbed;
         e.mag_magnet_removed = self.dv.hard_iron.active;
         e.mag_offset_removed = self.dv.mag_offset.active && !self.dv.hard_iron.active;
@@ -669,6 +681,47 @@ mod tests {
     use crate::config::EstimatorConfig;
     use crate::math::{Vec3, quat_from_rotvec};
     use crate::sample::{ImuSample, SensorSample};
+
+    /// The σ holds what the estimate takes on and P does not: a level body at rest reports
+    /// roll and pitch σ² = P's + the calibration residual's (`tilt_sigma_deg`)², yaw σ² = P's
+    /// (no course: no mounting taken on).
+    #[test]
+    fn the_attitude_sigma_holds_the_calibration_residual_the_tilt_takes_on() {
+        let cfg = EstimatorConfig::default();
+        let residual = cfg.low_dynamic.tilt_sigma_deg.to_radians().powi(2);
+        let mut est =
+            crate::build_estimator("aukf-rbf", &cfg, Calibrator::default(), None).expect("build");
+        let mut checked = 0;
+        for k in 0..300u64 {
+            let s = SensorSample {
+                imu: ImuSample {
+                    stamp_ns: k * 10_000_000,
+                    gyr_body_rad_s: [0.0; 3],
+                    acc_body_m_s2: [0.0, 0.0, -9.80665],
+                    mag_body_ut: Some([20.0, 1.0, 45.0]),
+                },
+                gps: None,
+            };
+            let Ok(e) = est.step(&s) else {
+                continue;
+            };
+            // Near level the Euler map is the identity to O(angle).
+            if e.euler_rad.x.abs() + e.euler_rad.y.abs() > 1e-4 {
+                continue;
+            }
+            let var = e.attitude_sigma_rad.map(|v| v * v);
+            for (axis, taken_on) in [(0, residual), (1, residual), (2, 0.0)] {
+                assert!(
+                    (var[axis] - e.p_diag[axis] - taken_on).abs() <= 1e-3 * var[axis],
+                    "axis {axis}: σ² {} against P {} + {taken_on}",
+                    var[axis],
+                    e.p_diag[axis]
+                );
+            }
+            checked += 1;
+        }
+        assert!(checked > 200, "{checked} level estimates");
+    }
 
     /// With an IMU delay d the reported attitude is the filter's own carried on over d at the
     /// last rate, corrected (bias, spin-axis scale): the same filter without it, rotated by
