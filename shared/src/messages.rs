@@ -104,7 +104,8 @@ pub struct StateMsg {
     /// read as none). The fields above are the last one's.
     #[serde(default)]
     pub earlier_updates: Vec<UpdateNisMsg>,
-    /// 1σ of roll, pitch and yaw from the attitude covariance, degrees.
+    /// 1σ of roll, pitch and yaw, degrees: the estimator's `attitude_sigma_rad` (the
+    /// attitude covariance and what the estimate takes on that it does not hold).
     #[serde(default)]
     pub attitude_sigma_deg: [f64; 3],
     /// The magnetometer's field is disturbed: heading is held on the gyro.

@@ -140,7 +140,9 @@ pub struct Estimate {
     /// same window; a specific force, then a course), in order; unused slots have kind
     /// `None`. The fields above are the last one's.
     pub earlier: [UpdateNis; 2],
-    /// 1σ of roll, pitch and yaw (ZYX Euler angles) from the attitude covariance, rad.
+    /// 1σ of roll, pitch and yaw (ZYX Euler angles) from the attitude covariance and, in the
+    /// attitude filters, what the estimate takes on that P does not hold (a calibration
+    /// residual, a mounting), rad.
     pub attitude_sigma_rad: [f64; 3],
     /// The magnetometer's field is disturbed (norm, dip or their rate off the learned field):
     /// heading held on the gyro.
