@@ -984,6 +984,38 @@ fn the_course_nis_leaves_out_the_mounting_the_heading_takes_on() {
     );
 }
 
+/// Nothing updates the heading in a high-dynamic GPS outage (no course, no magnetometer), so
+/// its σ cannot shrink there: on the high-dynamic run the yaw σ through the 40–50 s outage
+/// stays at least what it was just before it (it holds the mounting the heading took on from
+/// the course, which the outage does not take out), on every seed.
+#[test]
+fn the_heading_sigma_does_not_shrink_in_a_gps_outage() {
+    let cfg = EstimatorConfig::default();
+    for seed in 1..=3 {
+        let rec = recording(&Scenario::high_dynamic(), seed);
+        let mut est = build_estimator("aukf-rbf", &cfg, Calibrator::default()).expect("build");
+        let (mut before, mut least) = (None, f64::INFINITY);
+        for row in &rec.rows {
+            let Ok(e) = est.step(&row.sample) else {
+                continue;
+            };
+            let t_s = e.stamp_ns as f64 * 1e-9;
+            if (39.8..40.0).contains(&t_s) {
+                before = Some(e.attitude_sigma_rad[2]);
+            } else if (40.1..49.9).contains(&t_s) {
+                least = least.min(e.attitude_sigma_rad[2]);
+            }
+        }
+        let before = before.expect("a sample before the outage");
+        assert!(
+            least >= 0.99 * before,
+            "seed {seed}: yaw σ {:.3}° before the outage, down to {:.3}° in it",
+            before.to_degrees(),
+            least.to_degrees()
+        );
+    }
+}
+
 /// A field norm off the World Magnetic Model's intensity by more than the tolerance is not
 /// trusted for heading: on the uncalibrated sensor (its raw hard iron puts the norm ~8 µT off)
 /// the yaw over the run is better than with the check off on every seed, and on the calibrated

@@ -385,6 +385,20 @@ impl<C: FilterCore<AttState, NX, NX>> AttitudeFilter<C> {
             && self.core.covariance().iter().all(|v| v.is_finite())
     }
 
+    /// The heading has been taken from the field lately (within two heading intervals): not in
+    /// the high-dynamic mode, whose heading is the GPS's, nor while the field is disturbed.
+    fn heading_from_field(&self, now_ns: u64) -> bool {
+        let recent_ns = (2.0
+            * self
+                .cfg
+                .low_dynamic
+                .yaw_interval_s
+                .max(self.cfg.low_dynamic.window_s)
+            * 1e9) as u64;
+        self.last_yaw_update_ns
+            .is_some_and(|t| now_ns.saturating_sub(t) <= recent_ns)
+    }
+
     fn fill_estimate(&mut self, stamp_ns: u64, pending: Option<(Vec3, f64)>) {
         let x = *self.core.state();
         let mut q = x.q_ned_from_body;
@@ -398,6 +412,18 @@ impl<C: FilterCore<AttState, NX, NX>> AttitudeFilter<C> {
             // at the last rate.
             q *= quat_from_rotvec(&(self.corrected_rate(&self.prev_gyr_rad_s, &x) * delay_s));
         }
+        // What the estimate takes on and P does not hold (`fuse::Measurement::absorbed`): the
+        // accelerometer's calibration residual about the horizontal and, once the course has
+        // been the heading's reference, the mounting about the vertical — until the field
+        // gives the heading again (it stays through a GPS outage: nothing takes it out). The
+        // σ holds them.
+        let c = q.to_rotation_matrix().into_inner();
+        let tilt = deg(self.cfg.low_dynamic.tilt_sigma_deg).powi(2);
+        let yaw = if self.last_course_update_ns.is_some() && !self.heading_from_field(stamp_ns) {
+            deg(self.cfg.course.sigma_deg).powi(2)
+        } else {
+            0.0
+        };
         let e = &mut self.estimate;
         e.stamp_ns = stamp_ns;
         e.set_attitude(q);
@@ -408,17 +434,6 @@ impl<C: FilterCore<AttState, NX, NX>> AttitudeFilter<C> {
         }
         e.spin_scale = x.spin_scale;
         e.acc_bias_body_m_s2 = x.acc_bias_body_m_s2;
-        // What the estimate takes on and P does not hold (`fuse::Measurement::absorbed`): the
-        // accelerometer's calibration residual about the horizontal and, while the course is
-        // the heading's reference, the mounting about the vertical. The σ holds them.
-        let c = q.to_rotation_matrix().into_inner();
-        let tilt = deg(self.cfg.low_dynamic.tilt_sigma_deg).powi(2);
-        let yaw = match self.last_course_update_ns {
-            Some(t) if stamp_ns.saturating_sub(t) as f64 <= 2e9 * self.cfg.course.interval_s => {
-                deg(self.cfg.course.sigma_deg).powi(2)
-            }
-            _ => 0.0,
-        };
         let taken_on = nalgebra::Matrix3::from_diagonal(&Vec3::new(tilt, tilt, yaw));
         e.set_attitude_sigma(&(p.fixed_view::<3, 3>(0, 0) + c.transpose() * taken_on * c));
         e.mag_disturbed = self.field.disturbed;
@@ -549,20 +564,6 @@ impl<C: FilterCore<AttState, NX, NX> + Send> AttitudeFilter<C> {
             self.heading_reference_moved(&m, &moved_ut);
         }
         pending
-    }
-
-    /// The heading has been taken from the field lately (within two heading intervals): not in
-    /// the high-dynamic mode, whose heading is the GPS's, nor while the field is disturbed.
-    fn heading_from_field(&self, now_ns: u64) -> bool {
-        let recent_ns = (2.0
-            * self
-                .cfg
-                .low_dynamic
-                .yaw_interval_s
-                .max(self.cfg.low_dynamic.window_s)
-            * 1e9) as u64;
-        self.last_yaw_update_ns
-            .is_some_and(|t| now_ns.saturating_sub(t) <= recent_ns)
     }
 
     /// The magnetometer's offset taken out moved by `moved_ut`: the heading the filter took
