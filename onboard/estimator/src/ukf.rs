@@ -106,6 +106,12 @@ pub struct Innovation<const M: usize, const D: usize> {
     pub correction: SVector<f64, D>,
 }
 
+/// The normalised innovation squared εᵀ S⁻¹ ε (S symmetrised); `None` when S is not positive
+/// definite.
+pub fn nis_of<const M: usize>(eps: &SVector<f64, M>, s: &SMatrix<f64, M, M>) -> Option<f64> {
+    Cholesky::new((s + s.transpose()) * 0.5).map(|c| eps.dot(&c.solve(eps)))
+}
+
 /// Lower Cholesky factor with a repair path: symmetrise, then add growing jitter.
 pub fn robust_cholesky<const N: usize>(
     m: &SMatrix<f64, N, N>,
@@ -400,12 +406,10 @@ impl<S: Manifold<D>, const D: usize, const NQ: usize, const NA: usize, const NS:
             return Err(UkfError::NonFinite);
         }
         let r_true = r * nis_r_scale;
-        let s1 = pzz + r_true;
-        let Some(c1) = Cholesky::new((s1 + s1.transpose()) * 0.5) else {
+        let Some(nis) = nis_of(&eps, &(pzz + r_true)) else {
             self.health.skipped_updates += 1;
             return Err(UkfError::InnovationNotPd);
         };
-        let nis = eps.dot(&c1.solve(&eps));
         if nis > nis_gate {
             return Err(UkfError::Outlier(nis));
         }

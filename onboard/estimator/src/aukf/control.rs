@@ -284,7 +284,7 @@ impl<C: FilterCore<AttState, NX, NX>> AttitudeFilter<C> {
         // The calibration residual is constant in body axes, and the accelerometer is the
         // tilt's reference (the GPS specific force's IMU side carries the same residual): the
         // estimate takes it on, and the innovation does not show it.
-        let residual = deg(lc.tilt_sigma_deg).powi(2);
+        let residual = lc.tilt_residual_var_rad2();
         match lowpassed {
             Some(lp) => self.fuse(fuse::tilt_lowpassed(&lp, &bias, sigma).absorbing(residual)),
             None => self.fuse(fuse::tilt(&f, sigma).absorbing(residual)),

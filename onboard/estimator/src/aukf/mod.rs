@@ -382,7 +382,7 @@ impl<C: FilterCore<AttState, NX, NX>> AttitudeFilter<C> {
         [q.w, q.i, q.j, q.k].iter().all(|v| v.is_finite())
             && e.gyro_bias_rad_s.iter().all(|v| v.is_finite())
             && e.p_diag.iter().all(|v| v.is_finite())
-            && self.core.covariance().iter().all(|v| v.is_finite())
+            && crate::math::all_finite(self.core.covariance().as_slice())
     }
 
     /// The heading has been taken from the field lately (within two heading intervals): not in
@@ -418,9 +418,9 @@ impl<C: FilterCore<AttState, NX, NX>> AttitudeFilter<C> {
         // gives the heading again (it stays through a GPS outage: nothing takes it out). The
         // σ holds them.
         let c = q.to_rotation_matrix().into_inner();
-        let tilt = deg(self.cfg.low_dynamic.tilt_sigma_deg).powi(2);
+        let tilt = self.cfg.low_dynamic.tilt_residual_var_rad2();
         let yaw = if self.last_course_update_ns.is_some() && !self.heading_from_field(stamp_ns) {
-            deg(self.cfg.course.sigma_deg).powi(2)
+            self.cfg.course.mounting_var_rad2()
         } else {
             0.0
         };

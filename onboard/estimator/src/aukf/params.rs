@@ -318,6 +318,12 @@ impl Default for CourseConfig {
 }
 
 impl CourseConfig {
+    /// The mounting's and crab's variance (`sigma_deg`²), rad²: constant or slow, what the
+    /// heading takes on while the course is its reference (the NIS leaves it out, the σ holds it).
+    pub fn mounting_var_rad2(&self) -> f64 {
+        self.sigma_deg.to_radians().powi(2)
+    }
+
     pub fn validate(&self) -> Result<(), ParamError> {
         if !self.mount_yaw_deg.is_finite() || self.mount_yaw_deg.abs() > 180.0 {
             return Err(invalid(
@@ -447,6 +453,12 @@ impl ProcessConfig {
 }
 
 impl LowDynamicConfig {
+    /// The accelerometer's calibration residual's variance (`tilt_sigma_deg`²), rad²: constant
+    /// in body axes, what the tilt takes on (the NIS leaves it out, the σ holds it).
+    pub fn tilt_residual_var_rad2(&self) -> f64 {
+        self.tilt_sigma_deg.to_radians().powi(2)
+    }
+
     pub fn validate(&self) -> Result<(), ParamError> {
         positive("tilt_sigma_deg", self.tilt_sigma_deg)?;
         positive("yaw_sigma_deg", self.yaw_sigma_deg)?;

@@ -95,7 +95,7 @@ pub(in crate::aukf) fn course(
         r: SMatrix::<f64, 1, 1>::new(sigma * sigma),
         shared: 1.0,
         deweight: 1.0,
-        absorbed: deg(cfg.sigma_deg).powi(2),
+        absorbed: cfg.mounting_var_rad2(),
         h: move |x: &AttState| SVector::<f64, 1>::new(axis_heading(x, axis)),
         residual: wrapped,
         mask: None,

@@ -22,7 +22,7 @@ use crate::estimator::{MeasurementKind, UpdateStat};
 use crate::filter_core::FilterCore;
 use crate::math::Vec3;
 use crate::math::{euler_zyx, wrap_pi};
-use crate::ukf::{Innovation, UkfError};
+use crate::ukf::{Innovation, UkfError, nis_of};
 use nalgebra::{Matrix2, SMatrix, SVector, Vector2};
 
 /// What became of a measurement.
@@ -183,8 +183,8 @@ impl<C: FilterCore<AttState, NX, NX>> AttitudeFilter<C> {
             residual,
             mask,
         } = m;
-        let r_seen = r - SMatrix::<f64, M, M>::identity() * absorbed.clamp(0.0, r.diagonal().min());
-        let r_own = r;
+        let absorbed = absorbed.clamp(0.0, r.diagonal().min());
+        let r_seen = r - SMatrix::<f64, M, M>::identity() * absorbed;
         let gate = slot.nis_gate(&self.cfg);
         // "Model disturbance usually exists in the first stage of AUKF … μ_k is approximately
         // set to 1" (Section 3.2): no adaptation while the filter converges from its start.
@@ -243,10 +243,10 @@ impl<C: FilterCore<AttState, NX, NX>> AttitudeFilter<C> {
         };
         match result {
             Ok(inn) => {
-                let nis = if r_seen == r_own {
-                    inn.nis
+                let nis = if absorbed > 0.0 {
+                    nis_of(&inn.residual, &(inn.predicted + r_seen)).unwrap_or(inn.nis)
                 } else {
-                    seen_nis(&inn.residual, &(inn.predicted + r_seen)).unwrap_or(inn.nis)
+                    inn.nis
                 };
                 self.record_innovation(kind, &Innovation { nis, ..inn }, r_seen.trace());
                 Fused::Applied(inn.correction)
@@ -254,9 +254,4 @@ impl<C: FilterCore<AttState, NX, NX>> AttitudeFilter<C> {
             Err(_) => Fused::Failed,
         }
     }
-}
-
-/// εᵀ S⁻¹ ε; `None` when S is not positive definite.
-fn seen_nis<const M: usize>(eps: &SVector<f64, M>, s: &SMatrix<f64, M, M>) -> Option<f64> {
-    nalgebra::Cholesky::new((s + s.transpose()) * 0.5).map(|c| eps.dot(&c.solve(eps)))
 }
