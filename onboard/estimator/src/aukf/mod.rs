@@ -434,7 +434,7 @@ impl<C: FilterCore<AttState, NX, NX>> AttitudeFilter<C> {
         }
         e.spin_scale = x.spin_scale;
         e.acc_bias_body_m_s2 = x.acc_bias_body_m_s2;
-        let taken_on = nalgebra::Matrix3::from_diagonal(&Vec3::new(tilt, tilt, yaw));
+        let taken_on = Matrix3::from_diagonal(&Vec3::new(tilt, tilt, yaw));
         e.set_attitude_sigma(&(p.fixed_view::<3, 3>(0, 0) + c.transpose() * taken_on * c));
         e.mag_disturbed = self.field.disturbed;
         e.mag_magnet_removed = self.dv.hard_iron.active;

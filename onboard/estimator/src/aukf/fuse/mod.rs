@@ -183,7 +183,8 @@ impl<C: FilterCore<AttState, NX, NX>> AttitudeFilter<C> {
             residual,
             mask,
         } = m;
-        let absorbed = absorbed.clamp(0.0, r.diagonal().min());
+        // Not `clamp`: it panics on a NaN bound, and a non-finite R is for the core to refuse.
+        let absorbed = absorbed.min(r.diagonal().min()).max(0.0);
         let r_seen = r - SMatrix::<f64, M, M>::identity() * absorbed;
         let gate = slot.nis_gate(&self.cfg);
         // "Model disturbance usually exists in the first stage of AUKF … μ_k is approximately
@@ -253,5 +254,30 @@ impl<C: FilterCore<AttState, NX, NX>> AttitudeFilter<C> {
             }
             Err(_) => Fused::Failed,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::aukf::Variant;
+    use crate::calibration::Calibrator;
+    use crate::config::EstimatorConfig;
+
+    /// A measurement whose R is not finite (here a NaN σ, with part of R taken on by the
+    /// state) is refused by the core as a failed update: no panic bounding `absorbed`, and the
+    /// state stays as it was.
+    #[test]
+    fn a_non_finite_r_fails_the_update_and_leaves_the_state() {
+        let cfg = EstimatorConfig::default();
+        let mut filter =
+            AttitudeFilter::new(Variant::Ukf, &cfg, Calibrator::default(), None).expect("filter");
+        let before = *filter.core.state();
+        let f = Vec3::new(0.0, 0.0, -9.80665);
+        let residual = cfg.low_dynamic.tilt_residual_var_rad2();
+        let fused = filter.fuse(tilt(&f, f64::NAN).absorbing(residual));
+        assert!(matches!(fused, Fused::Failed));
+        assert_eq!(filter.core.state().q_ned_from_body, before.q_ned_from_body);
+        assert!(crate::math::all_finite(filter.core.covariance().as_slice()));
     }
 }
