@@ -957,12 +957,9 @@ fn the_course_nis_leaves_out_the_mounting_the_heading_takes_on() {
     let rec = recording(&Scenario::high_dynamic(), 1);
     let mut est = build_estimator("ukf", &cfg, Calibrator::default()).expect("build");
     let (mut n, mut seen, mut whole) = (0, 0.0, 0.0);
-    for row in &rec.rows {
-        let Ok(e) = est.step(&row.sample) else {
-            continue;
-        };
+    evaluate(&rec, est.as_mut(), |_, e| {
         if e.measurement != MeasurementKind::Course {
-            continue;
+            return;
         }
         let (eps, s) = (e.residual[0], e.residual_var[0]);
         let expected = eps * eps / (s - mount_var);
@@ -974,7 +971,7 @@ fn the_course_nis_leaves_out_the_mounting_the_heading_takes_on() {
         n += 1;
         seen += e.nis;
         whole += eps * eps / s;
-    }
+    });
     assert!(n > 50, "{n} course updates");
     assert!(
         seen > 1.2 * whole,
@@ -995,17 +992,14 @@ fn the_heading_sigma_does_not_shrink_in_a_gps_outage() {
         let rec = recording(&Scenario::high_dynamic(), seed);
         let mut est = build_estimator("aukf-rbf", &cfg, Calibrator::default()).expect("build");
         let (mut before, mut least) = (None, f64::INFINITY);
-        for row in &rec.rows {
-            let Ok(e) = est.step(&row.sample) else {
-                continue;
-            };
+        evaluate(&rec, est.as_mut(), |_, e| {
             let t_s = e.stamp_ns as f64 * 1e-9;
             if (39.8..40.0).contains(&t_s) {
                 before = Some(e.attitude_sigma_rad[2]);
             } else if (40.1..49.9).contains(&t_s) {
                 least = least.min(e.attitude_sigma_rad[2]);
             }
-        }
+        });
         let before = before.expect("a sample before the outage");
         assert!(
             least >= 0.99 * before,
