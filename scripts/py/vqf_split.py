@@ -51,36 +51,49 @@ def explained(xc: np.ndarray, ec: np.ndarray) -> np.ndarray:
     return np.clip(np.einsum("ia,ia->a", sxe, beta) / (ec ** 2).sum(0), 0, 1)
 
 
+class VqfRun:
+    """Causal VQF 9D (`VQF(Ts).updateBatch`, defaults) over a sensor CSV, its output turned on
+    by the gyro over `carry_s` and put in the reference's frame: the columns `col`, the rows
+    `d`, the scored rows `ok` (a reference, and `movement` where the file has it), its and the
+    reference's quaternions `q`, `q_ref` on them, and its roll / pitch / yaw (z-y-x) error `e`
+    there (rad, wrapped)."""
+
+    def __init__(self, path: str, carry_s: float = 0.0):
+        col, frame = columns_with_reference(path)
+        d = np.genfromtxt(path, delimiter=",", skip_header=1)
+        t = d[:, col["t_s"]]
+        self.gyr = np.ascontiguousarray(d[:, [col[f"gyr_{a}_rad_s"] for a in "xyz"]])
+        self.acc = np.ascontiguousarray(d[:, [col[f"acc_{a}_m_s2"] for a in "xyz"]])
+        mag = np.ascontiguousarray(d[:, [col[f"mag_{a}_uT"] for a in "xyz"]])
+        q_ref = d[:, [col[f"ref_q_{frame}_{c}"] for c in "wxyz"]]
+        q = VQF(float(np.median(np.diff(t)))).updateBatch(self.gyr, self.acc, mag)["quat9D"]
+        if carry_s > 0:
+            phi = self.gyr * carry_s
+            th = np.linalg.norm(phi, axis=1, keepdims=True)
+            dq = np.hstack([np.cos(th / 2), np.where(th > 0, np.sin(th / 2) / np.maximum(th, 1e-300), 0.5) * phi])
+            q = qmul(q, dq)
+        if frame == "ned":
+            # VQF's frame is ENU: q_ned = q(ned←enu) ⊗ q_enu.
+            ned_from_enu = np.array([[0.0, np.sqrt(0.5), np.sqrt(0.5), 0.0]])
+            q = qmul(np.repeat(ned_from_enu, len(q), 0), q)
+        ok = np.all(np.isfinite(q_ref), 1)
+        if "movement" in col:
+            ok &= d[:, col["movement"]] == 1
+        e = euler_zyx(q[ok]) - euler_zyx(q_ref[ok])
+        self.col, self.d, self.t, self.ok = col, d, t, ok
+        self.q, self.q_ref = q[ok], q_ref[ok]
+        self.e = (e + np.pi) % (2 * np.pi) - np.pi
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("sensor_csv")
     ap.add_argument("--carry-s", type=float, default=0.0)
     ap.add_argument("--block-s", type=float, default=1.0)
     args = ap.parse_args()
-    col, frame = columns_with_reference(args.sensor_csv)
-    d = np.genfromtxt(args.sensor_csv, delimiter=",", skip_header=1)
-    t = d[:, col["t_s"]]
-    gyr = np.ascontiguousarray(d[:, [col[f"gyr_{a}_rad_s"] for a in "xyz"]])
-    acc = np.ascontiguousarray(d[:, [col[f"acc_{a}_m_s2"] for a in "xyz"]])
-    mag = np.ascontiguousarray(d[:, [col[f"mag_{a}_uT"] for a in "xyz"]])
-    q_ref = d[:, [col[f"ref_q_{frame}_{c}"] for c in "wxyz"]]
-    ts = float(np.median(np.diff(t)))
-    q = VQF(ts).updateBatch(gyr, acc, mag)["quat9D"]
-    if args.carry_s > 0:
-        phi = gyr * args.carry_s
-        th = np.linalg.norm(phi, axis=1, keepdims=True)
-        dq = np.hstack([np.cos(th / 2), np.where(th > 0, np.sin(th / 2) / np.maximum(th, 1e-300), 0.5) * phi])
-        q = qmul(q, dq)
-    if frame == "ned":
-        # VQF's frame is ENU: q_ned = q(ned←enu) ⊗ q_enu.
-        ned_from_enu = np.array([[0.0, np.sqrt(0.5), np.sqrt(0.5), 0.0]])
-        q = qmul(np.repeat(ned_from_enu, len(q), 0), q)
-    ok = np.all(np.isfinite(q_ref), 1)
-    if "movement" in col:
-        ok &= d[:, col["movement"]] == 1
-    e = euler_zyx(q[ok]) - euler_zyx(q_ref[ok])
-    e = (e + np.pi) % (2 * np.pi) - np.pi
-    qe = qmul(q[ok], q_ref[ok] * np.array([1, -1, -1, -1]))
+    run = VqfRun(args.sensor_csv, args.carry_s)
+    t, ok, e, q, q_ref, acc, gyr = run.t, run.ok, run.e, run.q, run.q_ref, run.acc, run.gyr
+    qe = qmul(q, q_ref * np.array([1, -1, -1, -1]))
     w, z = np.abs(qe[:, 0]), np.abs(qe[:, 3])
     total = 2 * np.arccos(np.clip(w, 0, 1))
     heading = 2 * np.arctan(z / np.maximum(w, 1e-12))
