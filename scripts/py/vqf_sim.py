@@ -2,7 +2,8 @@
 
 Usage: python vqf_sim.py SCENARIO [--seeds 6-25] [--estimator aukf-rbf]
                          [--onboard target/release/onboard]
-Needs PyPI `vqf==2.1.2` (not in requirements.txt: no test uses it) and numpy.
+Needs PyPI `vqf==2.1.2` (not in requirements.txt: no test uses it; `.venv/bin/pip install
+vqf==2.1.2`) and numpy.
 
 For each seed, `onboard simulate --scenario SCENARIO --seed N` writes the run (a built-in name
 or a scenario TOML, as `onboard simulate` takes it), `onboard eval RUN --estimator E --trace`
@@ -18,7 +19,6 @@ import argparse
 import csv
 import os
 import subprocess
-import sys
 import tempfile
 
 import numpy as np
@@ -90,4 +90,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    main()

@@ -16,7 +16,11 @@ three axes within the blocks: the definitions of `onboard::eval::ErrorSplit`.
 import argparse
 
 import numpy as np
-from vqf import VQF
+
+try:
+    from vqf import VQF
+except ImportError:
+    raise SystemExit("needs PyPI vqf==2.1.2 (not in requirements.txt): .venv/bin/pip install vqf==2.1.2")
 
 from sensor_csv import columns_with_reference
 
@@ -53,20 +57,20 @@ def explained(xc: np.ndarray, ec: np.ndarray) -> np.ndarray:
 
 class VqfRun:
     """Causal VQF 9D (`VQF(Ts).updateBatch`, defaults) over a sensor CSV, its output turned on
-    by the gyro over `carry_s` and put in the reference's frame: the columns `col`, the rows
-    `d`, the scored rows `ok` (a reference, and `movement` where the file has it), its and the
-    reference's quaternions `q`, `q_ref` on them, and its roll / pitch / yaw (z-y-x) error `e`
-    there (rad, wrapped)."""
+    by the gyro over `carry_s` and put in the reference's frame: the stamps `t`, gyro `gyr` and
+    accelerometer `acc` of every row, the scored rows `ok` (a reference, and `movement` where
+    the file has it), its and the reference's quaternions `q`, `q_ref` on them, and its roll /
+    pitch / yaw (z-y-x) error `e` there (rad, wrapped)."""
 
     def __init__(self, path: str, carry_s: float = 0.0):
         col, frame = columns_with_reference(path)
         d = np.genfromtxt(path, delimiter=",", skip_header=1)
-        t = d[:, col["t_s"]]
+        self.t = d[:, col["t_s"]]
         self.gyr = np.ascontiguousarray(d[:, [col[f"gyr_{a}_rad_s"] for a in "xyz"]])
         self.acc = np.ascontiguousarray(d[:, [col[f"acc_{a}_m_s2"] for a in "xyz"]])
         mag = np.ascontiguousarray(d[:, [col[f"mag_{a}_uT"] for a in "xyz"]])
         q_ref = d[:, [col[f"ref_q_{frame}_{c}"] for c in "wxyz"]]
-        q = VQF(float(np.median(np.diff(t)))).updateBatch(self.gyr, self.acc, mag)["quat9D"]
+        q = VQF(float(np.median(np.diff(self.t)))).updateBatch(self.gyr, self.acc, mag)["quat9D"]
         if carry_s > 0:
             phi = self.gyr * carry_s
             th = np.linalg.norm(phi, axis=1, keepdims=True)
@@ -80,8 +84,7 @@ class VqfRun:
         if "movement" in col:
             ok &= d[:, col["movement"]] == 1
         e = euler_zyx(q[ok]) - euler_zyx(q_ref[ok])
-        self.col, self.d, self.t, self.ok = col, d, t, ok
-        self.q, self.q_ref = q[ok], q_ref[ok]
+        self.ok, self.q, self.q_ref = ok, q[ok], q_ref[ok]
         self.e = (e + np.pi) % (2 * np.pi) - np.pi
 
 
